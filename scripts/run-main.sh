@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# The main job, from a fresh checkout: set up a virtual environment, then fly Study 1
+# (square -> line -> square) and write the report and plots into out/.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+VENV="${ZFORM_VENV:-.venv}"
+PY="${PYTHON:-python3}"
+if [ ! -x "$VENV/bin/python" ]; then
+  "$PY" -m venv "$VENV"
+fi
+"$VENV/bin/python" -m pip install --quiet --upgrade pip
+"$VENV/bin/python" -m pip install --quiet -e .
+mkdir -p out
+exec "$VENV/bin/zform" sim square-to-line --trials 10 --json out/report.json --plots out "$@"

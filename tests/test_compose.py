@@ -1,0 +1,404 @@
+"""Compose integration test: a world and 4 agents in containers, faults injected by Docker.
+
+The image comes from ``docker/build-offline.sh`` (no registry needed). Each test run uses its
+own Compose project name and Zenoh swarm, so it can run beside a user's swarm, and always tears
+down with ``down -v --remove-orphans`` and then checks that nothing labelled with its project
+is left behind.
+
+The test is skipped, loudly, only when no Docker engine answers ``docker info``. A failing
+image build or a missing Compose binary is a failure, not a skip.
+
+The generator tests at the bottom need neither Docker nor the runtime.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+import time
+import uuid
+import warnings
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+DOCKER_DIR = REPO_ROOT / "docker"
+COMPOSE_FILE = DOCKER_DIR / "compose.yaml"
+BUILD_SCRIPT = DOCKER_DIR / "build-offline.sh"
+MAKE_COMPOSE = DOCKER_DIR / "make-compose.py"
+IMAGE = "zform:latest"
+SCENARIO = "square-to-line"
+N_AGENTS = 4
+AGENT_SERVICES = tuple(f"agent{k}" for k in range(1, N_AGENTS + 1))
+SERVICES = ("world", *AGENT_SERVICES)
+# Roles of the fault injection. ASSUMPTION for the lead: agent1 (lowest robot id) is the initial
+# leader; replace LEADER_SERVICE by a lookup if the runtime elects otherwise.
+LEADER_SERVICE = "agent1"
+PAUSED_SERVICE = "agent2"
+DISCONNECTED_SERVICE = "agent3"
+COMPOSE_LABEL = "com.docker.compose.project"
+
+# Time bounds, s. The cold build (debootstrap + wheel download) took ~3 min on the dev machine;
+# a warm one takes seconds.
+DOCKER_INFO_TIMEOUT_S = 20.0
+BUILD_TIMEOUT_S = 1800.0
+COMPOSE_TIMEOUT_S = 180.0
+DOCKER_TIMEOUT_S = 60.0
+RUNNING_TIMEOUT_S = 60.0
+HEALTHY_TIMEOUT_S = 120.0
+WORLD_TIMEOUT_S = 600.0
+REPORT_TIMEOUT_S = 10.0
+POLL_S = 0.5
+# Fault schedule, s after all services are healthy, and how long pause/disconnect last.
+KILL_LEADER_AT_S = 5.0
+PAUSE_AT_S = 10.0
+PAUSE_FOR_S = 5.0
+DISCONNECT_AT_S = 20.0
+DISCONNECT_FOR_S = 5.0
+# Verdict expected from the world: exit status 0 = formation task met every check.
+WORLD_PASS_EXIT = 0
+MIN_FAILOVERS = 1
+
+
+def _cli_has_runtime() -> bool:
+    """True if the CLI has the ``world``, ``agent`` and ``health`` commands the services run."""
+    try:
+        import typer.main
+
+        from zform.cli.main import app
+
+        command = typer.main.get_command(app)
+        names = set(getattr(command, "commands", {}))
+    except Exception:  # any import or introspection failure means "not wired yet"
+        return False
+    return {"world", "agent", "health"} <= names
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def run(
+    cmd: Sequence[str],
+    *,
+    timeout: float,
+    env: dict[str, str] | None = None,
+    check: bool = True,
+) -> subprocess.CompletedProcess[str]:
+    """Run ``cmd`` with a hard timeout; on ``check`` raise with its output if it fails."""
+    proc = subprocess.run(
+        list(cmd), capture_output=True, text=True, timeout=timeout, env=env, check=False
+    )
+    if check and proc.returncode != 0:
+        raise RuntimeError(
+            f"{' '.join(cmd)} exited {proc.returncode}\nstdout:\n{proc.stdout}\n"
+            f"stderr:\n{proc.stderr}"
+        )
+    return proc
+
+
+def compose_command() -> list[str]:
+    """Return the Compose invocation: ``docker compose`` (v2) if present, else ``docker-compose``.
+
+    Raises
+    ------
+    FileNotFoundError
+        If neither is installed.
+    """
+    try:
+        probe = run(["docker", "compose", "version"], timeout=DOCKER_TIMEOUT_S, check=False)
+        if probe.returncode == 0:
+            return ["docker", "compose"]
+    except (FileNotFoundError, subprocess.TimeoutExpired):
+        pass
+    if shutil.which("docker-compose"):
+        return ["docker-compose"]
+    raise FileNotFoundError("neither `docker compose` (v2) nor `docker-compose` (v1) is installed")
+
+
+def wait_until(predicate: Callable[[], bool], *, timeout: float, what: str) -> None:
+    """Poll ``predicate`` every POLL_S until it is true; raise TimeoutError naming ``what``."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
+        time.sleep(POLL_S)
+
+
+def wait_for_file(path: Path, *, timeout: float) -> Path:
+    """Wait until ``path`` exists and is non-empty; return it, or raise TimeoutError."""
+    wait_until(
+        lambda: path.is_file() and path.stat().st_size > 0, timeout=timeout, what=f"file {path}"
+    )
+    return path
+
+
+def inspect_container(container_id: str) -> dict[str, Any]:
+    """Return ``docker inspect`` of one container."""
+    out = run(["docker", "inspect", container_id], timeout=DOCKER_TIMEOUT_S).stdout
+    info: dict[str, Any] = json.loads(out)[0]
+    return info
+
+
+def leftovers(project: str) -> dict[str, list[str]]:
+    """Containers, networks and volumes still labelled with Compose project ``project``."""
+    label = f"label={COMPOSE_LABEL}={project}"
+    queries = {
+        "containers": ["docker", "ps", "--all", "--quiet", "--filter", label],
+        "networks": ["docker", "network", "ls", "--quiet", "--filter", label],
+        "volumes": ["docker", "volume", "ls", "--quiet", "--filter", label],
+    }
+    return {
+        kind: run(cmd, timeout=DOCKER_TIMEOUT_S).stdout.split() for kind, cmd in queries.items()
+    }
+
+
+@dataclass
+class ComposeProject:
+    """One isolated swarm: a unique Compose project name, Zenoh swarm and output directory."""
+
+    compose: list[str]
+    name: str
+    swarm: str
+    out_dir: Path
+    compose_file: Path = COMPOSE_FILE
+    extra_env: dict[str, str] = field(default_factory=dict)
+
+    @property
+    def env(self) -> dict[str, str]:
+        """Environment for Compose: the host's minus any ZFORM_*/COMPOSE_* it carries, plus ours."""
+        env = {k: v for k, v in os.environ.items() if not k.startswith(("ZFORM_", "COMPOSE_"))}
+        env.update(
+            ZFORM_IMAGE=IMAGE,
+            ZFORM_SCENARIO=SCENARIO,
+            ZFORM_SWARM=self.swarm,
+            ZFORM_CLOCK="realtime",
+            ZFORM_OUT=str(self.out_dir),
+        )
+        env.update(self.extra_env)
+        return env
+
+    def run_compose(
+        self, *args: str, timeout: float = COMPOSE_TIMEOUT_S, check: bool = True
+    ) -> subprocess.CompletedProcess[str]:
+        """Run ``<compose> -p NAME -f FILE ARGS...``."""
+        cmd = [*self.compose, "-p", self.name, "-f", str(self.compose_file), *args]
+        return run(cmd, timeout=timeout, env=self.env, check=check)
+
+    def up(self, services: Sequence[str] = SERVICES) -> None:
+        """Start ``services`` detached, never building or pulling (the image is local)."""
+        self.run_compose("up", "--detach", "--no-build", *services)
+
+    def down(self) -> None:
+        """Remove everything of this project: containers, network, volumes, orphans."""
+        # A paused container cannot be stopped gracefully; thaw first.
+        for container_id in self.container_ids():
+            if inspect_container(container_id)["State"].get("Paused"):
+                run(["docker", "unpause", container_id], timeout=DOCKER_TIMEOUT_S, check=False)
+        self.run_compose("down", "--volumes", "--remove-orphans", "--timeout", "5")
+
+    def logs(self) -> str:
+        """Logs of every service, for failure reports."""
+        proc = self.run_compose("logs", "--no-color", "--timestamps", check=False)
+        return proc.stdout + proc.stderr
+
+    def container_ids(self) -> list[str]:
+        """Ids of all containers of this project, running or not."""
+        cmd = ["docker", "ps", "--all", "--quiet", "--filter", f"label={COMPOSE_LABEL}={self.name}"]
+        return run(cmd, timeout=DOCKER_TIMEOUT_S).stdout.split()
+
+    def container_id(self, service: str) -> str:
+        """Id of the single container of ``service``; raise LookupError if not exactly one."""
+        cmd = [
+            "docker", "ps", "--all", "--quiet",
+            "--filter", f"label={COMPOSE_LABEL}={self.name}",
+            "--filter", f"label=com.docker.compose.service={service}",
+        ]  # fmt: skip
+        ids = run(cmd, timeout=DOCKER_TIMEOUT_S).stdout.split()
+        if len(ids) != 1:
+            raise LookupError(f"service {service!r} of {self.name}: containers {ids}")
+        return ids[0]
+
+    def network_id(self) -> str:
+        """Id of the project's private network (the compose file declares exactly one)."""
+        label = f"label={COMPOSE_LABEL}={self.name}"
+        cmd = ["docker", "network", "ls", "--quiet", "--filter", label]
+        ids = run(cmd, timeout=DOCKER_TIMEOUT_S).stdout.split()
+        if len(ids) != 1:
+            raise LookupError(f"networks of {self.name}: {ids}")
+        return ids[0]
+
+    def state(self, service: str) -> dict[str, Any]:
+        """``State`` block of ``docker inspect`` for ``service``."""
+        state: dict[str, Any] = inspect_container(self.container_id(service))["State"]
+        return state
+
+    def wait_all(self, services: Sequence[str], *, status: str, timeout: float) -> None:
+        """Wait until every service is running (``status="running"``) or healthy.
+
+        Fails at once, with the logs, if a container exits meanwhile.
+        """
+
+        def ready() -> bool:
+            states = {s: self.state(s) for s in services}
+            dead = {s: st["ExitCode"] for s, st in states.items() if st["Status"] == "exited"}
+            if dead:
+                raise AssertionError(f"containers exited early {dead}:\n{self.logs()}")
+            if status == "running":
+                return all(st["Running"] for st in states.values())
+            return all(st.get("Health", {}).get("Status") == status for st in states.values())
+
+        wait_until(ready, timeout=timeout, what=f"{list(services)} {status}")
+
+    def wait_exit(self, service: str, *, timeout: float) -> int:
+        """Block until ``service``'s container exits; return its exit status."""
+        out = run(["docker", "wait", self.container_id(service)], timeout=timeout).stdout
+        return int(out.strip())
+
+
+# ----------------------------------------------------------------------------- fixtures
+
+
+@pytest.fixture(scope="session")
+def docker_engine() -> None:
+    """Skip, loudly, if and only if no Docker engine answers ``docker info``."""
+    reason = None
+    if shutil.which("docker") is None:
+        reason = "the `docker` client is not installed"
+    else:
+        try:
+            proc = run(["docker", "info"], timeout=DOCKER_INFO_TIMEOUT_S, check=False)
+            if proc.returncode != 0:
+                reason = f"`docker info` exited {proc.returncode}: {proc.stderr.strip()[-300:]}"
+        except subprocess.TimeoutExpired:
+            reason = f"`docker info` did not answer within {DOCKER_INFO_TIMEOUT_S:.0f} s"
+    if reason is not None:
+        message = f"NO DOCKER ENGINE -- COMPOSE INTEGRATION TEST NOT RUN: {reason}"
+        warnings.warn(message, UserWarning, stacklevel=1)
+        print(f"\n*** {message} ***", file=sys.stderr)
+        pytest.skip(message)
+
+
+@pytest.fixture(scope="session")
+def zform_image(docker_engine: None) -> str:
+    """Build ``zform:latest`` with docker/build-offline.sh (cached; seconds when warm)."""
+    env = {**os.environ, "ZFORM_IMAGE": IMAGE}
+    try:
+        proc = run([str(BUILD_SCRIPT)], timeout=BUILD_TIMEOUT_S, env=env, check=False)
+    except subprocess.TimeoutExpired:
+        pytest.fail(f"docker/build-offline.sh took more than {BUILD_TIMEOUT_S:.0f} s")
+    if proc.returncode != 0:
+        pytest.fail(f"docker/build-offline.sh failed ({proc.returncode}):\n{proc.stderr[-4000:]}")
+    return IMAGE
+
+
+@pytest.fixture
+def compose_project(zform_image: str, tmp_path: Path) -> Iterator[ComposeProject]:
+    """A fresh project; always torn down, then checked to leave nothing behind."""
+    try:
+        compose = compose_command()
+    except FileNotFoundError as exc:
+        pytest.fail(str(exc))
+    token = uuid.uuid4().hex[:10]
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    # The container runs as uid 10001; let it write the report into this host directory.
+    out_dir.chmod(0o777)
+    project = ComposeProject(
+        compose=compose, name=f"zform-test-{token}", swarm=f"zform-test-{token}", out_dir=out_dir
+    )
+    try:
+        yield project
+    finally:
+        try:
+            project.down()
+        finally:
+            left = leftovers(project.name)
+            assert not any(left.values()), f"project {project.name} left behind {left}"
+
+
+# ----------------------------------------------------------------------------- tests
+
+
+@pytest.mark.docker
+@pytest.mark.slow
+@pytest.mark.xfail(
+    not _cli_has_runtime(),
+    reason="runtime not yet wired: zform CLI lacks world/agent/health",
+    strict=False,
+)
+def test_swarm_survives_kill_pause_disconnect(compose_project: ComposeProject) -> None:
+    """World + 4 agents; kill the leader, pause a follower, cut one off; no collision."""
+    project = compose_project
+    project.up(SERVICES)
+    project.wait_all(SERVICES, status="running", timeout=RUNNING_TIMEOUT_S)
+    project.wait_all(SERVICES, status="healthy", timeout=HEALTHY_TIMEOUT_S)
+    t0 = time.monotonic()
+
+    def at(offset_s: float) -> None:
+        time.sleep(max(0.0, t0 + offset_s - time.monotonic()))
+
+    at(KILL_LEADER_AT_S)
+    leader = project.container_id(LEADER_SERVICE)
+    run(["docker", "kill", leader], timeout=DOCKER_TIMEOUT_S)
+
+    at(PAUSE_AT_S)
+    paused = project.container_id(PAUSED_SERVICE)
+    run(["docker", "pause", paused], timeout=DOCKER_TIMEOUT_S)
+    at(PAUSE_AT_S + PAUSE_FOR_S)
+    run(["docker", "unpause", paused], timeout=DOCKER_TIMEOUT_S)
+
+    at(DISCONNECT_AT_S)
+    network = project.network_id()
+    cut = project.container_id(DISCONNECTED_SERVICE)
+    run(["docker", "network", "disconnect", network, cut], timeout=DOCKER_TIMEOUT_S)
+    at(DISCONNECT_AT_S + DISCONNECT_FOR_S)
+    # Reconnect under its service name so the others resolve it again.
+    run(
+        ["docker", "network", "connect", "--alias", DISCONNECTED_SERVICE, network, cut],
+        timeout=DOCKER_TIMEOUT_S,
+    )
+
+    verdict = project.wait_exit("world", timeout=WORLD_TIMEOUT_S)
+    report_path = wait_for_file(project.out_dir / "report.json", timeout=REPORT_TIMEOUT_S)
+    report = json.loads(report_path.read_text())
+    logs = project.logs()
+    assert report["summary"]["collisions"] == 0, logs
+    assert report["runtime"]["failovers"] >= MIN_FAILOVERS, logs
+    assert project.state(LEADER_SERVICE)["ExitCode"] == 137  # SIGKILL: the fault really happened
+    assert verdict == WORLD_PASS_EXIT, logs
+
+
+def _make_compose(*args: str) -> str:
+    return run([sys.executable, str(MAKE_COMPOSE), *args], timeout=DOCKER_TIMEOUT_S).stdout
+
+
+def test_compose_file_is_generator_output() -> None:
+    """docker/compose.yaml is exactly ``make-compose.py 4`` (edit the generator, not the file)."""
+    assert COMPOSE_FILE.read_text() == _make_compose(str(N_AGENTS))
+
+
+@pytest.mark.parametrize("n_robots", [1, 8, 16])
+def test_generated_compose_is_valid(n_robots: int, tmp_path: Path) -> None:
+    """Compose itself accepts the generated file and sees world + N agents (+ router profile)."""
+    path = tmp_path / f"compose.{n_robots}.yaml"
+    path.write_text(_make_compose(str(n_robots)))
+    try:
+        compose = compose_command()
+    except FileNotFoundError:
+        pytest.skip("NO COMPOSE BINARY -- generated file not validated by Compose")
+    env = {k: v for k, v in os.environ.items() if not k.startswith(("ZFORM_", "COMPOSE_"))}
+    cmd = [*compose, "-p", "zform-config-check", "-f", str(path), "--profile", "router", "config"]
+    services = run([*cmd, "--services"], timeout=DOCKER_TIMEOUT_S, env=env).stdout.split()
+    expected = {"world", "router", *(f"agent{k}" for k in range(1, n_robots + 1))}
+    assert set(services) == expected
+    rendered = run(cmd, timeout=DOCKER_TIMEOUT_S, env=env).stdout
+    # Defaults interpolated by Compose: agents seed on the world, which listens on all interfaces.
+    assert "tcp/world:7447" in rendered
+    assert "tcp/0.0.0.0:7447" in rendered

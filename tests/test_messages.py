@@ -1,0 +1,523 @@
+"""Tests of the wire schema (messages.py) and the key expressions (keys.py)."""
+
+from __future__ import annotations
+
+import math
+import random
+import threading
+from collections.abc import Callable
+from typing import Any
+
+import msgpack
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from zform.errors import InvalidMessage, InvalidParameter
+from zform.runtime import keys
+from zform.runtime import messages as m
+
+FUZZ_CASES = 5000
+"""Number of random or mutated payloads in the fuzz test."""
+FUZZ_SEED = 20120514
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64, min_value=-1e12, max_value=1e12)
+ids = st.integers(0, m.MAX_ROBOT_ID)
+seqs = st.integers(0, 2**63 - 1)
+
+
+def vec(n: int) -> st.SearchStrategy[np.ndarray]:
+    return st.lists(finite, min_size=n, max_size=n).map(np.array)
+
+
+@st.composite
+def unit_quaternions(draw: st.DrawFn) -> np.ndarray:
+    q = np.array(draw(st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4)))
+    if np.linalg.norm(q) < 1e-3:
+        q = np.array([1.0, 0.0, 0.0, 0.0])
+    return q / np.linalg.norm(q)
+
+
+@st.composite
+def plans(draw: st.DrawFn) -> m.PlanMessage:
+    p = draw(st.integers(m.MIN_ORDER, m.MAX_ORDER))
+    coefficients = np.array(draw(st.lists(finite, min_size=4 * (p + 1), max_size=4 * (p + 1))))
+    return m.PlanMessage(
+        robot_id=draw(ids),
+        seq=draw(seqs),
+        t0=draw(finite),
+        horizon=draw(st.floats(1e-6, 100.0)),
+        coefficients=coefficients.reshape(4, p + 1),
+        position=draw(vec(3)),
+        velocity=draw(vec(3)),
+        yaw=draw(finite),
+        slot=draw(st.integers(-1, m.MAX_SLOT - 1)),
+        shape_point=draw(vec(4)),
+        goal_point=draw(vec(4)),
+        role=draw(st.sampled_from(m.ROLES)),
+        trade_phase=draw(st.integers(0, 3)),
+        trade_partner=draw(st.integers(-1, m.MAX_ROBOT_ID)),
+        trade_epoch=draw(seqs),
+        trade_give=draw(st.integers(-1, m.MAX_SLOT - 1)),
+        trade_take=draw(st.integers(-1, m.MAX_SLOT - 1)),
+    )
+
+
+@st.composite
+def mocaps(draw: st.DrawFn) -> m.MocapMessage:
+    return m.MocapMessage(
+        robot_id=draw(ids),
+        seq=draw(seqs),
+        time=draw(finite),
+        position=draw(vec(3)),
+        attitude=draw(unit_quaternions()),
+        frame=draw(seqs),
+    )
+
+
+@st.composite
+def commands(draw: st.DrawFn) -> m.CommandMessage:
+    return m.CommandMessage(
+        robot_id=draw(ids),
+        seq=draw(seqs),
+        time=draw(finite),
+        thrust_n=draw(st.floats(0.0, m.MAX_THRUST_N)),
+        attitude=draw(unit_quaternions()),
+        angular_velocity=draw(vec(3)),
+        frame=draw(st.integers(-1, 2**63 - 1)),
+    )
+
+
+statuses = st.builds(
+    m.WorldStatus,
+    time=finite,
+    frame=seqs,
+    clock=st.sampled_from(m.CLOCKS),
+    alive=st.lists(ids, max_size=50).map(tuple),
+    landed=st.lists(ids, max_size=50).map(tuple),
+    collisions=seqs,
+    near_misses=seqs,
+    done=st.booleans(),
+)
+acks = st.builds(m.AckMessage, robot_id=ids, frame=seqs)
+
+
+def _assert_same(a: Any, b: Any) -> None:
+    assert type(a) is type(b)
+    for name in a.__dataclass_fields__:
+        x, y = getattr(a, name), getattr(b, name)
+        if isinstance(x, np.ndarray):
+            assert x.dtype == y.dtype == np.float64
+            assert x.shape == y.shape
+            assert np.array_equal(x, y), name  # float64 survives msgpack exactly
+            assert not y.flags.writeable
+        else:
+            assert type(x) is type(y), name
+            assert x == y, name
+
+
+DECODERS: dict[str, Callable[[bytes, int | None], Any]] = {
+    "plan": m.decode_plan,
+    "mocap": m.decode_mocap,
+    "command": m.decode_command,
+    "world_status": m.decode_world_status,
+    "ack": m.decode_ack,
+}
+
+
+# --------------------------------------------------------------------- round trips
+
+
+@settings(max_examples=150, deadline=None)
+@given(plans())
+def test_plan_round_trip(msg: m.PlanMessage) -> None:
+    _assert_same(msg, m.decode_plan(m.encode(msg), msg.robot_id))
+
+
+@settings(max_examples=150, deadline=None)
+@given(mocaps())
+def test_mocap_round_trip(msg: m.MocapMessage) -> None:
+    _assert_same(msg, m.decode_mocap(m.encode(msg), msg.robot_id))
+
+
+@settings(max_examples=150, deadline=None)
+@given(commands())
+def test_command_round_trip(msg: m.CommandMessage) -> None:
+    _assert_same(msg, m.decode_command(m.encode(msg), msg.robot_id))
+
+
+@settings(max_examples=100, deadline=None)
+@given(statuses)
+def test_world_status_round_trip(msg: m.WorldStatus) -> None:
+    _assert_same(msg, m.decode_world_status(m.encode(msg)))
+
+
+@settings(max_examples=100, deadline=None)
+@given(acks)
+def test_ack_round_trip(msg: m.AckMessage) -> None:
+    _assert_same(msg, m.decode_ack(m.encode(msg), msg.robot_id))
+    _assert_same(msg, m.decode_ack(m.encode(msg), None))
+
+
+# --------------------------------------------------------------------- crafted rejections
+
+
+def _plan_dict() -> dict[str, Any]:
+    msg = m.PlanMessage(
+        robot_id=5,
+        seq=3,
+        t0=12.5,
+        horizon=1.0,
+        coefficients=np.arange(44, dtype=float).reshape(4, 11),
+        position=np.array([1.0, 2.0, 3.0]),
+        velocity=np.zeros(3),
+        yaw=0.1,
+        slot=2,
+        shape_point=np.ones(4),
+        goal_point=np.ones(4),
+        role="follower",
+    )
+    result: dict[str, Any] = msgpack.unpackb(m.encode(msg))
+    return result
+
+
+def _mocap_dict() -> dict[str, Any]:
+    msg = m.MocapMessage(5, 1, 0.5, np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0]), 10)
+    result: dict[str, Any] = msgpack.unpackb(m.encode(msg))
+    return result
+
+
+def _command_dict() -> dict[str, Any]:
+    msg = m.CommandMessage(5, 1, 0.5, 4.9, np.array([1.0, 0.0, 0.0, 0.0]), np.zeros(3), 10)
+    result: dict[str, Any] = msgpack.unpackb(m.encode(msg))
+    return result
+
+
+def _pack(d: Any) -> bytes:
+    payload: bytes = msgpack.packb(d, use_bin_type=True)
+    return payload
+
+
+def _with(base: dict[str, Any], **changes: Any) -> bytes:
+    d = dict(base)
+    for name, value in changes.items():
+        if value is _DELETE:
+            del d[name]
+        else:
+            d[name] = value
+    return _pack(d)
+
+
+_DELETE = object()
+
+CRAFTED: list[tuple[str, str, bytes, int | None]] = [
+    ("not_msgpack", "plan", b"\xc1", 5),
+    ("not_msgpack", "plan", _pack(_plan_dict())[:-3], 5),
+    ("not_msgpack", "plan", _pack(_plan_dict()) + b"\x00", 5),
+    ("not_msgpack", "ack", _pack({1: 2}), 5),
+    ("not_msgpack", "ack", _pack(msgpack.ExtType(3, b"abc")), 5),
+    ("not_a_map", "plan", _pack([1, 2, 3]), 5),
+    ("not_a_map", "ack", _pack(1.5), 5),
+    ("missing_field", "plan", _with(_plan_dict(), v=_DELETE), 5),
+    ("bad_version", "plan", _with(_plan_dict(), v=2), 5),
+    ("bad_type", "plan", _with(_plan_dict(), v="1"), 5),
+    ("bad_value", "plan", _with(_plan_dict(), t="mocap"), 5),
+    ("missing_field", "plan", _with(_plan_dict(), coefficients=_DELETE), 5),
+    ("missing_field", "mocap", _with(_mocap_dict(), frame=_DELETE), 5),
+    ("bad_type", "plan", _with(_plan_dict(), seq=True), 5),
+    ("bad_type", "plan", _with(_plan_dict(), seq=3.0), 5),
+    ("bad_type", "plan", _with(_plan_dict(), t0=12), 5),
+    ("bad_type", "plan", _with(_plan_dict(), position=1.0), 5),
+    ("bad_type", "plan", _with(_plan_dict(), position=[1.0, 2, 3.0]), 5),
+    ("bad_type", "plan", _with(_plan_dict(), role=3), 5),
+    ("bad_type", "plan", _with(_plan_dict(), coefficients=[[1.0, 2.0]] * 3 + [3.0]), 5),
+    ("bad_type", "ack", _pack({"v": 1, "t": "ack", "robot_id": [5], "frame": 1}), 5),
+    ("bad_type", "world_status", _pack({"v": 1, "t": "world_status", "time": 1.0, "frame": 1,
+                                        "clock": "lockstep", "alive": [1], "landed": [],
+                                        "collisions": 0, "near_misses": 0, "done": 1}), None),
+    ("bad_shape", "plan", _with(_plan_dict(), position=[1.0, 2.0]), 5),
+    ("bad_shape", "plan", _with(_plan_dict(), coefficients=[[1.0] * 11] * 3), 5),
+    ("bad_shape", "plan", _with(_plan_dict(), coefficients=[[1.0] * 11] * 3 + [[1.0] * 10]), 5),
+    ("bad_shape", "plan", _with(_plan_dict(), coefficients=[[1.0]] * 4), 5),  # p = 0
+    ("bad_shape", "plan", _with(_plan_dict(), coefficients=[[1.0] * 18] * 4), 5),  # p = 17
+    ("bad_shape", "mocap", _with(_mocap_dict(), attitude=[1.0, 0.0, 0.0]), 5),
+    ("not_finite", "plan", _with(_plan_dict(), t0=math.nan), 5),
+    ("not_finite", "plan", _with(_plan_dict(), position=[1.0, math.inf, 3.0]), 5),
+    ("not_finite", "plan", _with(_plan_dict(), coefficients=[[-math.inf] * 11] * 4), 5),
+    ("not_finite", "command", _with(_command_dict(), thrust_n=math.nan), 5),
+    ("too_large", "plan", b"\x00" * (m.MAX_PAYLOAD_BYTES["plan"] + 1), 5),
+    ("too_large", "ack", _pack({"v": 1, "t": "ack", "pad": "x" * 300}), 5),
+    ("sender_mismatch", "plan", _pack(_plan_dict()), 6),
+    ("sender_mismatch", "mocap", _pack(_mocap_dict()), 0),
+    ("sender_mismatch", "command", _pack(_command_dict()), 4),
+    ("bad_value", "plan", _with(_plan_dict(), horizon=-1.0), 5),
+    ("bad_value", "plan", _with(_plan_dict(), horizon=0.0), 5),
+    ("bad_value", "plan", _with(_plan_dict(), seq=-1), 5),
+    ("bad_value", "plan", _with(_plan_dict(), role="captain"), 5),
+    ("bad_value", "plan", _with(_plan_dict(), slot=-2), 5),
+    ("bad_value", "plan", _with(_plan_dict(), slot=m.MAX_SLOT), 5),
+    ("bad_value", "plan", _with(_plan_dict(), trade_phase=4), 5),
+    ("bad_value", "plan", _with(_plan_dict(), trade_partner=-2), 5),
+    ("bad_value", "mocap", _with(_mocap_dict(), attitude=[1.0, 0.1, 0.0, 0.0]), 5),
+    ("bad_value", "command", _with(_command_dict(), thrust_n=-0.1), 5),
+    ("bad_value", "command", _with(_command_dict(), thrust_n=2 * m.MAX_THRUST_N), 5),
+    ("bad_value", "command", _with(_command_dict(), frame=-2), 5),
+    ("bad_value", "world_status", _pack({"v": 1, "t": "world_status", "time": 1.0, "frame": 1,
+                                         "clock": "sometimes", "alive": [], "landed": [],
+                                         "collisions": 0, "near_misses": 0, "done": True}), None),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("reason", "kind", "payload", "key_id"), CRAFTED)
+def test_crafted_payload_is_rejected_with_reason(
+    reason: str, kind: str, payload: bytes, key_id: int | None
+) -> None:
+    with pytest.raises(InvalidMessage) as info:
+        DECODERS[kind](payload, key_id)
+    assert info.value.reason == reason, str(info.value)
+
+
+def test_every_reason_has_a_crafted_case() -> None:
+    assert {reason for reason, *_ in CRAFTED} == set(m.REASONS)
+
+
+def test_unknown_fields_are_ignored() -> None:
+    payload = _with(_plan_dict(), future_field=[1, 2, {"x": None}])
+    assert m.decode_plan(payload, 5).robot_id == 5
+
+
+def test_encode_refuses_what_decode_would_reject() -> None:
+    good = m.decode_plan(_pack(_plan_dict()), 5)
+    cases: list[tuple[dict[str, Any], str]] = [
+        ({"horizon": -1.0}, "bad_value"),
+        ({"t0": math.nan}, "not_finite"),
+        ({"role": "boss"}, "bad_value"),
+    ]
+    for kwargs, reason in cases:
+        fields: dict[str, Any] = {name: getattr(good, name) for name in good.__dataclass_fields__}
+        fields.update(kwargs)
+        with pytest.raises(InvalidMessage) as info:
+            m.encode(m.PlanMessage(**fields))
+        assert info.value.reason == reason
+    with pytest.raises(InvalidMessage) as shape:
+        m.MocapMessage(1, 0, 0.0, np.zeros(2), np.array([1.0, 0, 0, 0]), 0)
+    assert shape.value.reason == "bad_shape"
+    with pytest.raises(TypeError):
+        m.encode("not a message")  # type: ignore[arg-type]
+
+
+# --------------------------------------------------------------------- fuzz
+
+
+def _mutate_value(rng: random.Random, value: Any) -> Any:
+    choice = rng.randrange(12)
+    if choice == 0:
+        return math.nan
+    if choice == 1:
+        return rng.choice([math.inf, -math.inf])
+    if choice == 2:
+        return rng.choice([True, False, None])
+    if choice == 3:
+        return rng.randint(-(2**64) + 1, 2**64 - 1)
+    if choice == 4:
+        return "".join(rng.choice("abc-_ ") for _ in range(rng.randrange(8)))
+    if choice == 5:
+        return [rng.random() for _ in range(rng.choice([0, 1, 5, 17, 500, 20000]))]
+    if choice == 6:
+        return {"nested": [value, {"deeper": [value]}]}
+    if choice == 7:
+        return rng.random() * 10 ** rng.randint(-300, 300)
+    if choice == 8 and isinstance(value, list) and value:
+        mutated = list(value)
+        mutated[rng.randrange(len(mutated))] = _mutate_value(rng, mutated[0])
+        return mutated
+    if choice == 9:
+        return b"\x00" * rng.randrange(64)
+    if choice == 10:
+        return msgpack.ExtType(rng.randrange(128), b"x")
+    return -1
+
+
+def _fuzz_payload(rng: random.Random, seeds: list[tuple[str, dict[str, Any]]]) -> bytes:
+    _kind, base = rng.choice(seeds)
+    mode = rng.randrange(7)
+    if mode == 6:  # the whole message swapped for another type
+        return _pack(rng.choice([list(base.values()), 1.0, "plan", None, True, 3]))
+    if mode == 0:
+        return rng.randbytes(rng.randrange(0, 2048))
+    packed = _pack(base)
+    if mode == 1:
+        return packed[: rng.randrange(len(packed))]
+    if mode == 2:
+        data = bytearray(packed)
+        for _ in range(rng.randint(1, 8)):
+            data[rng.randrange(len(data))] = rng.randrange(256)
+        return bytes(data)
+    d = dict(base)
+    for _ in range(rng.randint(1, 3)):
+        name = rng.choice(list(d))
+        if mode == 3:
+            d[name] = _mutate_value(rng, d[name])
+        elif mode == 4:
+            del d[name]
+            if not d:
+                break
+        else:
+            d[name], d[rng.choice(list(d))] = d[rng.choice(list(d))], d[name]
+    try:
+        return _pack(d)
+    except (OverflowError, ValueError):
+        return packed[::-1]
+
+
+def test_fuzz_only_invalid_message_escapes() -> None:
+    rng = random.Random(FUZZ_SEED)
+    seeds = [
+        ("plan", _plan_dict()),
+        ("mocap", _mocap_dict()),
+        ("command", _command_dict()),
+        ("ack", msgpack.unpackb(m.encode(m.AckMessage(5, 3)))),
+        (
+            "world_status",
+            msgpack.unpackb(m.encode(m.WorldStatus(1.0, 3, "realtime", (1, 5), (2,), 0, 1, False))),
+        ),
+    ]
+    counter = m.DropCounter()
+    accepted = 0
+    for _ in range(FUZZ_CASES):
+        payload = _fuzz_payload(rng, seeds)
+        for decoder in DECODERS.values():
+            try:
+                decoder(payload, 5)
+                accepted += 1
+            except InvalidMessage as exc:
+                assert exc.reason in m.REASONS, exc.reason
+                counter.count(exc.reason)
+    counts = counter.snapshot()
+    print(f"fuzz: accepted {accepted}, drops {counts}")
+    assert counter.total + accepted == FUZZ_CASES * len(DECODERS)
+    # The mutations reach every reason except a key mismatch, which needs a wrong id.
+    expected = set(m.REASONS) - {"sender_mismatch"}
+    assert expected <= set(counts), expected - set(counts)
+
+
+# --------------------------------------------------------------------- counters & filters
+
+
+def test_drop_counter_is_thread_safe() -> None:
+    counter = m.DropCounter()
+    threads, per_thread = 8, 5000
+
+    def work(index: int) -> None:
+        for _ in range(per_thread):
+            counter.count(m.REASONS[index % 2])
+
+    workers = [threading.Thread(target=work, args=(i,)) for i in range(threads)]
+    for worker in workers:
+        worker.start()
+    for worker in workers:
+        worker.join()
+    assert counter.total == threads * per_thread
+    assert counter.snapshot() == {m.REASONS[0]: 20000, m.REASONS[1]: 20000}
+    assert counter.get("never") == 0
+
+
+def test_decode_counted_counts_reason() -> None:
+    counter = m.DropCounter()
+    assert m.decode_counted(m.decode_ack, b"\xc1", 1, counter) is None
+    assert m.decode_counted(m.decode_ack, m.encode(m.AckMessage(1, 2)), 1, counter) is not None
+    assert counter.snapshot() == {"not_msgpack": 1}
+
+
+def test_sequence_filter_rejects_replay_and_reordering() -> None:
+    counter = m.DropCounter()
+    f = m.SequenceFilter(counter)
+    assert f.accept(1, 0)
+    assert f.accept(1, 5)
+    assert not f.accept(1, 5)  # replay
+    assert not f.accept(1, 3)  # out of order
+    assert f.accept(2, 0)  # senders are independent
+    assert f.accept(1, 6)
+    assert counter.get(m.REPLAYED) == 2
+    f.reset(1)  # the peer restarted: its sequence starts over
+    assert f.last(1) is None
+    assert f.accept(1, 0)
+    assert counter.get(m.REPLAYED) == 2
+
+
+# --------------------------------------------------------------------- keys
+
+
+def test_keys_are_scoped_and_parse_back() -> None:
+    assert keys.mocap("team-a", 3) == "zform/team-a/mocap/3"
+    assert keys.command("t", 3) == "zform/t/cmd/3"
+    assert keys.world_status("t") == "zform/t/world/status"
+    for make, match in [
+        (keys.mocap, keys.mocap_all),
+        (keys.command, keys.commands_all),
+        (keys.plan, keys.plans_all),
+        (keys.trade, keys.trades_all),
+        (keys.ack, keys.acks_all),
+    ]:
+        key = make("s_1", 17)
+        assert keys.parse_robot_id(key) == 17
+        assert match("s_1").removesuffix("*") == key.removesuffix("17")
+        assert keys.parse_swarm(key) == "s_1"
+    for role in keys.ROLES:
+        key = keys.presence("s", role, 0)
+        assert keys.parse_presence(key) == (role, 0)
+        assert keys.presence_all("s") == "zform/s/presence/*/*"
+    # Two swarms never share a key.
+    assert keys.plan("a", 1) != keys.plan("b", 1)
+
+
+@pytest.mark.parametrize("swarm", ["", "a b", "a/b", "a*", "é", "a$"])
+def test_bad_swarm_names_are_rejected(swarm: str) -> None:
+    with pytest.raises(InvalidParameter):
+        keys.plan(swarm, 1)
+
+
+@pytest.mark.parametrize("robot_id", [-1, True, 1.0, 2**31])
+def test_bad_robot_ids_are_rejected(robot_id: Any) -> None:
+    with pytest.raises(InvalidParameter):
+        keys.mocap("s", robot_id)
+    with pytest.raises(InvalidParameter):
+        keys.presence("s", "boss", 1)
+
+
+@pytest.mark.parametrize(
+    "key",
+    [
+        "zform/s/plan/x",
+        "zform/s/plan/01",
+        "zform/s/plan/-1",
+        "zform/s/plan/2147483648",
+        "zform/s/plan",
+        "zform/s/plan/1/2",
+        "zform/s/other/1",
+        "other/s/plan/1",
+        "zform/s s/plan/1",
+        "zform/s/presence/agent/1",
+        "",
+    ],
+)
+def test_parse_robot_id_rejects_bad_keys(key: str) -> None:
+    with pytest.raises(InvalidMessage) as info:
+        keys.parse_robot_id(key)
+    assert info.value.reason == "bad_key"
+
+
+@pytest.mark.parametrize(
+    "key",
+    [
+        "zform/s/presence/boss/1",
+        "zform/s/presence/agent",
+        "zform/s/plan/1",
+        "zform/s/presence/agent/x",
+    ],
+)
+def test_parse_presence_rejects_bad_keys(key: str) -> None:
+    with pytest.raises(InvalidMessage) as info:
+        keys.parse_presence(key)
+    assert info.value.reason == "bad_key"

@@ -1,0 +1,108 @@
+"""Scenario files: built-ins load; each kind of mistake gives one clear error (file, field)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from zform.cli.main import app
+from zform.errors import InvalidScenario
+from zform.scenario import builtin_names, load_scenario
+
+GOOD = """
+name = "t"
+robots = 4
+duration_s = 10.0
+[trajectory]
+kind = "hover"
+waypoints = [[0.0, 0.0, 1.5, 0.0]]
+[formation]
+range_m = "delta"
+[[formation.shapes]]
+shape = "square"
+params = { edge = 1.0 }
+[[formation.shapes]]
+shape = "line"
+params = { spacing = 1.0 }
+start_s = 1.0
+duration_s = 4.0
+"""
+
+
+def write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "scenario.toml"
+    p.write_text(text)
+    return p
+
+
+def test_builtins_load_and_have_required_ones() -> None:
+    names = builtin_names()
+    for required in ("square-to-line", "study2", "leader-follow"):
+        assert required in names
+    sizes = []
+    for name in names:
+        sc = load_scenario(name)
+        sizes.append(sc.robots)
+    assert sum(6 <= n <= 12 for n in sizes) >= 3
+
+
+def test_study1_parameters_match_the_paper() -> None:
+    sc = load_scenario("square-to-line")
+    assert sc.robots == 4
+    assert sc.leader == "virtual"
+    assert sc.formation.effective_diameter_m == 0.7
+    assert math.isclose(sc.formation.delta_m, math.sqrt(2) * 0.7)
+    assert math.isclose(sc.formation.range_m, sc.formation.delta_m)  # h = Δ
+    assert sc.planner.order == 10 and sc.planner.horizon_s == 1.0
+    assert sc.planner.kappa == pytest.approx((1.0, 2 / 3, 1 / 9))
+
+
+def test_good_file_loads(tmp_path: Path) -> None:
+    sc = load_scenario(str(write(tmp_path, GOOD)))
+    assert sc.robots == 4 and len(sc.transitions) == 1
+
+
+@pytest.mark.parametrize(
+    ("edit", "field"),
+    [
+        (lambda s: s.replace("robots = 4", "robots = 1"), "robots"),
+        (lambda s: s.replace("robots = 4", 'robots = "four"'), "robots"),
+        (lambda s: s.replace("duration_s = 10.0\n", ""), "duration_s"),
+        (lambda s: s.replace("duration_s = 10.0", "duration_s = 2.0"), "duration_s"),
+        (lambda s: s.replace('kind = "hover"', 'kind = "teleport"'), "trajectory.kind"),
+        (lambda s: s.replace("[[0.0, 0.0, 1.5, 0.0]]", "[[0.0, 0.0]]"), "trajectory.waypoints[0]"),
+        (lambda s: s.replace('range_m = "delta"', "range_m = -1.0"), "formation.range_m"),
+        (lambda s: s.replace("edge = 1.0", "edge = 0.5"), "formation.shapes[0]"),
+        (lambda s: s.replace('shape = "line"', 'shape = "blob"'), "formation.shapes[1]"),
+        (lambda s: s.replace("duration_s = 4.0", "duration_s = 0.0"), "formation.shapes[1].duration_s"),
+        (lambda s: s + "\nbogus = 1\n", "bogus"),
+        (lambda s: s + "\n[planner]\nkappa = [0.0, 1.0]\n", "planner.kappa[0]"),
+        (lambda s: s + "\n[rates]\nplan_hz = 5000.0\n", "rates.plan_hz"),
+        (lambda s: s + "\n[network]\nloss = 1.5\n", "network.loss"),
+        (lambda s: s.replace("robots = 4", "robots = nan"), "robots"),
+    ],
+)
+def test_each_mistake_names_file_and_field(tmp_path: Path, edit, field: str) -> None:  # type: ignore[no-untyped-def]
+    path = write(tmp_path, edit(GOOD))
+    with pytest.raises(InvalidScenario) as err:
+        load_scenario(str(path))
+    assert err.value.field == field
+    assert str(path) in str(err.value)
+
+
+def test_syntax_error_and_missing_file(tmp_path: Path) -> None:
+    with pytest.raises(InvalidScenario) as err:
+        load_scenario(str(write(tmp_path, "robots = [")))
+    assert err.value.field == "<toml>"
+    with pytest.raises(InvalidScenario):
+        load_scenario(str(tmp_path / "nope.toml"))
+
+
+def test_cli_bad_scenario_exits_2_with_one_clear_error(tmp_path: Path) -> None:
+    path = write(tmp_path, GOOD.replace("robots = 4", "robots = 1"))
+    result = CliRunner().invoke(app, ["sim", str(path)])
+    assert result.exit_code == 2
+    assert "robots" in result.output and str(path.name) in result.output

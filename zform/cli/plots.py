@@ -1,0 +1,118 @@
+"""Plots like the paper's Fig. 5 (x-y paths of 10 trials) and Fig. 6 (relative shape per axis).
+
+Only this module imports matplotlib (with the Agg backend: no display needed).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+AXIS_COLOURS = ("tab:red", "tab:green", "tab:blue")  # x, y, z as in Fig. 6
+
+
+def _pyplot():  # type: ignore[no-untyped-def]
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_paths(
+    path: Path, time: FloatArray, positions: FloatArray, reference: FloatArray, title: str
+) -> Path:
+    """Fig. 5: x-y projection of each recorded trial, start (squares) and end (circles) marked.
+
+    positions (S, R, N, 3) m over S samples, R trials, N robots; reference (S, 4) g(t).
+    Paths are drawn relative to the group reference so that trials overlay.
+    """
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 6))
+    rel = positions[..., :2] - reference[:, None, None, :2]
+    trials, robots = rel.shape[1], rel.shape[2]
+    colours = plt.get_cmap("tab10")
+    for r in range(trials):
+        for i in range(robots):
+            ax.plot(rel[:, r, i, 0], rel[:, r, i, 1], color=colours(i % 10), lw=0.7, alpha=0.6)
+    ax.scatter(rel[0, :, :, 0].ravel(), rel[0, :, :, 1].ravel(), marker="s", s=60,
+               facecolors="none", edgecolors="tab:blue", label="start")
+    ax.scatter(rel[-1, :, :, 0].ravel(), rel[-1, :, :, 1].ravel(), marker="o", s=60,
+               facecolors="none", edgecolors="tab:red", label="end")
+    ax.set_aspect("equal")
+    ax.set_xlabel("x relative to group reference (m)")
+    ax.set_ylabel("y relative to group reference (m)")
+    ax.set_title(title)
+    ax.legend(loc="upper right")
+    ax.grid(True, alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_relative_shape(
+    path: Path,
+    time: FloatArray,
+    positions: FloatArray,
+    desired: FloatArray,
+    transitions: list[tuple[float, float]],
+    title: str,
+) -> Path:
+    """Fig. 6: desired (dotted) vs tracked (solid) relative shape x_j - x_1 per axis, trial 0.
+
+    positions (S, R, N, 3), desired (S, R, N, 4); transition start and end times as black
+    dotted lines.
+    """
+    plt = _pyplot()
+    robots = positions.shape[2]
+    fig, axes = plt.subplots(robots - 1, 1, figsize=(8, 2.2 * (robots - 1)), sharex=True, squeeze=False)
+    for j in range(1, robots):
+        ax = axes[j - 1, 0]
+        tracked = positions[:, 0, j, :] - positions[:, 0, 0, :]
+        wanted = desired[:, 0, j, :3] - desired[:, 0, 0, :3]
+        for a in range(3):
+            ax.plot(time, tracked[:, a], color=AXIS_COLOURS[a], lw=1.2)
+            ax.plot(time, wanted[:, a], color=AXIS_COLOURS[a], lw=1.0, ls=":")
+        for t1, t2 in transitions:
+            ax.axvline(t1, color="k", ls=":", lw=0.8)
+            ax.axvline(t2, color="k", ls=":", lw=0.8)
+        ax.set_ylabel(f"s_1,{j + 1} (m)")
+        ax.grid(True, alpha=0.3)
+    axes[-1, 0].set_xlabel("time (s)")
+    axes[0, 0].set_title(title + "  (x red, y green, z blue; dotted = desired)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_run(directory: str | Path, scenario: str, arrays: dict[str, FloatArray],
+             transitions: list[tuple[float, float]]) -> list[Path]:
+    """Write fig5-paths.png and fig6-shape.png into ``directory``; returns the paths."""
+    out = Path(directory)
+    out.mkdir(parents=True, exist_ok=True)
+    if arrays["positions"].size == 0:
+        return []
+    written = [
+        plot_paths(out / "fig5-paths.png", arrays["time"], arrays["positions"], arrays["reference"],
+                   f"{scenario}: x-y paths of {arrays['positions'].shape[1]} trials"),
+        plot_relative_shape(out / "fig6-shape.png", arrays["time"], arrays["positions"],
+                            arrays["desired"], transitions, f"{scenario}: relative shape"),
+    ]
+    return written
+
+
+def plot_recording(directory: str | Path, scenario: str, npz_path: Path, sc: object) -> list[Path]:
+    """Plots of a multi-process run from the world's recording (``report.npz``)."""
+    if not Path(npz_path).exists():
+        return []
+    data = np.load(npz_path)
+    arrays = {k: data[k] for k in ("time", "positions", "desired", "reference")}
+    transitions = [(s.start_s, s.start_s + s.duration_s) for s in sc.transitions]  # type: ignore[attr-defined]
+    return plot_run(directory, scenario, arrays, transitions)

@@ -1,0 +1,130 @@
+"""Run reports: the JSON document and the human summary table.
+
+The JSON layout is a contract (an external check reads it):
+``{"scenario", "trials": [...], "summary": {...}}`` with the per-trial fields of
+:class:`zform.sim.simulator.TrialResult` and the summary fields of
+:class:`zform.sim.simulator.RunSummary`; multi-process runs add a ``runtime`` object.
+Reports are written atomically (temporary file, fsync, rename) so a reader never sees half
+a file.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.table import Table
+
+from zform.sim.simulator import RunSummary, TrialResult
+
+
+def report_document(
+    scenario: str,
+    results: list[TrialResult],
+    summary: RunSummary,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    doc: dict[str, Any] = {
+        "scenario": scenario,
+        "trials": [r.to_json() for r in results],
+        "summary": summary.to_json(),
+    }
+    if extra:
+        doc.update(extra)
+    return doc
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` so that ``path`` always holds either the old or the new complete file."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_json_atomic(path: str | Path, document: dict[str, Any]) -> None:
+    """Write a JSON document atomically (see :func:`write_text_atomic`)."""
+    text = json.dumps(document, indent=2, default=_json_default, allow_nan=True)
+    write_text_atomic(path, text + "\n")
+
+
+def _json_default(obj: object) -> object:
+    import numpy as np
+
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.floating):
+        return float(obj)
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
+
+
+def print_summary(scenario: str, summary: RunSummary, console: Console | None = None) -> None:
+    """The human summary table at the end of a run."""
+    console = console or Console()
+    table = Table(title=f"zform — {scenario}", show_header=True, header_style="bold")
+    table.add_column("metric")
+    table.add_column("value", justify="right")
+    verdict = "PASS" if summary.collisions == 0 and summary.converged == summary.trials else "FAIL"
+    rows = [
+        ("trials", f"{summary.trials}"),
+        ("collisions (contact < physical diameter)", f"{summary.collisions}"),
+        ("near misses (inside d_r sphere or downwash ellipsoid)", f"{summary.near_misses}"),
+        ("minimum separation", f"{summary.min_separation_m:.3f} m"),
+        ("converged to the target shape", f"{summary.converged}/{summary.trials}"),
+        ("max final shape error", f"{summary.max_final_shape_error_m:.3f} m"),
+        ("RMS shape error", f"{summary.rms_shape_error_m:.3f} m"),
+        ("max swaps in a trial", f"{summary.max_swaps}"),
+        ("wall time", f"{summary.wall_s:.1f} s"),
+        ("verdict", verdict),
+    ]
+    for k, v in rows:
+        table.add_row(k, v)
+    console.print(table)
+
+
+def print_up_summary(doc: dict[str, Any], console: Console | None = None) -> None:
+    """Summary of a multi-process run: the simulator's table plus the runtime figures."""
+    console = console or Console()
+    s = doc.get("summary")
+    if not s:
+        console.print("[bold red]no report: the world did not finish[/]")
+        return
+    print_summary(doc.get("scenario", "?"), RunSummary(**s), console)
+    rt = doc.get("runtime", {})
+    table = Table(title="runtime", show_header=True, header_style="bold")
+    table.add_column("item")
+    table.add_column("value", justify="right")
+    table.add_row("clock", str(rt.get("clock")))
+    table.add_row("pids", ", ".join(f"{k}={v}" for k, v in rt.get("pids", {}).items()))
+    table.add_row("deadline misses", str(rt.get("deadline_misses")))
+    lat = rt.get("latency_us", {})
+    if lat:
+        table.add_row("pose-to-command latency p50 / p99 (worst agent)",
+                      f"{lat.get('p50_max', 0):.0f} / {lat.get('p99_max', 0):.0f} µs")
+    msgs = rt.get("messages", {})
+    table.add_row("messages sent", json.dumps(msgs.get("sent", {})))
+    table.add_row("messages received", json.dumps(msgs.get("received", {})))
+    table.add_row("messages dropped", json.dumps(msgs.get("dropped", {})))
+    for f in rt.get("failovers", []):
+        table.add_row(f"failover of robot {f['dead_id']}",
+                      f"new leader {f.get('new_leader_id')}, detected {_ms(f.get('detected_after_ms'))}, "
+                      f"new plan {_ms(f.get('new_plan_after_ms'))}")
+    console.print(table)
+
+
+def _ms(v: float | None) -> str:
+    return "-" if v is None else f"{v:.0f} ms"

@@ -1,0 +1,1 @@
+"""zform.runtime"""

@@ -1,0 +1,278 @@
+"""One robot as an OS process: the core's AgentBatch (batch of one) wired to Zenoh.
+
+The agent is driven by its own mocap stream: each pose carries the world's (synchronised,
+A2) time, so the same loop runs in ``realtime`` (the world paces poses by the wall clock) and
+in ``lockstep`` (the world waits for every live agent's answer before the next frame). Per
+pose: estimate; at 40 Hz replan and publish the plan; at 50 Hz send a command; in lockstep,
+acknowledge the frame.
+
+Neighbours' plans arrive on Zenoh threads; they are validated (``messages``), filtered by
+sequence number, counted when dropped, and the latest per sender is kept under a lock. Range
+gating (A3) happens in the core, from the sender's broadcast state and this robot's own.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from zform.runtime import keys
+from zform.runtime.messages import (
+    AckMessage,
+    CommandMessage,
+    DropCounter,
+    PlanMessage,
+    SequenceFilter,
+    decode_counted,
+    decode_mocap,
+    decode_plan,
+    decode_world_status,
+    encode,
+)
+from zform.runtime.transport import Transport, TransportConfig
+from zform.runtime.wire import build_view, plan_message
+from zform.scenario import Scenario
+from zform.sim.simulator import agent_config, initial_slots
+from zform.team.agent_core import AgentBatch, virtual_leader_broadcast, yaw_of
+from zform.team.schedule import ShapeSchedule, build_group_trajectory
+from zform.vehicle.params import load_vehicle
+
+EPS_S = 1e-6
+
+
+@dataclass
+class AgentStats:
+    """Counters an agent reports at exit (merged into the run report by ``zform up``)."""
+
+    robot_id: int
+    pid: int
+    frames: int = 0
+    plans_sent: int = 0
+    commands_sent: int = 0
+    plans_received: int = 0
+    deadline_misses: int = 0
+    latencies_us: list[float] = field(default_factory=list)
+    leader_since_wall: float | None = None
+    host_since_wall: float | None = None
+
+    def to_json(self, drops: dict[str, int]) -> dict[str, Any]:
+        lat = np.asarray(self.latencies_us) if self.latencies_us else np.zeros(1)
+        return {
+            "robot_id": self.robot_id,
+            "pid": self.pid,
+            "frames": self.frames,
+            "sent": {"plan": self.plans_sent, "command": self.commands_sent},
+            "received": {"plan": self.plans_received, "mocap": self.frames},
+            "dropped": drops,
+            "deadline_misses": self.deadline_misses,
+            "latency_us": {
+                "p50": float(np.percentile(lat, 50)),
+                "p99": float(np.percentile(lat, 99)),
+                "max": float(np.max(lat)),
+                "samples": len(self.latencies_us),
+            },
+            "leader_since_wall": self.leader_since_wall,
+            "host_since_wall": self.host_since_wall,
+        }
+
+
+class AgentProcess:
+    """Robot ``robot_id`` of a team (see module docstring). Use as a context manager."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        robot_id: int,
+        transport: TransportConfig,
+        *,
+        seed: int = 0,
+        lockstep: bool = False,
+        stats_path: Path | None = None,
+    ) -> None:
+        import os
+
+        if not 1 <= robot_id <= scenario.robots:
+            from zform.errors import InvalidParameter
+
+            raise InvalidParameter(f"--id must be in 1..{scenario.robots}, got {robot_id}")
+        self.scenario = scenario
+        self.robot_id = robot_id
+        self.swarm = transport.swarm
+        self.transport = Transport(transport)
+        self.lockstep = lockstep
+        self.stats_path = stats_path
+        self.stats = AgentStats(robot_id=robot_id, pid=os.getpid())
+        self.drops = self.transport.drops
+        self.plan_filter = SequenceFilter(self.drops)
+        self.mocap_filter = SequenceFilter(self.drops)
+        vehicle = load_vehicle(scenario.vehicle_file)
+        self.config = agent_config(scenario, vehicle)
+        self.schedule = ShapeSchedule.from_scenario(scenario)
+        self.trajectory = build_group_trajectory(scenario)
+        slot = int(initial_slots(scenario, seed)[robot_id - 1])
+        g0 = self.trajectory.evaluate(0.0)
+        pos = g0[:3] + self.schedule.offsets[0, slot, :3]
+        self.core = AgentBatch(
+            self.config, self.schedule, self.trajectory, np.array([robot_id]), pos[None, :],
+            np.array([slot]), scenario.robots + 1,
+        )
+        self.senders = scenario.robots + 1
+        self._lock = threading.Lock()
+        self._latest: dict[int, PlanMessage] = {}
+        self._alive: set[int] = set()
+        self._done = threading.Event()
+        self._is_host = False
+        self._vl_seq = 0
+        self._cmd_seq = 0
+        self._next_plan = 0.0
+        self._next_command = 0.0
+
+    # ------------------------------------------------------------------ lifetime
+    def __enter__(self) -> AgentProcess:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def start(self) -> None:
+        t = self.transport.start()
+        s = self.swarm
+        self._mocap = t.subscribe_ring(keys.mocap(s, self.robot_id), capacity=8)
+        t.subscribe(keys.plans_all(s), self._on_plan)
+        t.subscribe(keys.world_status(s), self._on_status)
+        t.watch_presence(keys.presence_all(s), self._on_presence)
+        t.declare_presence(keys.presence(s, "agent", self.robot_id))
+
+    def close(self) -> None:
+        if self.stats_path is not None:
+            from zform.cli.report import write_json_atomic
+
+            try:
+                write_json_atomic(self.stats_path, self.stats.to_json(self.drops.snapshot()))
+            except OSError:
+                pass
+        self.transport.close()
+
+    # ------------------------------------------------------------------ callbacks (zenoh threads)
+    def _on_plan(self, key: str, payload: bytes) -> None:
+        try:
+            sender = keys.parse_robot_id(key)
+        except Exception:  # noqa: BLE001 - a bad key is a counted drop, never an exception
+            self.drops.count("bad_key")
+            return
+        if sender == self.robot_id:
+            return
+        msg = decode_counted(decode_plan, payload, sender, self.drops)
+        if msg is None or not self.plan_filter.accept(sender, msg.seq):
+            return
+        with self._lock:
+            self._latest[sender] = msg
+            self.stats.plans_received += 1
+
+    def _on_status(self, key: str, payload: bytes) -> None:
+        st = decode_counted(decode_world_status, payload, None, self.drops)
+        if st is not None and st.done:
+            self._done.set()
+
+    def _on_presence(self, key: str, present: bool) -> None:
+        try:
+            role, rid = keys.parse_presence(key)
+        except Exception:  # noqa: BLE001
+            self.drops.count("bad_key")
+            return
+        if role != "agent":
+            return
+        with self._lock:
+            if present:
+                self._alive.add(rid)
+            else:
+                self._alive.discard(rid)
+                # A restarted peer starts its sequence numbers again.
+                self.plan_filter.reset(rid)
+
+    # ------------------------------------------------------------------ main loop
+    def run(self, *, max_wall_s: float | None = None) -> None:
+        """Serve mocap frames until the world says the run is done (or SIGTERM)."""
+        start = time.monotonic()
+        while not self._done.is_set():
+            if max_wall_s is not None and time.monotonic() - start > max_wall_s:
+                break
+            item = self._mocap.recv(0.2)
+            if item is None:
+                continue
+            received = time.perf_counter()
+            key, payload = item
+            pose = decode_counted(decode_mocap, payload, self.robot_id, self.drops)
+            if pose is None or not self.mocap_filter.accept(self.robot_id, pose.seq):
+                continue
+            self._on_pose(pose.time, pose.position, pose.attitude, pose.frame, received)
+
+    def _on_pose(self, t: float, position: Any, attitude: Any, frame: int, received: float) -> None:
+        core = self.core
+        rates = self.scenario.rates
+        self.stats.frames += 1
+        core.on_pose(t, np.asarray(position)[None, :], np.asarray(attitude)[None, :])
+        if t + EPS_S >= self._next_plan:
+            self._plan(t)
+            self._next_plan = (math.floor(t * rates.plan_hz + 1e-6) + 1) / rates.plan_hz
+        if t + EPS_S >= self._next_command:
+            cmd = core.command(t)
+            self._cmd_seq += 1
+            msg = CommandMessage(
+                robot_id=self.robot_id, seq=self._cmd_seq, time=t,
+                thrust_n=float(cmd.thrust_n[0]), attitude=cmd.attitude[0],
+                angular_velocity=cmd.angular_velocity[0], frame=frame,
+            )
+            self.transport.put(keys.command(self.swarm, self.robot_id), encode(msg))
+            self.stats.commands_sent += 1
+            latency = time.perf_counter() - received
+            self.stats.latencies_us.append(latency * 1e6)
+            self._next_command = (math.floor(t * rates.command_hz + 1e-6) + 1) / rates.command_hz
+        if self.lockstep:
+            self.transport.put(keys.ack(self.swarm, self.robot_id), encode(AckMessage(self.robot_id, frame)))
+        if time.perf_counter() - received > 1.0 / rates.mocap_hz:
+            self.stats.deadline_misses += 1
+
+    def _plan(self, t: float) -> None:
+        with self._lock:
+            latest = dict(self._latest)
+            alive = set(self._alive) | {self.robot_id}
+        view = build_view(latest, alive, self.senders, self.config.order, now=t, stale_s=self.config.stale_s)
+        out = self.core.plan(t, view)
+        yaw = float(yaw_of(self.core.attitude)[0])
+        msg = plan_message(out, 0, self.config.horizon_s, yaw)
+        self.transport.put(keys.plan(self.swarm, self.robot_id), encode(msg))
+        self.stats.plans_sent += 1
+        if self.core.role[0] == 1 and self.stats.leader_since_wall is None:
+            self.stats.leader_since_wall = time.time()
+        # Virtual leader hosting: the lowest-id live agent publishes the group reference.
+        if self.scenario.leader == "virtual":
+            host = min(alive)
+            if host == self.robot_id:
+                if not self._is_host:
+                    self._is_host = True
+                    self.stats.host_since_wall = time.time()
+                    self.transport.declare_presence(keys.presence(self.swarm, "leader-host", self.robot_id))
+                self._vl_seq += 1
+                vl = virtual_leader_broadcast(self.trajectory, self.core.solver, t, self._vl_seq, (1,))
+                # Sequence numbers of the virtual leader must grow across hosts: use time.
+                vl.seq[0] = int(round(t * self.scenario.rates.plan_hz))
+                self.transport.put(keys.plan(self.swarm, 0), encode(plan_message(vl, 0, self.config.horizon_s)))
+                with self._lock:
+                    self._latest[0] = plan_message(vl, 0, self.config.horizon_s)
+
+
+def stats_from_file(path: Path) -> dict[str, Any] | None:
+    try:
+        data: dict[str, Any] = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return data

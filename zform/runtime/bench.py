@@ -1,0 +1,85 @@
+"""``zform bench runtime``: latency and deadline misses of the multi-process team, and scale.
+
+For N = 4 the Study-1 scenario runs in realtime; for the scale sweep a generated scenario
+(N robots on a ring, hovering, one shape change) runs at N = 4, 8, 12, 16, ... until the
+deadline-miss rate passes 1 %. Each row is one real run of world + N agent processes.
+"""
+
+from __future__ import annotations
+
+import math
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from zform.runtime.launcher import Launcher
+from zform.scenario import load_scenario
+
+MISS_LIMIT = 0.01
+
+
+def ring_scenario(n: int, duration_s: float = 12.0) -> str:
+    """TOML text of an N-robot ring that grows and shrinks (slots stay >= Δ apart)."""
+    radius = max(1.2, 1.1 * n / (2.0 * math.pi))
+    return f"""
+name = "ring-{n}"
+description = "scale benchmark: {n} robots on a ring"
+robots = {n}
+duration_s = {duration_s}
+leader = "virtual"
+initial_assignment = "ordered"
+[trajectory]
+kind = "hover"
+waypoints = [[0.0, 0.0, 2.0, 0.0]]
+[formation]
+range_m = 2.5
+[[formation.shapes]]
+shape = "polygon"
+params = {{ radius = {radius:.3f} }}
+[[formation.shapes]]
+shape = "polygon"
+params = {{ radius = {radius * 1.3:.3f} }}
+start_s = 2.0
+duration_s = 4.0
+"""
+
+
+def _run(scenario_arg: str, n: int) -> dict[str, Any]:
+    sc = load_scenario(scenario_arg)
+    launcher = Launcher(scenario_arg, sc, agents=n, clock="realtime", actions=[])
+    doc = launcher.run()
+    rt = doc.get("runtime", {})
+    agents = rt.get("agents", [])
+    frames = sum(int(a.get("frames", 0)) for a in agents) + int(rt.get("world", {}).get("frames", 0))
+    misses = int(rt.get("deadline_misses", 0))
+    p50 = max((a["latency_us"]["p50"] for a in agents), default=float("nan"))
+    p99 = max((a["latency_us"]["p99"] for a in agents), default=float("nan"))
+    s = doc.get("summary", {})
+    return {
+        "robots": n,
+        "frames": frames,
+        "deadline_misses": misses,
+        "miss_rate": misses / max(frames, 1),
+        "latency_p50_us": p50,
+        "latency_p99_us": p99,
+        "collisions": s.get("collisions"),
+        "converged": s.get("converged"),
+    }
+
+
+def bench_runtime(max_robots: int = 24) -> dict[str, Any]:
+    rows = [_run("square-to-line", 4) | {"scenario": "square-to-line"}]
+    largest_ok = 4 if rows[0]["miss_rate"] < MISS_LIMIT else 0
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in range(8, max_robots + 1, 4):
+            path = Path(tmp) / f"ring-{n}.toml"
+            path.write_text(ring_scenario(n))
+            row = _run(str(path), n) | {"scenario": f"ring-{n}"}
+            rows.append(row)
+            if row["miss_rate"] < MISS_LIMIT:
+                largest_ok = n
+            else:
+                break
+    for r in rows:
+        r["largest_realtime_n_under_1pct_misses"] = largest_ok
+    return {"rows": rows}

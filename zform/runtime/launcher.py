@@ -1,0 +1,292 @@
+"""``zform up``: start the world and N agents as separate OS processes on loopback, watch them,
+kill or stop some on schedule, and assemble the run report.
+
+Every process the launcher starts is tracked by PID, bounded in time, and terminated
+(SIGTERM, then SIGKILL after a grace period; SIGCONT first for stopped ones) on every exit
+path, so a run never leaves a process behind.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from zform.errors import InvalidParameter
+from zform.runtime import keys
+from zform.runtime.messages import (
+    DropCounter,
+    decode_counted,
+    decode_plan,
+    decode_world_status,
+)
+from zform.runtime.transport import Transport, TransportConfig, free_tcp_port
+from zform.scenario import Scenario
+
+GRACE_S = 3.0
+
+
+@dataclass(frozen=True)
+class Action:
+    """Kill (SIGKILL) or stop (SIGSTOP) robot ``robot_id`` (0 = whoever leads) at ``at_s``."""
+
+    kind: str  # "kill" | "stop"
+    robot_id: int
+    at_s: float
+
+    @classmethod
+    def parse(cls, kind: str, text: str) -> Action:
+        try:
+            rid, at = text.split("@")
+            return cls(kind, int(rid), float(at))
+        except ValueError as exc:
+            raise InvalidParameter(f"--{kind} expects ID@SECONDS, got {text!r}") from exc
+
+
+@dataclass
+class LiveState:
+    time: float = 0.0
+    alive: tuple[int, ...] = ()
+    collisions: int = 0
+    near_misses: int = 0
+    done: bool = False
+    roles: dict[int, str] = field(default_factory=dict)
+    slots: dict[int, int] = field(default_factory=dict)
+    hosts: set[int] = field(default_factory=set)
+
+
+class Launcher:
+    """Owns the processes of one ``zform up`` run."""
+
+    def __init__(
+        self,
+        scenario_arg: str,
+        scenario: Scenario,
+        *,
+        agents: int,
+        clock: str,
+        actions: list[Action],
+        workdir: Path | None = None,
+        seed: int = 0,
+        swarm: str | None = None,
+        timeout_s: float | None = None,
+    ) -> None:
+        self.scenario_arg = scenario_arg
+        self.scenario = scenario
+        self.agents = agents
+        self.clock = clock
+        self.actions = sorted(actions, key=lambda a: a.at_s)
+        self.seed = seed
+        self.swarm = swarm or f"up-{uuid.uuid4().hex[:8]}"
+        self.workdir = Path(workdir or tempfile.mkdtemp(prefix="zform-up-"))
+        self.workdir.mkdir(parents=True, exist_ok=True)
+        self.port = free_tcp_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        # Lockstep may run slower than real time under load: bound generously.
+        self.timeout_s = timeout_s or (scenario.duration_s * (6.0 if clock == "lockstep" else 2.0) + 60.0)
+        self.procs: dict[str, subprocess.Popen[bytes]] = {}
+        self.live = LiveState()
+        self.kills: list[dict[str, Any]] = []
+        self._lock = threading.Lock()
+        self.drops = DropCounter()
+        self.transport: Transport | None = None
+
+    # ------------------------------------------------------------------ processes
+    def _spawn(self, name: str, args: list[str]) -> None:
+        log = open(self.workdir / f"{name}.log", "wb")  # noqa: SIM115 - closed with the process
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "zform", *args], stdout=log, stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL, start_new_session=True,
+        )
+        log.close()
+        self.procs[name] = proc
+
+    def start(self) -> None:
+        common = ["--swarm", self.swarm, "--seed", str(self.seed)]
+        self._spawn("world", ["world", self.scenario_arg, "--clock", self.clock, "--endpoint", self.endpoint,
+                              "--report", str(self.workdir / "report.json"), *common])
+        for i in range(1, self.agents + 1):
+            listen = f"tcp/127.0.0.1:{free_tcp_port()}"
+            self._spawn(f"agent{i}", ["agent", self.scenario_arg, "--id", str(i), "--endpoint", self.endpoint,
+                                      "--listen", listen, "--clock", self.clock,
+                                      "--stats", str(self.workdir / f"agent{i}.json"), *common])
+        cfg = TransportConfig(swarm=self.swarm, connect=(self.endpoint,))
+        self.transport = Transport(cfg)
+        # The world may not listen yet: retry the session for a few seconds.
+        deadline = time.monotonic() + 10.0
+        while True:
+            try:
+                self.transport.start()
+                break
+            except Exception:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.2)
+                self.transport = Transport(cfg)
+        t = self.transport
+        t.subscribe(keys.world_status(self.swarm), self._on_status)
+        t.subscribe(keys.plans_all(self.swarm), self._on_plan)
+        t.watch_presence(keys.presence_all(self.swarm), self._on_presence)
+
+    def pids(self) -> dict[str, int]:
+        return {name: p.pid for name, p in self.procs.items()}
+
+    def stop_all(self) -> None:
+        """SIGCONT, SIGTERM, wait, SIGKILL: every started process ends here."""
+        for p in self.procs.values():
+            if p.poll() is None:
+                try:
+                    os.kill(p.pid, signal.SIGCONT)
+                    p.send_signal(signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + GRACE_S
+        for p in self.procs.values():
+            try:
+                p.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait(5.0)
+        if self.transport is not None:
+            self.transport.close()
+
+    # ------------------------------------------------------------------ observation
+    def _on_status(self, key: str, payload: bytes) -> None:
+        st = decode_counted(decode_world_status, payload, None, self.drops)
+        if st is None:
+            return
+        with self._lock:
+            self.live.time = st.time
+            self.live.alive = st.alive
+            self.live.collisions = st.collisions
+            self.live.near_misses = st.near_misses
+            self.live.done = self.live.done or st.done
+
+    def _on_plan(self, key: str, payload: bytes) -> None:
+        try:
+            rid = keys.parse_robot_id(key)
+        except Exception:  # noqa: BLE001
+            return
+        m = decode_counted(decode_plan, payload, rid, self.drops)
+        if m is not None and rid > 0:
+            with self._lock:
+                self.live.roles[rid] = m.role
+                self.live.slots[rid] = m.slot
+
+    def _on_presence(self, key: str, present: bool) -> None:
+        try:
+            role, rid = keys.parse_presence(key)
+        except Exception:  # noqa: BLE001
+            return
+        if role == "leader-host":
+            with self._lock:
+                (self.live.hosts.add if present else self.live.hosts.discard)(rid)
+
+    def leader_process(self) -> int | None:
+        """Robot id of the process that holds the leader role now."""
+        with self._lock:
+            if self.scenario.leader == "robot":
+                leaders = [r for r, role in self.live.roles.items() if role == "leader" and r in self.live.alive]
+                return min(leaders) if leaders else None
+            return min(self.live.hosts) if self.live.hosts else None
+
+    # ------------------------------------------------------------------ run
+    def run(self, on_tick: Any = None) -> dict[str, Any]:
+        self.start()
+        try:
+            start = time.monotonic()
+            pending = list(self.actions)
+            world = self.procs["world"]
+            while world.poll() is None:
+                if time.monotonic() - start > self.timeout_s:
+                    raise TimeoutError(f"the run did not finish within {self.timeout_s:.0f} s")
+                with self._lock:
+                    now = self.live.time
+                while pending and now >= pending[0].at_s:
+                    self._act(pending.pop(0), now)
+                if on_tick is not None:
+                    on_tick(self)
+                time.sleep(0.005)
+            return self._report()
+        finally:
+            self.stop_all()
+
+    def _act(self, action: Action, now: float) -> None:
+        rid = action.robot_id if action.robot_id > 0 else self.leader_process()
+        if rid is None:
+            self.kills.append({"action": action.kind, "robot_id": None, "at_s": now, "error": "no leader found"})
+            return
+        proc = self.procs.get(f"agent{rid}")
+        if proc is None or proc.poll() is not None:
+            return
+        sig = signal.SIGKILL if action.kind == "kill" else signal.SIGSTOP
+        wall = time.time()
+        os.kill(proc.pid, sig)
+        self.kills.append({"action": action.kind, "robot_id": rid, "pid": proc.pid, "at_s": now,
+                           "wall": wall, "leader": action.robot_id == 0})
+
+    def _report(self) -> dict[str, Any]:
+        path = self.workdir / "report.json"
+        doc: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {}
+        runtime = doc.setdefault("runtime", {})
+        runtime["pids"] = self.pids()
+        messages: dict[str, Any] = {"sent": {}, "received": {}, "dropped": {}}
+        misses = int(runtime.get("world", {}).get("deadline_misses", 0))
+        latencies: list[dict[str, float]] = []
+        agents = []
+        for i in range(1, self.agents + 1):
+            p = self.workdir / f"agent{i}.json"
+            if not p.exists():
+                continue
+            a = json.loads(p.read_text())
+            agents.append(a)
+            misses += int(a.get("deadline_misses", 0))
+            latencies.append(a.get("latency_us", {}))
+            for section in ("sent", "received", "dropped"):
+                for k, v in a.get(section, {}).items():
+                    messages[section][k] = messages[section].get(k, 0) + int(v)
+        w = runtime.get("world", {})
+        for section in ("sent", "received", "dropped"):
+            for k, v in w.get(section, {}).items():
+                messages[section][k] = messages[section].get(k, 0) + int(v)
+        runtime["messages"] = messages
+        runtime["deadline_misses"] = misses
+        runtime["agents"] = agents
+        runtime["actions"] = self.kills
+        if latencies:
+            runtime["latency_us"] = {
+                "p50_max": max(x.get("p50", 0.0) for x in latencies),
+                "p99_max": max(x.get("p99", 0.0) for x in latencies),
+            }
+        runtime["failovers"] = self._failovers(runtime.get("failover_events", []))
+        doc["runtime"] = runtime
+        return doc
+
+    def _failovers(self, events: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        out = []
+        for k in self.kills:
+            if k.get("robot_id") is None or k["action"] != "kill":
+                continue
+            ev = next((e for e in events if e["dead_id"] == k["robot_id"]), None)
+            if ev is None:
+                out.append({"dead_id": k["robot_id"], "new_leader_id": None, "detected_after_ms": None,
+                            "new_plan_after_ms": None})
+                continue
+            new_plan = ev.get("new_plan_wall")
+            out.append({
+                "dead_id": k["robot_id"],
+                "was_leader": ev.get("was_leader", False),
+                "new_leader_id": ev.get("new_leader_id"),
+                "detected_after_ms": (ev["detected_wall"] - k["wall"]) * 1000.0,
+                "new_plan_after_ms": (new_plan - k["wall"]) * 1000.0 if new_plan else None,
+            })
+        return out

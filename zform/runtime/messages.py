@@ -1,0 +1,767 @@
+"""The wire schema of zform: msgpack maps, versioned and validated on decode.
+
+Encoding
+--------
+Every message is a msgpack map with string keys. Two fields are always present:
+``"v"`` (schema version, currently :data:`VERSION` = 1) and ``"t"`` (the message
+type: ``"plan"``, ``"mocap"``, ``"command"``, ``"world_status"``, ``"ack"``).
+Arrays are packed as (nested) msgpack arrays of float64: a ``(3,)`` vector is a
+list of 3 floats and the ``(4, p+1)`` coefficient matrix is a list of 4 lists of
+``p+1`` floats. Lists are language-neutral and cost 9 bytes per float, which is
+small for these messages (a plan with p = 10 is under 1 kB).
+
+Validation rules (deliberate choices)
+-------------------------------------
+- A float field or array element must be a msgpack float (our encoder always
+  writes float64); an int where a float is expected is ``"bad_type"``, and so is
+  a scalar where an array is expected or an array where a scalar is expected.
+- An int field must be a msgpack int; ``bool`` is rejected (``"bad_type"``)
+  although Python treats it as an int. A bool field must be a msgpack bool.
+- Floats must be finite (``"not_finite"``), arrays must have the documented
+  shape (``"bad_shape"``), values must be in range (``"bad_value"``).
+- Unknown fields are ignored, so that a v1 sender may add optional fields
+  without breaking v1 receivers; a breaking change bumps ``"v"``.
+- The payload size is checked before unpacking (``"too_large"``) and the
+  unpacker is limited with msgpack's ``max_*_len`` options.
+- A message that names a robot is checked against the id in its key
+  (``"sender_mismatch"``), so a process cannot speak for another robot.
+
+:func:`encode` runs the same validation before packing, so zform never sends a
+message it would reject.
+
+Every failure raises :class:`~zform.errors.InvalidMessage` whose ``reason`` is
+one of :data:`REASONS`; receivers count it in a :class:`DropCounter`.
+This module is pure (no Zenoh, no clock).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any, Final, TypeVar
+
+import msgpack
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from zform.errors import InvalidMessage
+
+VERSION: Final = 1
+"""Schema version written to and required in field ``"v"``."""
+
+REASONS: Final = (
+    "not_msgpack",
+    "not_a_map",
+    "bad_version",
+    "missing_field",
+    "bad_type",
+    "bad_shape",
+    "not_finite",
+    "too_large",
+    "sender_mismatch",
+    "bad_value",
+)
+"""Reasons a decoder raises (also the names of the drop counters)."""
+
+REPLAYED: Final = "replayed"
+"""Drop reason counted by :class:`SequenceFilter`."""
+
+MIN_ORDER: Final = 1
+MAX_ORDER: Final = 16
+"""Allowed polynomial order p of a plan (coefficients have p + 1 columns)."""
+
+QUATERNION_NORM_TOL: Final = 1e-3
+"""Allowed deviation of an attitude quaternion's norm from 1."""
+
+MAX_THRUST_N: Final = 1000.0
+"""Upper bound on a commanded collective thrust, N (far above any small multirotor)."""
+
+MAX_SLOT: Final = 1 << 20
+"""Slot indices must be below this (and >= -1)."""
+
+MAX_INT: Final = 2**63 - 1
+"""Integer fields must fit an int64."""
+
+MAX_ROBOT_ID: Final = 2**31 - 1
+"""Largest robot id (same bound as the keys)."""
+
+MAX_LIST_LEN: Final = 16384
+"""Longest list (e.g. robots alive) a world status may carry."""
+
+MAX_PAYLOAD_BYTES: Final = {
+    "plan": 4096,
+    "mocap": 1024,
+    "command": 1024,
+    "ack": 256,
+    "world_status": 16 * MAX_LIST_LEN + 1024,
+}
+"""Largest accepted payload per message type, bytes (checked before unpacking)."""
+
+ROLES: Final = ("leader", "follower", "virtual-leader")
+"""Roles a plan's sender may have."""
+
+CLOCKS: Final = ("realtime", "lockstep")
+"""Clock modes of the world."""
+
+TRADE_PHASES: Final = 4
+"""Trade handshake phases are 0 .. TRADE_PHASES - 1."""
+
+Float64Array = NDArray[np.float64]
+
+
+# ----------------------------------------------------------------------------- helpers
+
+
+def _frozen_array(value: ArrayLike, shape: tuple[int | None, ...], name: str) -> Float64Array:
+    """A read-only float64 copy of ``value``; raises InvalidMessage on a bad shape."""
+    array = np.array(value, dtype=np.float64, copy=True)
+    if array.ndim != len(shape) or any(
+        want is not None and got != want for got, want in zip(array.shape, shape, strict=True)
+    ):
+        raise InvalidMessage("bad_shape", f"{name}: expected shape {shape}, got {array.shape}")
+    array.setflags(write=False)
+    return array
+
+
+def _field(d: Mapping[str, Any], name: str) -> Any:
+    if name not in d:
+        raise InvalidMessage("missing_field", name)
+    return d[name]
+
+
+def _int(d: Mapping[str, Any], name: str, lo: int = -MAX_INT, hi: int = MAX_INT) -> int:
+    value = _field(d, name)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise InvalidMessage("bad_type", f"{name}: expected int, got {type(value).__name__}")
+    if not lo <= value <= hi:
+        raise InvalidMessage("bad_value", f"{name}: {value} not in [{lo}, {hi}]")
+    return value
+
+
+def _float(d: Mapping[str, Any], name: str, lo: float = -math.inf, hi: float = math.inf) -> float:
+    value = _field(d, name)
+    if not isinstance(value, float):
+        raise InvalidMessage("bad_type", f"{name}: expected float, got {type(value).__name__}")
+    if not math.isfinite(value):
+        raise InvalidMessage("not_finite", f"{name}: {value}")
+    if not lo <= value <= hi:
+        raise InvalidMessage("bad_value", f"{name}: {value} not in [{lo}, {hi}]")
+    return value
+
+
+def _bool(d: Mapping[str, Any], name: str) -> bool:
+    value = _field(d, name)
+    if not isinstance(value, bool):
+        raise InvalidMessage("bad_type", f"{name}: expected bool, got {type(value).__name__}")
+    return value
+
+
+def _choice(d: Mapping[str, Any], name: str, allowed: tuple[str, ...]) -> str:
+    value = _field(d, name)
+    if not isinstance(value, str):
+        raise InvalidMessage("bad_type", f"{name}: expected str, got {type(value).__name__}")
+    if value not in allowed:
+        raise InvalidMessage("bad_value", f"{name}: {value!r} not in {allowed}")
+    return value
+
+
+def _float_list(value: Any, name: str, length: int | None) -> list[float]:
+    if not isinstance(value, list):
+        raise InvalidMessage("bad_type", f"{name}: expected array, got {type(value).__name__}")
+    if length is not None and len(value) != length:
+        raise InvalidMessage("bad_shape", f"{name}: expected {length} elements, got {len(value)}")
+    for element in value:
+        if not isinstance(element, float):
+            raise InvalidMessage(
+                "bad_type", f"{name}: expected float elements, got {type(element).__name__}"
+            )
+    return value
+
+
+def _vector(d: Mapping[str, Any], name: str, length: int) -> Float64Array:
+    values = _float_list(_field(d, name), name, length)
+    array = np.array(values, dtype=np.float64)
+    if not np.all(np.isfinite(array)):
+        raise InvalidMessage("not_finite", name)
+    array.setflags(write=False)
+    return array
+
+
+def _matrix(
+    d: Mapping[str, Any], name: str, rows: int, min_cols: int, max_cols: int
+) -> Float64Array:
+    value = _field(d, name)
+    if not isinstance(value, list):
+        raise InvalidMessage("bad_type", f"{name}: expected array, got {type(value).__name__}")
+    if len(value) != rows:
+        raise InvalidMessage("bad_shape", f"{name}: expected {rows} rows, got {len(value)}")
+    cols: int | None = None
+    for index, row in enumerate(value):
+        row_values = _float_list(row, f"{name}[{index}]", cols)
+        cols = len(row_values)
+    assert cols is not None  # rows >= 1
+    if not min_cols <= cols <= max_cols:
+        raise InvalidMessage("bad_shape", f"{name}: {cols} columns not in [{min_cols}, {max_cols}]")
+    array = np.array(value, dtype=np.float64)
+    if not np.all(np.isfinite(array)):
+        raise InvalidMessage("not_finite", name)
+    array.setflags(write=False)
+    return array
+
+
+def _int_list(d: Mapping[str, Any], name: str, lo: int, hi: int) -> list[int]:
+    value = _field(d, name)
+    if not isinstance(value, list):
+        raise InvalidMessage("bad_type", f"{name}: expected array, got {type(value).__name__}")
+    if len(value) > MAX_LIST_LEN:
+        raise InvalidMessage("too_large", f"{name}: {len(value)} > {MAX_LIST_LEN} elements")
+    for element in value:
+        if isinstance(element, bool) or not isinstance(element, int):
+            raise InvalidMessage(
+                "bad_type", f"{name}: expected int elements, got {type(element).__name__}"
+            )
+        if not lo <= element <= hi:
+            raise InvalidMessage("bad_value", f"{name}: element {element} not in [{lo}, {hi}]")
+    return list(value)
+
+
+def _unit_quaternion(d: Mapping[str, Any], name: str) -> Float64Array:
+    q = _vector(d, name, 4)
+    if float(np.max(np.abs(q))) > 2.0:
+        # Checked first so the norm below cannot overflow on huge entries.
+        raise InvalidMessage("bad_value", f"{name}: entries of a unit quaternion exceed 1")
+    norm = float(np.linalg.norm(q))
+    if abs(norm - 1.0) > QUATERNION_NORM_TOL:
+        raise InvalidMessage("bad_value", f"{name}: norm {norm} is not 1")
+    return q
+
+
+def _check_sender(robot_id: int, key_id: int | None) -> None:
+    if key_id is not None and robot_id != key_id:
+        raise InvalidMessage("sender_mismatch", f"message robot_id {robot_id} != key id {key_id}")
+
+
+def _unpack(payload: bytes, kind: str) -> dict[str, Any]:
+    """Unpack and check the envelope (size, map, version, type) of a payload."""
+    if not isinstance(payload, bytes | bytearray | memoryview):
+        raise InvalidMessage("not_msgpack", f"payload is a {type(payload).__name__}")
+    limit = MAX_PAYLOAD_BYTES[kind]
+    if len(payload) > limit:
+        raise InvalidMessage("too_large", f"{len(payload)} bytes > {limit}")
+    try:
+        obj = msgpack.unpackb(
+            payload,
+            raw=False,
+            strict_map_key=True,
+            use_list=True,
+            # Nothing in the schema is longer than this; the limits bound the
+            # unpacker's allocations before any validation runs.
+            max_str_len=limit,
+            max_bin_len=limit,
+            max_array_len=MAX_LIST_LEN,
+            max_map_len=64,
+            max_ext_len=0,
+        )
+    except (ValueError, TypeError, OverflowError, msgpack.UnpackException) as exc:
+        # ExtraData, FormatError, StackError, UnicodeDecodeError are ValueErrors.
+        raise InvalidMessage("not_msgpack", f"{type(exc).__name__}: {exc}") from None
+    if not isinstance(obj, dict):
+        raise InvalidMessage("not_a_map", f"top level is a {type(obj).__name__}")
+    version = obj.get("v")
+    if isinstance(version, bool) or not isinstance(version, int):
+        if "v" not in obj:
+            raise InvalidMessage("missing_field", "v")
+        raise InvalidMessage("bad_type", f"v: expected int, got {type(version).__name__}")
+    if version != VERSION:
+        raise InvalidMessage("bad_version", f"v = {version}, expected {VERSION}")
+    _choice(obj, "t", (kind,))
+    return obj
+
+
+def _list(array: Float64Array) -> Any:
+    return array.tolist()
+
+
+# ----------------------------------------------------------------------------- messages
+
+
+@dataclass(frozen=True, eq=False)
+class PlanMessage:
+    """A robot's broadcast plan and state (40 Hz).
+
+    Attributes
+    ----------
+    robot_id : sender id
+    seq : sequence number, >= 0, increasing per sender
+    t0 : local time origin of the polynomials, s (synchronised clock, A2; PAPER-NOTES 5)
+    horizon : planning horizon t_h, s, > 0
+    coefficients : (4, p+1) array; monomial coefficients of x, y, z (m) and yaw (rad)
+        in local time ``t - t0`` (s), lowest power first, 1 <= p <= 16
+    position : (3,) array, m (the robot's state estimate)
+    velocity : (3,) array, m/s
+    yaw : rad
+    slot : assigned goal slot, -1 while in transit
+    shape_point : (4,) array; current shape vector v relative to the group reference, eq. (8)
+    goal_point : (4,) array; goal shape vector w
+    role : "leader", "follower" or "virtual-leader"
+    trade_phase : trade handshake phase, 0..3
+    trade_partner : partner robot id, -1 none
+    trade_epoch : handshake epoch, >= 0
+    trade_give : slot offered, -1 none
+    trade_take : slot requested, -1 none
+    """
+
+    robot_id: int
+    seq: int
+    t0: float
+    horizon: float
+    coefficients: Float64Array
+    position: Float64Array
+    velocity: Float64Array
+    yaw: float
+    slot: int
+    shape_point: Float64Array
+    goal_point: Float64Array
+    role: str
+    trade_phase: int = 0
+    trade_partner: int = -1
+    trade_epoch: int = 0
+    trade_give: int = -1
+    trade_take: int = -1
+
+    def __post_init__(self) -> None:
+        _freeze(self, "coefficients", (4, None))
+        _freeze(self, "position", (3,))
+        _freeze(self, "velocity", (3,))
+        _freeze(self, "shape_point", (4,))
+        _freeze(self, "goal_point", (4,))
+
+    @property
+    def order(self) -> int:
+        """Polynomial order p."""
+        return int(self.coefficients.shape[1]) - 1
+
+
+@dataclass(frozen=True, eq=False)
+class MocapMessage:
+    """A motion-capture pose (world -> agent, 150 Hz).
+
+    Attributes
+    ----------
+    robot_id : robot measured
+    seq : sequence number, >= 0
+    time : measurement time, s (synchronised clock)
+    position : (3,) array, m
+    attitude : (4,) array; unit quaternion [w, x, y, z]
+    frame : mocap frame number, >= 0
+    """
+
+    robot_id: int
+    seq: int
+    time: float
+    position: Float64Array
+    attitude: Float64Array
+    frame: int
+
+    def __post_init__(self) -> None:
+        _freeze(self, "position", (3,))
+        _freeze(self, "attitude", (4,))
+
+
+@dataclass(frozen=True, eq=False)
+class CommandMessage:
+    """A low-level command (agent -> world/vehicle, 50 Hz).
+
+    Attributes
+    ----------
+    robot_id : commanded robot
+    seq : sequence number, >= 0
+    time : command time, s
+    thrust_n : collective thrust, N, in [0, MAX_THRUST_N]
+    attitude : (4,) array; desired unit quaternion [w, x, y, z]
+    angular_velocity : (3,) array, rad/s (body frame feed-forward)
+    frame : mocap frame this command answers, -1 none
+    """
+
+    robot_id: int
+    seq: int
+    time: float
+    thrust_n: float
+    attitude: Float64Array
+    angular_velocity: Float64Array
+    frame: int = -1
+
+    def __post_init__(self) -> None:
+        _freeze(self, "attitude", (4,))
+        _freeze(self, "angular_velocity", (3,))
+
+
+@dataclass(frozen=True)
+class WorldStatus:
+    """The world's status.
+
+    Attributes
+    ----------
+    time : simulation time, s
+    frame : current mocap frame, >= 0
+    clock : "realtime" or "lockstep"
+    alive : ids of robots flying
+    landed : ids of robots landed
+    collisions : number of contacts so far (below the physical diameter; PAPER-NOTES 9)
+    near_misses : number of intrusions into d_r so far
+    done : the run has ended
+    """
+
+    time: float
+    frame: int
+    clock: str
+    alive: tuple[int, ...]
+    landed: tuple[int, ...]
+    collisions: int
+    near_misses: int
+    done: bool
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "alive", tuple(self.alive))
+        object.__setattr__(self, "landed", tuple(self.landed))
+
+
+@dataclass(frozen=True)
+class AckMessage:
+    """A lockstep clock answer: ``robot_id`` has processed mocap ``frame``."""
+
+    robot_id: int
+    frame: int
+
+
+Message = PlanMessage | MocapMessage | CommandMessage | WorldStatus | AckMessage
+
+
+def _freeze(obj: object, name: str, shape: tuple[int | None, ...]) -> None:
+    object.__setattr__(obj, name, _frozen_array(getattr(obj, name), shape, name))
+
+
+# ----------------------------------------------------------------------------- to dicts
+
+
+def _plan_dict(m: PlanMessage) -> dict[str, Any]:
+    return {
+        "robot_id": m.robot_id,
+        "seq": m.seq,
+        "t0": float(m.t0),
+        "horizon": float(m.horizon),
+        "coefficients": _list(m.coefficients),
+        "position": _list(m.position),
+        "velocity": _list(m.velocity),
+        "yaw": float(m.yaw),
+        "slot": m.slot,
+        "shape_point": _list(m.shape_point),
+        "goal_point": _list(m.goal_point),
+        "role": m.role,
+        "trade_phase": m.trade_phase,
+        "trade_partner": m.trade_partner,
+        "trade_epoch": m.trade_epoch,
+        "trade_give": m.trade_give,
+        "trade_take": m.trade_take,
+    }
+
+
+def _mocap_dict(m: MocapMessage) -> dict[str, Any]:
+    return {
+        "robot_id": m.robot_id,
+        "seq": m.seq,
+        "time": float(m.time),
+        "position": _list(m.position),
+        "attitude": _list(m.attitude),
+        "frame": m.frame,
+    }
+
+
+def _command_dict(m: CommandMessage) -> dict[str, Any]:
+    return {
+        "robot_id": m.robot_id,
+        "seq": m.seq,
+        "time": float(m.time),
+        "thrust_n": float(m.thrust_n),
+        "attitude": _list(m.attitude),
+        "angular_velocity": _list(m.angular_velocity),
+        "frame": m.frame,
+    }
+
+
+def _status_dict(m: WorldStatus) -> dict[str, Any]:
+    return {
+        "time": float(m.time),
+        "frame": m.frame,
+        "clock": m.clock,
+        "alive": list(m.alive),
+        "landed": list(m.landed),
+        "collisions": m.collisions,
+        "near_misses": m.near_misses,
+        "done": m.done,
+    }
+
+
+def _ack_dict(m: AckMessage) -> dict[str, Any]:
+    return {"robot_id": m.robot_id, "frame": m.frame}
+
+
+# ----------------------------------------------------------------------------- from dicts
+
+
+def _plan_from(d: Mapping[str, Any], key_id: int | None) -> PlanMessage:
+    robot_id = _int(d, "robot_id", 0, MAX_ROBOT_ID)
+    _check_sender(robot_id, key_id)
+    return PlanMessage(
+        robot_id=robot_id,
+        seq=_int(d, "seq", 0),
+        t0=_float(d, "t0"),
+        horizon=_float(d, "horizon", 0.0),
+        coefficients=_matrix(d, "coefficients", 4, MIN_ORDER + 1, MAX_ORDER + 1),
+        position=_vector(d, "position", 3),
+        velocity=_vector(d, "velocity", 3),
+        yaw=_float(d, "yaw"),
+        slot=_int(d, "slot", -1, MAX_SLOT - 1),
+        shape_point=_vector(d, "shape_point", 4),
+        goal_point=_vector(d, "goal_point", 4),
+        role=_choice(d, "role", ROLES),
+        trade_phase=_int(d, "trade_phase", 0, TRADE_PHASES - 1),
+        trade_partner=_int(d, "trade_partner", -1, MAX_ROBOT_ID),
+        trade_epoch=_int(d, "trade_epoch", 0),
+        trade_give=_int(d, "trade_give", -1, MAX_SLOT - 1),
+        trade_take=_int(d, "trade_take", -1, MAX_SLOT - 1),
+    )
+
+
+def _check_horizon(m: PlanMessage) -> PlanMessage:
+    # A zero horizon describes no trajectory; _float only enforces >= 0.
+    if not m.horizon > 0.0:
+        raise InvalidMessage("bad_value", f"horizon: {m.horizon} must be > 0")
+    return m
+
+
+def _mocap_from(d: Mapping[str, Any], key_id: int | None) -> MocapMessage:
+    robot_id = _int(d, "robot_id", 0, MAX_ROBOT_ID)
+    _check_sender(robot_id, key_id)
+    return MocapMessage(
+        robot_id=robot_id,
+        seq=_int(d, "seq", 0),
+        time=_float(d, "time"),
+        position=_vector(d, "position", 3),
+        attitude=_unit_quaternion(d, "attitude"),
+        frame=_int(d, "frame", 0),
+    )
+
+
+def _command_from(d: Mapping[str, Any], key_id: int | None) -> CommandMessage:
+    robot_id = _int(d, "robot_id", 0, MAX_ROBOT_ID)
+    _check_sender(robot_id, key_id)
+    return CommandMessage(
+        robot_id=robot_id,
+        seq=_int(d, "seq", 0),
+        time=_float(d, "time"),
+        thrust_n=_float(d, "thrust_n", 0.0, MAX_THRUST_N),
+        attitude=_unit_quaternion(d, "attitude"),
+        angular_velocity=_vector(d, "angular_velocity", 3),
+        frame=_int(d, "frame", -1),
+    )
+
+
+def _status_from(d: Mapping[str, Any], key_id: int | None) -> WorldStatus:
+    del key_id  # the status key names no robot
+    return WorldStatus(
+        time=_float(d, "time"),
+        frame=_int(d, "frame", 0),
+        clock=_choice(d, "clock", CLOCKS),
+        alive=tuple(_int_list(d, "alive", 0, MAX_ROBOT_ID)),
+        landed=tuple(_int_list(d, "landed", 0, MAX_ROBOT_ID)),
+        collisions=_int(d, "collisions", 0),
+        near_misses=_int(d, "near_misses", 0),
+        done=_bool(d, "done"),
+    )
+
+
+def _ack_from(d: Mapping[str, Any], key_id: int | None) -> AckMessage:
+    robot_id = _int(d, "robot_id", 0, MAX_ROBOT_ID)
+    _check_sender(robot_id, key_id)
+    return AckMessage(robot_id=robot_id, frame=_int(d, "frame", 0))
+
+
+_M = TypeVar("_M")
+
+
+def _type_name(msg: object) -> str:
+    if isinstance(msg, PlanMessage):
+        return "plan"
+    if isinstance(msg, MocapMessage):
+        return "mocap"
+    if isinstance(msg, CommandMessage):
+        return "command"
+    if isinstance(msg, WorldStatus):
+        return "world_status"
+    if isinstance(msg, AckMessage):
+        return "ack"
+    raise TypeError(f"not a zform message: {type(msg).__name__}")
+
+
+def _to_dict(msg: Message) -> dict[str, Any]:
+    if isinstance(msg, PlanMessage):
+        return _plan_dict(msg)
+    if isinstance(msg, MocapMessage):
+        return _mocap_dict(msg)
+    if isinstance(msg, CommandMessage):
+        return _command_dict(msg)
+    if isinstance(msg, WorldStatus):
+        return _status_dict(msg)
+    return _ack_dict(msg)
+
+
+_FROM: Final[dict[str, Callable[[Mapping[str, Any], int | None], Any]]] = {
+    "plan": lambda d, k: _check_horizon(_plan_from(d, k)),
+    "mocap": _mocap_from,
+    "command": _command_from,
+    "world_status": _status_from,
+    "ack": _ack_from,
+}
+
+
+def encode(msg: Message) -> bytes:
+    """Validate and pack a message.
+
+    Raises
+    ------
+    InvalidMessage
+        If the message would be rejected by its decoder (same reasons), so a bad
+        message is caught at the sender.
+    TypeError
+        If ``msg`` is not a zform message.
+    """
+    kind = _type_name(msg)
+    body = _to_dict(msg)
+    # Round through the decoder's checks: a message we would drop is never sent.
+    _FROM[kind](body, None)
+    envelope = {"v": VERSION, "t": kind, **body}
+    payload: bytes = msgpack.packb(envelope, use_bin_type=True)
+    if len(payload) > MAX_PAYLOAD_BYTES[kind]:
+        raise InvalidMessage("too_large", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES[kind]}")
+    return payload
+
+
+def _decode(payload: bytes, kind: str, key_id: int | None) -> Any:
+    return _FROM[kind](_unpack(payload, kind), key_id)
+
+
+def decode_plan(payload: bytes, key_id: int | None) -> PlanMessage:
+    """Decode a plan; ``key_id`` is the robot id of the key it arrived on (or None)."""
+    result: PlanMessage = _decode(payload, "plan", key_id)
+    return result
+
+
+def decode_mocap(payload: bytes, key_id: int | None) -> MocapMessage:
+    """Decode a mocap pose; ``key_id`` is the robot id of the key it arrived on (or None)."""
+    result: MocapMessage = _decode(payload, "mocap", key_id)
+    return result
+
+
+def decode_command(payload: bytes, key_id: int | None) -> CommandMessage:
+    """Decode a command; ``key_id`` is the robot id of the key it arrived on (or None)."""
+    result: CommandMessage = _decode(payload, "command", key_id)
+    return result
+
+
+def decode_world_status(payload: bytes, key_id: int | None = None) -> WorldStatus:
+    """Decode a world status (its key names no robot, so ``key_id`` is ignored)."""
+    result: WorldStatus = _decode(payload, "world_status", key_id)
+    return result
+
+
+def decode_ack(payload: bytes, key_id: int | None) -> AckMessage:
+    """Decode a lockstep answer; ``key_id`` is the robot id of the key (or None)."""
+    result: AckMessage = _decode(payload, "ack", key_id)
+    return result
+
+
+# ----------------------------------------------------------------------------- receive side
+
+
+@dataclass
+class DropCounter:
+    """Thread-safe counts of dropped messages by reason (receive callbacks run on Zenoh threads)."""
+
+    _counts: dict[str, int] = field(default_factory=dict)
+    _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+    def count(self, reason: str) -> None:
+        """Add one drop under ``reason``."""
+        with self._lock:
+            self._counts[reason] = self._counts.get(reason, 0) + 1
+
+    def get(self, reason: str) -> int:
+        """Drops counted under ``reason`` so far."""
+        with self._lock:
+            return self._counts.get(reason, 0)
+
+    def snapshot(self) -> dict[str, int]:
+        """A copy of all counts."""
+        with self._lock:
+            return dict(self._counts)
+
+    @property
+    def total(self) -> int:
+        """All drops counted."""
+        with self._lock:
+            return sum(self._counts.values())
+
+
+class SequenceFilter:
+    """Rejects replayed and out-of-order messages per sender.
+
+    A message is accepted when its ``seq`` is strictly larger than the last
+    accepted one from the same sender; otherwise it is counted as
+    ``"replayed"`` in ``counter``. Call :meth:`reset` when a peer restarts
+    (presence lost and regained): its sequence numbers start again from 0.
+    """
+
+    def __init__(self, counter: DropCounter | None = None) -> None:
+        self.counter = counter if counter is not None else DropCounter()
+        self._last: dict[int, int] = {}
+        self._lock = threading.Lock()
+
+    def accept(self, sender: int, seq: int) -> bool:
+        """True if ``seq`` is new for ``sender`` (and remember it)."""
+        with self._lock:
+            last = self._last.get(sender)
+            if last is not None and seq <= last:
+                accepted = False
+            else:
+                self._last[sender] = seq
+                accepted = True
+        if not accepted:
+            self.counter.count(REPLAYED)
+        return accepted
+
+    def reset(self, sender: int) -> None:
+        """Forget ``sender``'s last sequence number."""
+        with self._lock:
+            self._last.pop(sender, None)
+
+    def last(self, sender: int) -> int | None:
+        """Last accepted sequence number of ``sender``, or None."""
+        with self._lock:
+            return self._last.get(sender)
+
+
+def decode_counted(
+    decoder: Callable[[bytes, int | None], _M],
+    payload: bytes,
+    key_id: int | None,
+    counter: DropCounter,
+) -> _M | None:
+    """Run ``decoder``; on InvalidMessage count its reason and return None."""
+    try:
+        return decoder(payload, key_id)
+    except InvalidMessage as exc:
+        counter.count(exc.reason)
+        return None

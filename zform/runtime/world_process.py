@@ -1,0 +1,470 @@
+"""The world as an OS process: physics for the whole team, mocap at 150 Hz, safety, the report.
+
+Clocks
+------
+``realtime``: simulated time follows the wall clock (the paper's synchronised clocks, A2);
+a frame that cannot be computed in time is a counted deadline miss and the world catches up.
+``lockstep``: simulated time advances one mocap frame when every live agent has answered the
+current frame, or after ``lockstep_timeout_s`` (a dead or stopped agent cannot stall the world
+for longer than that, and only until its presence lapses).
+
+The world starts the clock when all N agents are present (or after ``startup_timeout_s``)
+and writes its report atomically: a partial report every second while running (marked
+``"partial": true``) and the final one at the end, so a run cut short still leaves a
+readable report.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from zform.runtime import keys
+from zform.runtime.messages import (
+    CommandMessage,
+    MocapMessage,
+    PlanMessage,
+    SequenceFilter,
+    WorldStatus,
+    decode_ack,
+    decode_command,
+    decode_counted,
+    decode_plan,
+    encode,
+)
+from zform.runtime.transport import Transport, TransportConfig
+from zform.scenario import Scenario
+from zform.sim.simulator import CONVERGED_TOLERANCE_M, RunSummary, TrialResult, initial_slots
+from zform.team.schedule import ShapeSchedule, build_group_trajectory
+from zform.team.world_core import FailsafeConfig, WorldBatch
+from zform.vehicle.params import load_vehicle
+from zform.vehicle.quadrotor import AttitudeCommand
+from zform.vehicle.safety import SafetyMonitor
+
+STATUS_HZ = 10.0
+METRICS_HZ = 40.0
+RECORD_HZ = 20.0
+
+
+@dataclass
+class FailoverEvent:
+    """A robot (or leader host) that disappeared and who took the lead after it (wall times)."""
+
+    dead_id: int
+    last_heard_wall: float
+    detected_wall: float
+    was_leader: bool
+    new_leader_id: int | None = None
+    new_plan_wall: float | None = None
+
+    def to_json(self) -> dict[str, Any]:
+        return self.__dict__.copy()
+
+
+@dataclass
+class WorldStats:
+    frames: int = 0
+    deadline_misses: int = 0
+    lockstep_timeouts: int = 0
+    commands_received: int = 0
+    plans_received: int = 0
+    mocap_sent: int = 0
+    failovers: list[FailoverEvent] = field(default_factory=list)
+
+
+class WorldProcess:
+    """The world of one team (see module docstring). Use as a context manager."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        transport: TransportConfig,
+        *,
+        clock: str = "realtime",
+        seed: int = 0,
+        report_path: Path | None = None,
+        startup_timeout_s: float = 30.0,
+        lockstep_timeout_s: float = 0.25,
+    ) -> None:
+        self.scenario = scenario
+        self.swarm = transport.swarm
+        self.transport = Transport(transport)
+        self.drops = self.transport.drops
+        self.clock = clock
+        self.seed = seed
+        self.report_path = report_path
+        self.startup_timeout_s = startup_timeout_s
+        self.lockstep_timeout_s = lockstep_timeout_s
+        self.n = scenario.robots
+        self.vehicle = load_vehicle(scenario.vehicle_file)
+        self.schedule = ShapeSchedule.from_scenario(scenario)
+        self.trajectory = build_group_trajectory(scenario)
+        slots = initial_slots(scenario, seed)
+        g0 = self.trajectory.evaluate(0.0)
+        positions = g0[None, :3] + self.schedule.offsets[0, slots, :3]
+        self.world = WorldBatch(
+            self.vehicle, positions, np.full(self.n, g0[3]), dt=1.0 / scenario.rates.physics_hz,
+            failsafe=FailsafeConfig(command_timeout_s=scenario.control.command_timeout_s),
+        )
+        self.safety = SafetyMonitor(
+            1, self.n, physical_diameter_m=self.vehicle.physical_diameter_m,
+            effective_diameter_m=scenario.formation.effective_diameter_m,
+            downwash_radius_m=self.vehicle.downwash_radius_m,
+            downwash_half_height_m=self.vehicle.downwash_half_height_m,
+        )
+        self.stats = WorldStats()
+        self._lock = threading.Lock()
+        self._commands: dict[int, CommandMessage] = {}
+        self._applied_seq: dict[int, int] = {}
+        self._plans: dict[int, PlanMessage] = {}
+        self._plan_wall: dict[int, float] = {}
+        self._acks: dict[int, int] = {}
+        self._alive: set[int] = set()
+        self._ever_alive: set[int] = set()
+        self._hosts: set[int] = set()
+        self._swaps = 0
+        self._cmd_filter = SequenceFilter(self.drops)
+        self._plan_filter = SequenceFilter(self.drops)
+        self._sq_err = np.zeros(3)
+        self._err_samples = 0
+        self._rec_t: list[float] = []
+        self._rec_pos: list[np.ndarray] = []
+        self._rec_des: list[np.ndarray] = []
+        self._rec_ref: list[np.ndarray] = []
+        self._frame_seq = 0
+        self.started_wall: float | None = None
+
+    # ------------------------------------------------------------------ lifetime
+    def __enter__(self) -> WorldProcess:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def start(self) -> None:
+        t = self.transport.start()
+        s = self.swarm
+        t.subscribe(keys.commands_all(s), self._on_command)
+        t.subscribe(keys.plans_all(s), self._on_plan)
+        t.subscribe(keys.acks_all(s), self._on_ack)
+        t.watch_presence(keys.presence_all(s), self._on_presence)
+        t.declare_presence(keys.presence(s, "world", 0))
+
+    def close(self) -> None:
+        self.transport.close()
+
+    # ------------------------------------------------------------------ callbacks
+    def _key_id(self, key: str) -> int | None:
+        try:
+            return keys.parse_robot_id(key)
+        except Exception:  # noqa: BLE001 - counted, never raised into the loop
+            self.drops.count("bad_key")
+            return None
+
+    def _on_command(self, key: str, payload: bytes) -> None:
+        rid = self._key_id(key)
+        if rid is None:
+            return
+        if not 1 <= rid <= self.n:
+            self.drops.count("unknown_robot")
+            return
+        msg = decode_counted(decode_command, payload, rid, self.drops)
+        if msg is None or not self._cmd_filter.accept(rid, msg.seq):
+            return
+        with self._lock:
+            self._commands[rid] = msg
+            self.stats.commands_received += 1
+
+    def _on_plan(self, key: str, payload: bytes) -> None:
+        rid = self._key_id(key)
+        if rid is None:
+            return
+        msg = decode_counted(decode_plan, payload, rid, self.drops)
+        if msg is None or not self._plan_filter.accept(rid, msg.seq):
+            return
+        now = time.time()
+        with self._lock:
+            prev = self._plans.get(rid)
+            if prev is not None and prev.slot >= 0 and msg.slot >= 0 and prev.slot != msg.slot:
+                self._swaps += 1  # a proposer's commit (zform.assignment): one per trade
+            self._plans[rid] = msg
+            self._plan_wall[rid] = now
+            self.stats.plans_received += 1
+            for ev in self.stats.failovers:
+                if ev.new_plan_wall is None and ev.was_leader and self._is_new_leader_plan(rid, msg, ev):
+                    ev.new_leader_id = rid if rid != 0 else min(self._hosts, default=None)
+                    ev.new_plan_wall = now
+
+    def _is_new_leader_plan(self, rid: int, msg: PlanMessage, ev: FailoverEvent) -> bool:
+        if self.scenario.leader == "robot":
+            return msg.role == "leader" and rid != ev.dead_id
+        # Virtual leader: the first group-reference plan after a new host took over.
+        return rid == 0 and any(h != ev.dead_id for h in self._hosts)
+
+    def _on_ack(self, key: str, payload: bytes) -> None:
+        rid = self._key_id(key)
+        if rid is None:
+            return
+        msg = decode_counted(decode_ack, payload, rid, self.drops)
+        if msg is not None:
+            with self._lock:
+                self._acks[rid] = max(self._acks.get(rid, -1), msg.frame)
+
+    def _on_presence(self, key: str, present: bool) -> None:
+        try:
+            role, rid = keys.parse_presence(key)
+        except Exception:  # noqa: BLE001
+            self.drops.count("bad_key")
+            return
+        now = time.time()
+        with self._lock:
+            if role == "leader-host":
+                if present:
+                    self._hosts.add(rid)
+                else:
+                    self._hosts.discard(rid)
+                return
+            if role != "agent":
+                return
+            if present:
+                self._alive.add(rid)
+                self._ever_alive.add(rid)
+                self._cmd_filter.reset(rid)
+                self._plan_filter.reset(rid)
+                return
+            self._alive.discard(rid)
+            was_leader = self._leader_id() == rid or (self.scenario.leader == "virtual" and rid in self._hosts_before())
+            self.stats.failovers.append(
+                FailoverEvent(dead_id=rid, last_heard_wall=self._plan_wall.get(rid, now),
+                              detected_wall=now, was_leader=was_leader)
+            )
+
+    def _hosts_before(self) -> set[int]:
+        return set(self._hosts) | {min(self._ever_alive, default=-1)}
+
+    def _leader_id(self) -> int | None:
+        leaders = [r for r, m in self._plans.items() if m.role == "leader"]
+        return min(leaders) if leaders else None
+
+    # ------------------------------------------------------------------ main loop
+    def wait_for_agents(self) -> None:
+        deadline = time.monotonic() + self.startup_timeout_s
+        while time.monotonic() < deadline:
+            with self._lock:
+                if len(self._alive) >= self.n:
+                    return
+            self._publish_status(0.0, done=False)
+            time.sleep(0.05)
+
+    def run(self) -> dict[str, Any]:
+        """Fly the scenario; returns the final report document."""
+        self.wait_for_agents()
+        sc = self.scenario
+        rates = sc.rates
+        dt = 1.0 / rates.physics_hz
+        frame_dt = 1.0 / rates.mocap_hz
+        duration = sc.duration_s
+        self.started_wall = time.time()
+        start = time.monotonic()
+        step = 0
+        frame = 0
+        next_status = next_metrics = next_record = next_partial = 0.0
+        while True:
+            t_frame = frame * frame_dt
+            if t_frame > duration + 1e-9:
+                break
+            target_step = int(round(t_frame / dt))
+            self._apply_commands()
+            while step < target_step:
+                self.safety.update(self.world.state.position[None])
+                self.world.step()
+                step += 1
+            t = step * dt
+            self._publish_mocap(t, frame)
+            if t >= next_metrics:
+                self._metrics(t)
+                next_metrics += 1.0 / METRICS_HZ
+            if t >= next_record:
+                self._record(t)
+                next_record += 1.0 / RECORD_HZ
+            if t >= next_status:
+                self._publish_status(t, done=False)
+                next_status += 1.0 / STATUS_HZ
+            if t >= next_partial:
+                self._write_report(t, partial=True)
+                next_partial += 1.0
+            self.stats.frames += 1
+            if self.clock == "realtime":
+                wait = start + (frame + 1) * frame_dt - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                elif wait < -frame_dt:
+                    self.stats.deadline_misses += 1
+            else:
+                self._wait_acks(frame)
+            frame += 1
+        t = step * dt
+        doc = self._write_report(t, partial=False)
+        for _ in range(5):  # tell agents a few times: status is best-effort (DROP)
+            self._publish_status(t, done=True)
+            time.sleep(0.02)
+        return doc
+
+    def _wait_acks(self, frame: int) -> None:
+        deadline = time.monotonic() + self.lockstep_timeout_s
+        while True:
+            with self._lock:
+                live = set(self._alive)
+                if all(self._acks.get(r, -1) >= frame for r in live):
+                    return
+            if time.monotonic() > deadline:
+                self.stats.lockstep_timeouts += 1
+                return
+            time.sleep(0.0002)
+
+    def _apply_commands(self) -> None:
+        with self._lock:
+            cmds = {r: c for r, c in self._commands.items() if self._applied_seq.get(r) != c.seq}
+        if not cmds:
+            return
+        n = self.n
+        mask = np.zeros(n, dtype=bool)
+        thrust = np.zeros(n)
+        att = np.tile(np.array([1.0, 0.0, 0.0, 0.0]), (n, 1))
+        rate = np.zeros((n, 3))
+        for r, c in cmds.items():
+            i = r - 1
+            mask[i] = True
+            thrust[i] = c.thrust_n
+            att[i] = c.attitude
+            rate[i] = c.angular_velocity
+            self._applied_seq[r] = c.seq
+        self.world.apply(AttitudeCommand(thrust_n=thrust, attitude=att, angular_velocity=rate), mask)
+
+    def _publish_mocap(self, t: float, frame: int) -> None:
+        st = self.world.state
+        self._frame_seq += 1
+        for i in range(self.n):
+            msg = MocapMessage(robot_id=i + 1, seq=self._frame_seq, time=t, position=st.position[i],
+                               attitude=st.attitude[i], frame=frame)
+            self.transport.put(keys.mocap(self.swarm, i + 1), encode(msg))
+            self.stats.mocap_sent += 1
+
+    def _publish_status(self, t: float, *, done: bool) -> None:
+        with self._lock:
+            alive = sorted(self._alive)
+        summ = self.safety.summary()
+        msg = WorldStatus(
+            time=t, frame=self.stats.frames, clock=self.clock, alive=tuple(alive),
+            landed=tuple(int(i) + 1 for i in np.nonzero(self.world.landed)[0]),
+            collisions=int(summ.collisions[0]), near_misses=int(summ.near_misses[0]), done=done,
+        )
+        self.transport.put(keys.world_status(self.swarm), encode(msg))
+
+    def _desired(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Desired positions g(t) + q_i from the robots' latest plans, and who is flying."""
+        g = self.trajectory.evaluate(t)
+        des = np.full((self.n, 3), np.nan)
+        with self._lock:
+            plans = dict(self._plans)
+            alive = set(self._alive)
+        for r, m in plans.items():
+            if 1 <= r <= self.n:
+                q = self.schedule.advance(np.asarray(m.shape_point), np.asarray(m.goal_point), m.t0, t)
+                des[r - 1] = g[:3] + q[:3]
+        flying = np.array([(r + 1) in alive for r in range(self.n)]) & ~self.world.landed
+        flying &= np.all(np.isfinite(des), axis=1)
+        return des, flying
+
+    def _metrics(self, t: float) -> None:
+        des, flying = self._desired(t)
+        if np.count_nonzero(flying) < 2:
+            return
+        x = self.world.state.position[flying]
+        d = des[flying]
+        e = (x - x.mean(axis=0)) - (d - d.mean(axis=0))
+        self._sq_err += np.mean(e**2, axis=0)
+        self._err_samples += 1
+
+    def _record(self, t: float) -> None:
+        des, _ = self._desired(t)
+        self._rec_t.append(t)
+        self._rec_pos.append(self.world.state.position.copy())
+        self._rec_des.append(np.concatenate([des, np.zeros((self.n, 1))], axis=1))
+        self._rec_ref.append(self.trajectory.evaluate(t).copy())
+
+    # ------------------------------------------------------------------ report
+    def _write_report(self, t: float, *, partial: bool) -> dict[str, Any]:
+        from zform.cli.report import report_document, write_json_atomic
+
+        summ = self.safety.summary()
+        des, flying = self._desired(t)
+        with self._lock:
+            plans = dict(self._plans)
+            alive = set(self._alive)
+            swaps = self._swaps
+        final = self.schedule.offsets[-1]
+        g = self.trajectory.evaluate(t)
+        goal = des.copy()
+        slots = []
+        for r, m in plans.items():
+            if 1 <= r <= self.n and (r in alive) and m.slot >= 0:
+                goal[r - 1] = g[:3] + final[m.slot, :3]
+                slots.append(m.slot)
+        ok = flying & np.all(np.isfinite(goal), axis=1)
+        if np.count_nonzero(ok) >= 2:
+            x = self.world.state.position[ok]
+            gg = goal[ok]
+            e = (x - x.mean(axis=0)) - (gg - gg.mean(axis=0))
+            final_err = float(np.max(np.linalg.norm(e, axis=1)))
+        else:
+            final_err = float("nan")
+        unique = len(slots) == len(set(slots))
+        rms_axis = np.sqrt(self._sq_err / max(self._err_samples, 1))
+        rms = float(np.sqrt(np.sum(self._sq_err) / max(self._err_samples, 1)))
+        trial = TrialResult(
+            seed=self.seed, collisions=int(summ.collisions[0]), near_misses=int(summ.near_misses[0]),
+            min_separation_m=float(summ.min_separation_m[0]), final_shape_error_m=final_err,
+            rms_shape_error_m=rms, rms_shape_error_axis_m=[float(v) for v in rms_axis], swaps=swaps,
+            converged=bool(np.isfinite(final_err) and final_err < CONVERGED_TOLERANCE_M and unique),
+        )
+        wall = time.time() - (self.started_wall or time.time())
+        summary = RunSummary(
+            trials=1, collisions=trial.collisions, near_misses=trial.near_misses,
+            min_separation_m=trial.min_separation_m, max_final_shape_error_m=final_err,
+            rms_shape_error_m=rms, max_swaps=swaps, converged=int(trial.converged), wall_s=wall,
+        )
+        runtime = {
+            "clock": self.clock,
+            "partial": partial,
+            "simulated_s": t,
+            "world_pid": os.getpid(),
+            "world": {
+                "frames": self.stats.frames,
+                "deadline_misses": self.stats.deadline_misses,
+                "lockstep_timeouts": self.stats.lockstep_timeouts,
+                "sent": {"mocap": self.stats.mocap_sent},
+                "received": {"command": self.stats.commands_received, "plan": self.stats.plans_received},
+                "dropped": self.drops.snapshot(),
+            },
+            "failover_events": [e.to_json() for e in self.stats.failovers],
+            "landed": [int(i) + 1 for i in np.nonzero(self.world.landed)[0]],
+            "alive": sorted(alive),
+        }
+        doc = report_document(self.scenario.name, [trial], summary, {"partial": partial, "runtime": runtime})
+        if self.report_path is not None:
+            write_json_atomic(self.report_path, doc)
+            if not partial and self._rec_t:
+                np.savez_compressed(
+                    self.report_path.with_suffix(".npz"), time=np.asarray(self._rec_t),
+                    positions=np.asarray(self._rec_pos)[:, None], desired=np.asarray(self._rec_des)[:, None],
+                    reference=np.asarray(self._rec_ref),
+                )
+        return doc

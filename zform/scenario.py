@@ -1,0 +1,488 @@
+"""Scenario files: the team, vehicle, group trajectory, shape schedule and rates.
+
+A scenario is TOML, loaded and validated once at the boundary into frozen dataclasses
+(STYLE.md §4). Every mistake raises :class:`zform.errors.InvalidScenario` naming the file,
+the dotted field and what the field accepts. Built-in scenarios ship in
+``zform/scenarios/*.toml`` and are addressed by name (``square-to-line``).
+
+Conventions: robots are numbered 1..N as in the paper; sender index 0 is the virtual
+leader (the group reference), when the scenario has one. Times are seconds of mission time.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from zform.errors import InvalidScenario
+
+ALLOWED_TOP = {
+    "name", "description", "robots", "duration_s", "leader", "initial_assignment",
+    "vehicle", "trajectory", "formation", "planner", "rates", "mocap", "network",
+    "control", "bounds",
+}
+
+
+@dataclass(frozen=True)
+class ShapeStep:
+    """One entry of the shape schedule: reach ``shape`` over [start_s, start_s + duration_s].
+
+    The first entry is the initial shape (its times are ignored: the team starts in it).
+    """
+
+    shape: str
+    params: dict[str, float]
+    start_s: float
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class TrajectorySpec:
+    """Group trajectory g(t): ``hover`` at ``waypoints[0]`` or a min-snap spline through them."""
+
+    kind: str  # "hover" | "waypoints"
+    waypoints: tuple[tuple[float, float, float, float], ...]
+    mean_speed_mps: float
+    order: int
+    start_s: float
+    speed_factor: float
+
+
+@dataclass(frozen=True)
+class FormationSpec:
+    """Formation parameters: range h (A3), d_r (A4), Δ (eq. (10)) and the rules in force."""
+
+    range_m: float
+    effective_diameter_m: float
+    delta_m: float
+    confidence: str  # "uniform" | "distance"
+    assignment: str  # "local" | "optimal"
+    progress: str  # "linear" | "constant-snap"
+    shapes: tuple[ShapeStep, ...]
+
+
+@dataclass(frozen=True)
+class PlannerSpec:
+    """Follower QP parameters (eq. (6)); defaults are the paper's (Sect. V)."""
+
+    order: int = 10
+    horizon_s: float = 1.0
+    kappa: tuple[float, ...] = (1.0, 2.0 / 3.0, 1.0 / 9.0)
+    continuity: int = 3
+    continuity_source: str = "plan"  # "plan" | "state"
+
+
+@dataclass(frozen=True)
+class RatesSpec:
+    """Loop rates of the paper's experiments (Sect. V), Hz."""
+
+    physics_hz: float = 1000.0
+    mocap_hz: float = 150.0
+    command_hz: float = 50.0
+    plan_hz: float = 40.0
+
+
+@dataclass(frozen=True)
+class MocapSpec:
+    position_noise_m: float = 0.0005
+    yaw_noise_rad: float = 0.002
+    latency_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class NetworkSpec:
+    """Injected message faults between agents (plan messages)."""
+
+    loss: float = 0.0
+    delay_ms: float = 0.0
+    jitter_ms: float = 0.0
+
+
+@dataclass(frozen=True)
+class ControlSpec:
+    """Agent-side SE(3) gains scale and the trade protocol timeout."""
+
+    position_gain_scale: float = 1.0
+    trade_timeout_s: float = 0.25
+    command_timeout_s: float = 0.25
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario."""
+
+    name: str
+    description: str
+    robots: int
+    duration_s: float
+    leader: str  # "virtual" | "robot"
+    initial_assignment: str  # "random" | "ordered"
+    vehicle_file: str | None
+    trajectory: TrajectorySpec
+    formation: FormationSpec
+    planner: PlannerSpec = field(default_factory=PlannerSpec)
+    rates: RatesSpec = field(default_factory=RatesSpec)
+    mocap: MocapSpec = field(default_factory=MocapSpec)
+    network: NetworkSpec = field(default_factory=NetworkSpec)
+    control: ControlSpec = field(default_factory=ControlSpec)
+    source: str | None = None
+
+    @property
+    def transitions(self) -> tuple[ShapeStep, ...]:
+        """The shape changes after the initial shape, in time order."""
+        return self.formation.shapes[1:]
+
+    def with_overrides(
+        self,
+        *,
+        range_m: float | None = None,
+        speed_factor: float | None = None,
+        assignment: str | None = None,
+        loss: float | None = None,
+        delay_ms: float | None = None,
+        jitter_ms: float | None = None,
+        robots: int | None = None,
+    ) -> Scenario:
+        """Return a copy with CLI overrides applied and validated."""
+        s = self
+        if range_m is not None:
+            _check_positive(s.source, "formation.range_m", range_m)
+            s = replace(s, formation=replace(s.formation, range_m=float(range_m)))
+        if assignment is not None:
+            _check_choice(s.source, "formation.assignment", assignment, ("local", "optimal"))
+            s = replace(s, formation=replace(s.formation, assignment=assignment))
+        if speed_factor is not None:
+            _check_positive(s.source, "trajectory.speed_factor", speed_factor)
+            s = replace(s, trajectory=replace(s.trajectory, speed_factor=float(speed_factor)))
+        net = s.network
+        if loss is not None:
+            if not 0.0 <= loss < 1.0:
+                raise InvalidScenario(s.source, "network.loss", "a probability in [0, 1)", loss)
+            net = replace(net, loss=float(loss))
+        if delay_ms is not None:
+            _check_nonneg(s.source, "network.delay_ms", delay_ms)
+            net = replace(net, delay_ms=float(delay_ms))
+        if jitter_ms is not None:
+            _check_nonneg(s.source, "network.jitter_ms", jitter_ms)
+            net = replace(net, jitter_ms=float(jitter_ms))
+        s = replace(s, network=net)
+        if robots is not None:
+            if robots < 2 or robots > 64:
+                raise InvalidScenario(s.source, "robots", "an integer in [2, 64]", robots)
+            s = replace(s, robots=int(robots))
+        return s
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def builtin_names() -> list[str]:
+    """Names of the scenarios shipped with zform."""
+    folder = resources.files("zform") / "scenarios"
+    return sorted(p.name[:-5] for p in folder.iterdir() if p.name.endswith(".toml"))
+
+
+def load_scenario(name_or_path: str) -> Scenario:
+    """Load a built-in scenario by name or a TOML file by path, validated.
+
+    Raises
+    ------
+    InvalidScenario
+        naming the file, the field and what it accepts.
+    """
+    path = Path(name_or_path)
+    if name_or_path in builtin_names() and not path.exists():
+        text = (resources.files("zform") / "scenarios" / f"{name_or_path}.toml").read_text()
+        source = f"<builtin {name_or_path}>"
+    else:
+        if not path.exists():
+            raise InvalidScenario(
+                str(path), "<file>",
+                f"an existing TOML file or a built-in name ({', '.join(builtin_names())})",
+            )
+        try:
+            text = path.read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise InvalidScenario(str(path), "<file>", "a readable UTF-8 TOML file", str(exc)) from exc
+        source = str(path)
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InvalidScenario(source, "<toml>", "valid TOML syntax", str(exc)) from exc
+    return scenario_from_mapping(data, source)
+
+
+def scenario_from_mapping(data: dict[str, Any], source: str | None = None) -> Scenario:
+    """Validate a parsed TOML mapping into a :class:`Scenario`."""
+    _no_unknown(source, "", data, ALLOWED_TOP)
+    name = _str(source, "name", data.get("name", "unnamed"))
+    description = _str(source, "description", data.get("description", ""))
+    robots = _int(source, "robots", _required(source, "robots", data), 2, 64)
+    duration = _float(source, "duration_s", _required(source, "duration_s", data), 0.5, 3600.0)
+    leader = _choice(source, "leader", data.get("leader", "virtual"), ("virtual", "robot"))
+    init = _choice(
+        source, "initial_assignment", data.get("initial_assignment", "random"),
+        ("random", "ordered"),
+    )
+    vehicle = data.get("vehicle", {})
+    _table(source, "vehicle", vehicle)
+    _no_unknown(source, "vehicle", vehicle, {"file"})
+    vehicle_file = vehicle.get("file")
+    if vehicle_file is not None:
+        vehicle_file = _str(source, "vehicle.file", vehicle_file)
+        if source and not source.startswith("<") and not Path(vehicle_file).is_absolute():
+            vehicle_file = str(Path(source).parent / vehicle_file)
+
+    trajectory = _trajectory(source, data.get("trajectory", {}))
+    formation = _formation(source, data.get("formation"), robots)
+    planner = _planner(source, data.get("planner", {}))
+    rates = _rates(source, data.get("rates", {}))
+    mocap = _section(source, "mocap", data.get("mocap", {}), MocapSpec, nonneg=True)
+    network = _section(source, "network", data.get("network", {}), NetworkSpec, nonneg=True)
+    if network.loss >= 1.0:
+        raise InvalidScenario(source, "network.loss", "a probability in [0, 1)", network.loss)
+    control = _section(source, "control", data.get("control", {}), ControlSpec, nonneg=False)
+    if "bounds" in data:
+        raise InvalidScenario(source, "bounds", "absent (bounds are set per planner run)")
+    last_end = max((s.start_s + s.duration_s for s in formation.shapes[1:]), default=0.0)
+    if last_end > duration:
+        raise InvalidScenario(
+            source, "duration_s", f">= the end of the last shape change ({last_end:g} s)", duration
+        )
+    return Scenario(
+        name=name, description=description, robots=robots, duration_s=duration, leader=leader,
+        initial_assignment=init, vehicle_file=vehicle_file, trajectory=trajectory,
+        formation=formation, planner=planner, rates=rates, mocap=mocap, network=network,
+        control=control, source=source,
+    )
+
+
+# --------------------------------------------------------------------------- sections
+
+
+def _trajectory(source: str | None, t: Any) -> TrajectorySpec:
+    _table(source, "trajectory", t)
+    _no_unknown(
+        source, "trajectory", t,
+        {"kind", "waypoints", "mean_speed_mps", "order", "start_s", "speed_factor"},
+    )
+    kind = _choice(source, "trajectory.kind", t.get("kind", "hover"), ("hover", "waypoints"))
+    raw = t.get("waypoints", [[0.0, 0.0, 1.5, 0.0]])
+    if not isinstance(raw, list) or not raw:
+        raise InvalidScenario(source, "trajectory.waypoints", "a non-empty list of [x, y, z, yaw]")
+    points = []
+    for k, w in enumerate(raw):
+        f = f"trajectory.waypoints[{k}]"
+        if not isinstance(w, list) or len(w) not in (3, 4):
+            raise InvalidScenario(source, f, "a list [x, y, z] or [x, y, z, yaw] of numbers", w)
+        vals = [_float(source, f, v, -1e4, 1e4) for v in w]
+        if len(vals) == 3:
+            vals.append(0.0)
+        if vals[2] < 0.3:
+            raise InvalidScenario(source, f + "[2]", "an altitude z >= 0.3 m", vals[2])
+        points.append((vals[0], vals[1], vals[2], vals[3]))
+    if kind == "waypoints" and len(points) < 2:
+        raise InvalidScenario(source, "trajectory.waypoints", "at least 2 waypoints for kind 'waypoints'")
+    return TrajectorySpec(
+        kind=kind,
+        waypoints=tuple(points),
+        mean_speed_mps=_float(source, "trajectory.mean_speed_mps", t.get("mean_speed_mps", 0.5), 0.01, 20.0),
+        order=_int(source, "trajectory.order", t.get("order", 7), 7, 15),
+        start_s=_float(source, "trajectory.start_s", t.get("start_s", 0.0), 0.0, 3600.0),
+        speed_factor=_float(source, "trajectory.speed_factor", t.get("speed_factor", 1.0), 0.05, 20.0),
+    )
+
+
+def _formation(source: str | None, f: Any, robots: int) -> FormationSpec:
+    if f is None:
+        raise InvalidScenario(source, "formation", "a [formation] table with [[formation.shapes]]")
+    _table(source, "formation", f)
+    _no_unknown(
+        source, "formation", f,
+        {"range_m", "effective_diameter_m", "delta_m", "confidence", "assignment", "progress", "shapes"},
+    )
+    d_r = _float(source, "formation.effective_diameter_m", f.get("effective_diameter_m", 0.7), 0.05, 10.0)
+    delta = _float(source, "formation.delta_m", f.get("delta_m", math.sqrt(2.0) * d_r), 0.05, 20.0)
+    if delta < math.sqrt(2.0) * d_r - 1e-9:
+        raise InvalidScenario(
+            source, "formation.delta_m", f">= sqrt(2) * d_r = {math.sqrt(2.0) * d_r:.4f} m (eq. (10))", delta
+        )
+    raw_range = f.get("range_m", "delta")
+    range_m = delta if raw_range == "delta" else _float(source, "formation.range_m", raw_range, 0.05, 1e4)
+    shapes_raw = f.get("shapes")
+    if not isinstance(shapes_raw, list) or not shapes_raw:
+        raise InvalidScenario(source, "formation.shapes", "a non-empty array of tables [[formation.shapes]]")
+    steps: list[ShapeStep] = []
+    last_end = -math.inf
+    for k, s in enumerate(shapes_raw):
+        fld = f"formation.shapes[{k}]"
+        _table(source, fld, s)
+        _no_unknown(source, fld, s, {"shape", "params", "start_s", "duration_s"})
+        shape = _str(source, fld + ".shape", _required(source, fld + ".shape", s))
+        params = s.get("params", {})
+        _table(source, fld + ".params", params)
+        clean: dict[str, float] = {
+            str(key): v if isinstance(v, int) and not isinstance(v, bool)
+            else _float(source, f"{fld}.params.{key}", v, -1e4, 1e4)
+            for key, v in params.items()
+        }
+        start = _float(source, fld + ".start_s", s.get("start_s", 0.0), 0.0, 3600.0)
+        dur = _float(source, fld + ".duration_s", s.get("duration_s", 0.0), 0.0, 3600.0)
+        if k > 0:
+            if dur <= 0.0:
+                raise InvalidScenario(source, fld + ".duration_s", "a transition time > 0 s", dur)
+            if start < last_end:
+                raise InvalidScenario(
+                    source, fld + ".start_s", f">= the end of the previous change ({last_end:g} s)", start
+                )
+            last_end = start + dur
+        else:
+            last_end = 0.0
+        steps.append(ShapeStep(shape=shape, params=clean, start_s=start, duration_s=dur))
+    spec = FormationSpec(
+        range_m=range_m,
+        effective_diameter_m=d_r,
+        delta_m=delta,
+        confidence=_choice(source, "formation.confidence", f.get("confidence", "uniform"), ("uniform", "distance")),
+        assignment=_choice(source, "formation.assignment", f.get("assignment", "local"), ("local", "optimal")),
+        progress=_choice(source, "formation.progress", f.get("progress", "linear"), ("linear", "constant-snap")),
+        shapes=tuple(steps),
+    )
+    _check_shapes(source, spec, robots)
+    return spec
+
+
+def _check_shapes(source: str | None, spec: FormationSpec, robots: int) -> None:
+    # Imported here: shapes is pure math, the scenario only validates names and geometry.
+    from zform.errors import InvalidParameter, InvalidShape
+    from zform.shapes import builtin_shape, check_separation
+
+    for k, step in enumerate(spec.shapes):
+        fld = f"formation.shapes[{k}]"
+        try:
+            shape = builtin_shape(step.shape, robots, **step.params)
+        except (InvalidParameter, TypeError, ValueError) as exc:
+            raise InvalidScenario(source, fld, f"a valid shape for {robots} robots: {exc}") from exc
+        try:
+            check_separation(shape, spec.delta_m - 1e-9)
+        except InvalidShape as exc:
+            raise InvalidScenario(
+                source, fld, f"slots separated by at least Δ = {spec.delta_m:.3f} m (eq. (10)): {exc}"
+            ) from exc
+
+
+def _planner(source: str | None, p: Any) -> PlannerSpec:
+    _table(source, "planner", p)
+    _no_unknown(source, "planner", p, {"order", "horizon_s", "kappa", "continuity", "continuity_source"})
+    kappa_raw = p.get("kappa", [1.0, 2.0 / 3.0, 1.0 / 9.0])
+    if not isinstance(kappa_raw, list) or not 1 <= len(kappa_raw) <= 5:
+        raise InvalidScenario(source, "planner.kappa", "a list of 1..5 non-negative weights", kappa_raw)
+    kappa = tuple(_float(source, f"planner.kappa[{k}]", v, 0.0, 1e6) for k, v in enumerate(kappa_raw))
+    if kappa[0] <= 0.0:
+        raise InvalidScenario(source, "planner.kappa[0]", "> 0 (kappa_1 > 0 ensures convergence)", kappa[0])
+    order = _int(source, "planner.order", p.get("order", 10), 5, 16)
+    continuity = _int(source, "planner.continuity", p.get("continuity", 3), 1, 4)
+    return PlannerSpec(
+        order=order,
+        horizon_s=_float(source, "planner.horizon_s", p.get("horizon_s", 1.0), 0.1, 10.0),
+        kappa=kappa,
+        continuity=continuity,
+        continuity_source=_choice(
+            source, "planner.continuity_source", p.get("continuity_source", "plan"), ("plan", "state")
+        ),
+    )
+
+
+def _rates(source: str | None, r: Any) -> RatesSpec:
+    spec = _section(source, "rates", r, RatesSpec, nonneg=False)
+    for name in ("physics_hz", "mocap_hz", "command_hz", "plan_hz"):
+        v = getattr(spec, name)
+        if not 1.0 <= v <= 10000.0:
+            raise InvalidScenario(source, f"rates.{name}", "a rate in [1, 10000] Hz", v)
+    for name in ("mocap_hz", "command_hz", "plan_hz"):
+        if getattr(spec, name) > spec.physics_hz:
+            raise InvalidScenario(source, f"rates.{name}", "<= rates.physics_hz", getattr(spec, name))
+    return spec
+
+
+def _section(source: str | None, name: str, t: Any, cls: type[Any], *, nonneg: bool) -> Any:
+    _table(source, name, t)
+    defaults = cls()
+    allowed = set(defaults.__dataclass_fields__)
+    _no_unknown(source, name, t, allowed)
+    values = {}
+    for key, raw in t.items():
+        v = _float(source, f"{name}.{key}", raw, -1e9, 1e9)
+        if (nonneg and v < 0.0) or (not nonneg and v <= 0.0):
+            raise InvalidScenario(source, f"{name}.{key}", ">= 0" if nonneg else "> 0", raw)
+        values[key] = v
+    return replace(defaults, **values)
+
+
+# --------------------------------------------------------------------------- field checks
+
+
+def _required(source: str | None, fld: str, t: dict[str, Any]) -> Any:
+    key = fld.rsplit(".", 1)[-1]
+    if key not in t:
+        raise InvalidScenario(source, fld, "a value (the field is required)")
+    return t[key]
+
+
+def _table(source: str | None, fld: str, v: Any) -> None:
+    if not isinstance(v, dict):
+        raise InvalidScenario(source, fld, "a table", v)
+
+
+def _no_unknown(source: str | None, prefix: str, t: dict[str, Any], allowed: set[str]) -> None:
+    for key in t:
+        if key not in allowed:
+            fld = f"{prefix}.{key}" if prefix else key
+            raise InvalidScenario(source, fld, f"one of the known fields ({', '.join(sorted(allowed))})")
+
+
+def _str(source: str | None, fld: str, v: Any) -> str:
+    if not isinstance(v, str):
+        raise InvalidScenario(source, fld, "a string", v)
+    return v
+
+
+def _float(source: str | None, fld: str, v: Any, lo: float, hi: float) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise InvalidScenario(source, fld, "a number", v)
+    x = float(v)
+    if not math.isfinite(x) or not lo <= x <= hi:
+        raise InvalidScenario(source, fld, f"a finite number in [{lo:g}, {hi:g}]", v)
+    return x
+
+
+def _int(source: str | None, fld: str, v: Any, lo: int, hi: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, int):
+        raise InvalidScenario(source, fld, "an integer", v)
+    if not lo <= v <= hi:
+        raise InvalidScenario(source, fld, f"an integer in [{lo}, {hi}]", v)
+    return v
+
+
+def _choice(source: str | None, fld: str, v: Any, allowed: tuple[str, ...]) -> str:
+    if v not in allowed:
+        raise InvalidScenario(source, fld, "one of " + ", ".join(repr(a) for a in allowed), v)
+    return str(v)
+
+
+def _check_positive(source: str | None, fld: str, v: float) -> None:
+    if not math.isfinite(v) or v <= 0:
+        raise InvalidScenario(source, fld, "a finite number > 0", v)
+
+
+def _check_nonneg(source: str | None, fld: str, v: float) -> None:
+    if not math.isfinite(v) or v < 0:
+        raise InvalidScenario(source, fld, "a finite number >= 0", v)
+
+
+def _check_choice(source: str | None, fld: str, v: str, allowed: tuple[str, ...]) -> None:
+    _choice(source, fld, v, allowed)

@@ -1,0 +1,343 @@
+"""The deterministic in-process team simulator.
+
+Runs T trials of a scenario at once: one :class:`~zform.team.world_core.WorldBatch` with all
+T x N vehicles, one :class:`~zform.team.agent_core.AgentBatch` with all T x N robots, and a
+:class:`~zform.sim.bus.MemoryBus` between them, at the paper's rates (physics 1 kHz, mocap
+150 Hz, commands 50 Hz, planning 40 Hz; Sect. V). Trial k's randomness (initial corners,
+mocap noise, message faults) comes from its own seed, so a trial's result does not depend
+on the batch it ran in.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from zform.control.se3 import PositionGains
+from zform.scenario import Scenario
+from zform.sim.bus import MemoryBus, TrialStreams
+from zform.team.agent_core import AgentBatch, AgentConfig, virtual_leader_broadcast
+from zform.team.broadcast import PlanBroadcast
+from zform.team.schedule import ShapeSchedule, build_group_trajectory
+from zform.team.world_core import FailsafeConfig, WorldBatch
+from zform.vehicle.params import VehicleParams, load_vehicle
+from zform.vehicle.safety import SafetyMonitor
+
+FloatArray = NDArray[np.float64]
+
+CONVERGED_TOLERANCE_M = 0.1  # final shape error below which a trial counts as converged
+RECORD_HZ = 20.0
+
+
+@dataclass
+class TrialResult:
+    """Outcome of one trial (the fields of the JSON report)."""
+
+    seed: int
+    collisions: int
+    near_misses: int
+    min_separation_m: float
+    final_shape_error_m: float
+    rms_shape_error_m: float
+    rms_shape_error_axis_m: list[float]
+    swaps: int
+    converged: bool
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+@dataclass
+class Recording:
+    """Time series of the first few trials, for plots (Fig. 5 and Fig. 6 of the paper)."""
+
+    time: list[float] = field(default_factory=list)
+    positions: list[FloatArray] = field(default_factory=list)  # each (R, N, 3), m
+    desired: list[FloatArray] = field(default_factory=list)  # each (R, N, 4): g + q_i
+    reference: list[FloatArray] = field(default_factory=list)  # each (4,): g(t)
+    transitions: list[tuple[float, float]] = field(default_factory=list)
+
+    def arrays(self) -> dict[str, FloatArray]:
+        return {
+            "time": np.asarray(self.time),
+            "positions": np.asarray(self.positions),
+            "desired": np.asarray(self.desired),
+            "reference": np.asarray(self.reference),
+        }
+
+
+def agent_config(scenario: Scenario, vehicle: VehicleParams) -> AgentConfig:
+    """The agents' shared configuration from a scenario."""
+    pl = scenario.planner
+    return AgentConfig(
+        order=pl.order,
+        horizon_s=pl.horizon_s,
+        kappa=pl.kappa,
+        continuity=pl.continuity,
+        continuity_source=pl.continuity_source,
+        range_m=scenario.formation.range_m,
+        confidence=scenario.formation.confidence,
+        leader_mode=scenario.leader,
+        trade_timeout_s=scenario.control.trade_timeout_s,
+        vehicle=vehicle,
+        gains=_scaled_gains(scenario.control.position_gain_scale),
+    )
+
+
+def _scaled_gains(scale: float) -> PositionGains:
+    """Default SE(3) gains with stiffness scaled by ``scale`` and damping by sqrt(scale)
+    (the damping ratio is kept, the bandwidth grows by sqrt(scale))."""
+    base = PositionGains()
+    if scale == 1.0:
+        return base
+    from dataclasses import replace
+
+    kx = tuple(float(k) * scale for k in base.kx)
+    kv = tuple(float(k) * math.sqrt(scale) for k in base.kv)
+    return replace(base, kx=kx, kv=kv)  # type: ignore[arg-type]
+
+
+def initial_slots(scenario: Scenario, seed: int) -> NDArray[np.int64]:
+    """Robot r (0-based) starts in slot slots[r]: random corners (Study 1) or in order."""
+    n = scenario.robots
+    if scenario.initial_assignment == "ordered":
+        return np.arange(n, dtype=np.int64)
+    return np.random.default_rng([int(seed), 0xC0FFEE]).permutation(n).astype(np.int64)
+
+
+def run_batch(
+    scenario: Scenario,
+    seeds: list[int],
+    *,
+    record: int = 0,
+    on_progress: Callable[[float], None] | None = None,
+) -> tuple[list[TrialResult], Recording]:
+    """Simulate one trial per seed, all at once. Returns per-trial results and a recording of
+    the first ``record`` trials."""
+    vehicle = load_vehicle(scenario.vehicle_file)
+    cfg = agent_config(scenario, vehicle)
+    schedule = ShapeSchedule.from_scenario(scenario)
+    traj = build_group_trajectory(scenario)
+    trials = len(seeds)
+    n = scenario.robots
+    rates = scenario.rates
+    dt = 1.0 / rates.physics_hz
+    streams = TrialStreams(seeds)
+
+    slots = np.stack([initial_slots(scenario, s) for s in seeds])  # (T, N)
+    g0 = traj.evaluate(0.0)
+    offsets0 = schedule.offsets[0][slots]  # (T, N, 4)
+    positions0 = (g0[None, None, :3] + offsets0[..., :3]).reshape(-1, 3)
+    yaw0 = np.full(trials * n, g0[3])
+    world = WorldBatch(
+        vehicle, positions0, yaw0, dt=dt,
+        failsafe=FailsafeConfig(command_timeout_s=scenario.control.command_timeout_s),
+    )
+    robot_ids = np.tile(np.arange(1, n + 1), trials)
+    agents = AgentBatch(cfg, schedule, traj, robot_ids, positions0, slots.reshape(-1), n + 1)
+    bus = MemoryBus(
+        trials, n, cfg.order, 1.0 / rates.plan_hz,
+        loss=scenario.network.loss, delay_s=scenario.network.delay_ms / 1000.0,
+        jitter_s=scenario.network.jitter_ms / 1000.0, streams=streams,
+    )
+    safety = SafetyMonitor(
+        trials, n, physical_diameter_m=vehicle.physical_diameter_m,
+        effective_diameter_m=scenario.formation.effective_diameter_m,
+        downwash_radius_m=vehicle.downwash_radius_m, downwash_half_height_m=vehicle.downwash_half_height_m,
+    )
+    mocap_cfg = scenario.mocap
+    rec = Recording(transitions=[(s.start_s, s.start_s + s.duration_s) for s in scenario.transitions])
+    record = min(record, trials)
+
+    steps = int(round(scenario.duration_s / dt))
+    mocap_every = rates.physics_hz / rates.mocap_hz
+    plan_every = int(round(rates.physics_hz / rates.plan_hz))
+    command_every = int(round(rates.physics_hz / rates.command_hz))
+    record_every = int(round(rates.physics_hz / RECORD_HZ))
+    next_mocap = 0.0
+    plan_seq = 0
+    sq_err = np.zeros((trials, 3))
+    err_samples = 0
+    sending = np.ones((trials, n + 1), dtype=bool)
+    for k in range(steps + 1):
+        t = k * dt
+        if k >= next_mocap:
+            next_mocap += mocap_every
+            st = world.state
+            noise = streams.normal("mocap", (n, 4)).reshape(-1, 4)
+            pos = st.position + mocap_cfg.position_noise_m * noise[:, :3]
+            att = _yaw_perturbed(st.attitude, mocap_cfg.yaw_noise_rad * noise[:, 3])
+            agents.on_pose(t, pos, att)
+        if k % plan_every == 0:
+            view = bus.deliver() if k > 0 else None
+            if view is not None:
+                out = agents.plan(t, view)
+            else:
+                out = agents.broadcast()
+            leader = virtual_leader_broadcast(traj, agents.solver, t, plan_seq, (trials, 1))
+            msgs = _concat_senders(leader, out.reshaped((trials, n)))
+            bus.publish(msgs, sending)
+            plan_seq += 1
+            if t >= 0.0:
+                gt = traj.evaluate(t)
+                desired = gt[None, :] + agents.shape_point  # (T*N, 4)
+                actual = world.state.position.reshape(trials, n, 3)
+                des = desired.reshape(trials, n, 4)[..., :3]
+                # Shape error: the formation's shape, independent of where the group is
+                # (centroid-relative), per axis.
+                e = (actual - actual.mean(axis=1, keepdims=True)) - (des - des.mean(axis=1, keepdims=True))
+                sq_err += np.mean(e**2, axis=1)
+                err_samples += 1
+        if k % command_every == 0:
+            world.apply(agents.command(t))
+        if record and k % record_every == 0:
+            gt = traj.evaluate(t)
+            rec.time.append(t)
+            rec.positions.append(world.state.position.reshape(trials, n, 3)[:record].copy())
+            rec.desired.append((gt[None, :] + agents.shape_point).reshape(trials, n, 4)[:record].copy())
+            rec.reference.append(gt.copy())
+        safety.update(world.state.position.reshape(trials, n, 3))
+        world.step()
+        if on_progress is not None and k % 500 == 0:
+            on_progress(k / steps)
+
+    # Final shape error: each robot against its final slot, centroid-relative.
+    final_offsets = schedule.offsets[-1]
+    slot = agents.slot.reshape(trials, n)
+    goal = np.where((slot >= 0)[..., None], final_offsets[np.clip(slot, 0, None)][..., :3],
+                    agents.shape_point.reshape(trials, n, 4)[..., :3])
+    actual = world.state.position.reshape(trials, n, 3)
+    e = (actual - actual.mean(axis=1, keepdims=True)) - (goal - goal.mean(axis=1, keepdims=True))
+    final_err = np.max(np.linalg.norm(e, axis=-1), axis=1)
+    permutation_ok = np.array([sorted(row.tolist()) == list(range(n)) for row in slot])
+    rms_axis = np.sqrt(sq_err / max(err_samples, 1))
+    rms = np.sqrt(np.sum(sq_err, axis=1) / max(err_samples, 1))
+    summary = safety.summary()
+    swaps = agents.trades_completed.reshape(trials, n).sum(axis=1) // 2
+    results = [
+        TrialResult(
+            seed=int(seeds[i]),
+            collisions=int(summary.collisions[i]),
+            near_misses=int(summary.near_misses[i]),
+            min_separation_m=float(summary.min_separation_m[i]),
+            final_shape_error_m=float(final_err[i]),
+            rms_shape_error_m=float(rms[i]),
+            rms_shape_error_axis_m=[float(x) for x in rms_axis[i]],
+            swaps=int(swaps[i]),
+            converged=bool(final_err[i] < CONVERGED_TOLERANCE_M and permutation_ok[i]),
+        )
+        for i in range(trials)
+    ]
+    return results, rec
+
+
+def _yaw_perturbed(attitude: FloatArray, dyaw: FloatArray) -> FloatArray:
+    """Left-multiply by a small rotation about world z (mocap heading noise)."""
+    c, s = np.cos(dyaw / 2.0), np.sin(dyaw / 2.0)
+    w, x, y, z = attitude[:, 0], attitude[:, 1], attitude[:, 2], attitude[:, 3]
+    return np.stack([c * w - s * z, c * x - s * y, c * y + s * x, c * z + s * w], axis=1)
+
+
+def _concat_senders(leader: PlanBroadcast, robots: PlanBroadcast) -> PlanBroadcast:
+    out = {}
+    for name in leader.__dataclass_fields__:
+        out[name] = np.concatenate([getattr(leader, name), getattr(robots, name)], axis=1)
+    return PlanBroadcast(**out)
+
+
+# --------------------------------------------------------------------------- Monte Carlo
+
+
+@dataclass
+class RunSummary:
+    trials: int
+    collisions: int
+    near_misses: int
+    min_separation_m: float
+    max_final_shape_error_m: float
+    rms_shape_error_m: float
+    max_swaps: int
+    converged: int
+    wall_s: float
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def summarise(results: list[TrialResult], wall_s: float) -> RunSummary:
+    return RunSummary(
+        trials=len(results),
+        collisions=sum(r.collisions for r in results),
+        near_misses=sum(r.near_misses for r in results),
+        min_separation_m=min((r.min_separation_m for r in results), default=math.inf),
+        max_final_shape_error_m=max((r.final_shape_error_m for r in results), default=0.0),
+        rms_shape_error_m=float(np.sqrt(np.mean([r.rms_shape_error_m**2 for r in results]))) if results else 0.0,
+        max_swaps=max((r.swaps for r in results), default=0),
+        converged=sum(r.converged for r in results),
+        wall_s=wall_s,
+    )
+
+
+def _worker(args: tuple[Scenario, list[int], int]) -> tuple[list[TrialResult], Recording]:
+    scenario, seeds, record = args
+    return run_batch(scenario, seeds, record=record)
+
+
+def run_trials(
+    scenario: Scenario,
+    trials: int,
+    seed: int,
+    *,
+    workers: int = 2,
+    record: int = 10,
+    chunk: int = 250,
+    on_progress: Callable[[int, int], None] | None = None,
+) -> tuple[list[TrialResult], Recording, float]:
+    """Run ``trials`` trials with seeds seed, seed+1, ...; returns results, recording, wall time.
+
+    Trials are cut into chunks (each one vectorised batch) spread over ``workers`` processes;
+    the first chunk also records its first ``record`` trials for the plots.
+    """
+    start = time.perf_counter()
+    seeds = [seed + i for i in range(trials)]
+    size = max(1, min(chunk, math.ceil(trials / max(1, 2 * workers))))
+    chunks = [seeds[i : i + size] for i in range(0, trials, size)]
+    by_index: dict[int, list[TrialResult]] = {}
+    rec = Recording()
+    done = 0
+    if workers <= 1 or len(chunks) == 1:
+        for i, c in enumerate(chunks):
+            res, r = run_batch(scenario, c, record=record if i == 0 else 0)
+            if i == 0:
+                rec = r
+            by_index[i] = res
+            done += len(c)
+            if on_progress:
+                on_progress(done, trials)
+    else:
+        import concurrent.futures as cf
+        import multiprocessing as mp
+
+        ctx = mp.get_context("fork")
+        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+            futures = {
+                pool.submit(_worker, (scenario, c, record if i == 0 else 0)): i
+                for i, c in enumerate(chunks)
+            }
+            for fut in cf.as_completed(futures):
+                i = futures[fut]
+                res, r = fut.result()
+                if i == 0:
+                    rec = r
+                by_index[i] = res
+                done += len(chunks[i])
+                if on_progress:
+                    on_progress(done, trials)
+    results = [r for i in sorted(by_index) for r in by_index[i]]
+    return results, rec, time.perf_counter() - start

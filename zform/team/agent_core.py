@@ -1,0 +1,392 @@
+"""The agent logic: estimation, the follower planner (Algorithm 1), trades (Algorithm 2), control.
+
+:class:`AgentBatch` runs B independent robots at once, struct-of-arrays: the in-process
+simulator puts every robot of every trial in one batch, an agent process holds a batch of
+one. Both call exactly these methods; only the bus and the clock around them differ.
+
+Per robot and per call:
+
+- :meth:`AgentBatch.on_pose` (mocap rate, 150 Hz): differentiate poses into a state estimate
+  (Sect. V: "the pose is numerically differentiated").
+- :meth:`AgentBatch.plan` (40 Hz): from the neighbours' latest plans, shape points and slots
+  (only those within range h, A3), build the target τ_i = Σ_j c_ij (α_j - γ_ij)
+  (Sect. III-B with the sign of PAPER-NOTES §1), solve the QP (6) in closed form, run one
+  step of the trade handshake, and return the plan broadcast.
+- :meth:`AgentBatch.command` (50 Hz): SE(3) control with flatness feed-forward from the plan.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from zform.assignment import IDLE, TradeState, TradeView, initial_trade_state, trade_step
+from zform.confidence import confidence_weights
+from zform.control.estimator import PoseDifferentiator
+from zform.control.se3 import PositionGains, position_control
+from zform.planner import FollowerSolver, follower_solver
+from zform.polynomials import shift
+from zform.team.broadcast import (
+    ROLE_FOLLOWER,
+    ROLE_LEADER,
+    ROLE_VIRTUAL,
+    NeighbourView,
+    PlanBroadcast,
+)
+from zform.team.schedule import ShapeSchedule, project_trajectory
+from zform.trajectory import Trajectory
+from zform.vehicle.params import VehicleParams
+from zform.vehicle.quadrotor import AttitudeCommand
+
+FloatArray = NDArray[np.float64]
+IntArray = NDArray[np.int64]
+BoolArray = NDArray[np.bool_]
+
+AXES = 4  # x, y, z, yaw (eq. (1))
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    """Parameters every agent of a team shares (A1: identical robots, identical κ)."""
+
+    order: int
+    horizon_s: float
+    kappa: tuple[float, ...]
+    continuity: int
+    continuity_source: str  # "plan": d from the previous plan; "state": position/velocity measured
+    range_m: float  # h (A3)
+    confidence: str  # "uniform" | "distance"
+    leader_mode: str  # "virtual" | "robot"
+    trade_timeout_s: float
+    vehicle: VehicleParams
+    gains: PositionGains = field(default_factory=PositionGains)
+    stale_s: float = 0.5  # a neighbour plan older than this is not used (several lost messages)
+
+    @property
+    def solver(self) -> FollowerSolver:
+        return follower_solver(
+            order=self.order, horizon=self.horizon_s, kappa=self.kappa, continuity=self.continuity
+        )
+
+
+def _derivative_matrices(order: int, count: int) -> FloatArray:
+    """D[k] maps monomial coefficients to those of the k-th derivative: (count, P, P)."""
+    p = order + 1
+    out = np.zeros((count, p, p))
+    for k in range(count):
+        for j in range(k, p):
+            fact = 1.0
+            for m in range(k):
+                fact *= j - m
+            out[k, j - k, j] = fact
+    return out
+
+
+def evaluate_rows(coefficients: FloatArray, local_t: FloatArray, derivatives: FloatArray) -> FloatArray:
+    """Evaluate per-row polynomials at per-row times.
+
+    coefficients (B, A, P), local_t (B,), derivatives (D, P, P) from ``_derivative_matrices``;
+    returns (D, B, A): value and derivatives 1..D-1 of each row at its own time.
+    """
+    p = coefficients.shape[-1]
+    powers = local_t[:, None] ** np.arange(p)  # (B, P)
+    deriv_coeffs = np.einsum("dij,baj->dbai", derivatives, coefficients)
+    return np.einsum("dbai,bi->dba", deriv_coeffs, powers)
+
+
+def yaw_of(attitude: FloatArray) -> FloatArray:
+    """Yaw (rad) of scalar-first quaternions (..., 4)."""
+    w, x, y, z = attitude[..., 0], attitude[..., 1], attitude[..., 2], attitude[..., 3]
+    return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+class AgentBatch:
+    """B robots' onboard logic (see module docstring).
+
+    Parameters
+    ----------
+    config : AgentConfig
+    schedule : ShapeSchedule — the shape schedule (common knowledge)
+    trajectory : Trajectory — the group trajectory g(t) (common knowledge)
+    robot_ids : (B,) int, 1..N
+    positions : (B, 3) m — initial positions (hovering)
+    slots : (B,) int — initial slots of the first shape
+    senders : int — K, the number of sender indices in views (N + 1: index 0 is the virtual leader)
+    start_time : float, s
+    """
+
+    def __init__(
+        self,
+        config: AgentConfig,
+        schedule: ShapeSchedule,
+        trajectory: Trajectory,
+        robot_ids: IntArray,
+        positions: FloatArray,
+        slots: IntArray,
+        senders: int,
+        start_time: float = 0.0,
+    ) -> None:
+        self.config = config
+        self.schedule = schedule
+        self.trajectory = trajectory
+        self.solver = config.solver
+        self.robot_ids = np.asarray(robot_ids, dtype=np.int64)
+        b = self.robot_ids.shape[0]
+        self.size = b
+        self.senders = senders
+        p = config.order + 1
+        self._deriv = _derivative_matrices(config.order, max(4, config.continuity))
+        positions = np.asarray(positions, dtype=float)
+        yaw0 = trajectory.evaluate(start_time)[3]
+        # Initial plan: hover where the robot is (the FSM hands over a hovering robot, Sect. V).
+        self.plan_coefficients = np.zeros((b, AXES, p))
+        self.plan_coefficients[:, :3, 0] = positions
+        self.plan_coefficients[:, 3, 0] = yaw0
+        self.plan_t0 = np.full(b, start_time)
+        self.slot = np.asarray(slots, dtype=np.int64).copy()
+        self.shape_index = np.zeros(b, dtype=np.int64)
+        self.shape_point = schedule.offsets[0, self.slot].copy()
+        self.shape_time = np.full(b, start_time)
+        self.trade: TradeState = initial_trade_state(self.slot)
+        self.seq = np.zeros(b, dtype=np.int64)
+        self.alive = np.ones(b, dtype=bool)
+        self.estimator = PoseDifferentiator(b)
+        self.estimate_position = positions.copy()
+        self.estimate_velocity = np.zeros((b, 3))
+        self.estimate_acceleration = np.zeros((b, 3))
+        self.attitude = np.tile(np.array([1.0, 0.0, 0.0, 0.0]), (b, 1))
+        self.role = np.full(b, ROLE_FOLLOWER, dtype=np.int64)
+        if config.leader_mode == "robot":
+            self.role[self.robot_ids == 1] = ROLE_LEADER
+        self.leader_id = np.where(config.leader_mode == "robot", 1, 0) * np.ones(b, dtype=np.int64)
+        self.neighbour_count = np.zeros(b, dtype=np.int64)
+        self.orphan = np.zeros(b, dtype=bool)
+        self.trades_completed = np.zeros(b, dtype=np.int64)
+
+    # ------------------------------------------------------------------ mocap
+    def on_pose(self, t: float, position: FloatArray, attitude: FloatArray) -> None:
+        """Feed mocap poses (B, 3) m and (B, 4) quaternions taken at time t."""
+        est = self.estimator.update(position, yaw_of(attitude), t)
+        self.estimate_position = est.position
+        self.estimate_velocity = est.velocity
+        self.estimate_acceleration = est.acceleration
+        self.attitude = attitude
+
+    # ------------------------------------------------------------------ planning
+    def plan(self, t: float, view: NeighbourView) -> PlanBroadcast:
+        """One 40 Hz replan for every robot of the batch; returns the plan broadcasts."""
+        cfg = self.config
+        sched = self.schedule
+        solver = self.solver
+        b = self.size
+        k = self.senders
+        latest = view.latest
+        ids = np.arange(k)
+        tb = np.full(b, t)
+
+        # Slot map at a transition start (identity for Algorithm 2; Hungarian for "optimal").
+        idx = sched.active(tb)
+        new_shape = idx > self.shape_index
+        if np.any(new_shape):
+            owned = new_shape & (self.slot >= 0)
+            self.slot[owned] = sched.slot_maps[idx[owned], self.slot[owned]]
+            self.shape_index = np.maximum(self.shape_index, idx)
+            self.trade = _with_slot(self.trade, self.slot)
+
+        # Own shape point q_i(t) by eq. (8) toward the goal of the owned slot (hold in transit).
+        goal = sched.goal(idx, self.slot, hold=self.shape_point)
+        q = sched.advance(self.shape_point, goal, self.shape_time, tb)
+        goal = sched.goal(idx, self.slot, hold=q)
+        self.shape_point, self.shape_time = q, tb
+
+        # Neighbours' shape points at t from their broadcast ones (eq. (8) is common knowledge).
+        sender_idx = sched.active(latest.t0)
+        slot_j = np.where(
+            (sender_idx < idx[:, None]) & (latest.slot >= 0),
+            sched.slot_maps[np.broadcast_to(idx[:, None], latest.slot.shape), np.clip(latest.slot, 0, None)],
+            latest.slot,
+        )
+        goal_j = sched.goal(np.broadcast_to(idx[:, None], slot_j.shape), slot_j, hold=latest.shape_point)
+        virtual = latest.role == ROLE_VIRTUAL
+        goal_j = np.where(virtual[..., None], 0.0, goal_j)
+        q_j = sched.advance(latest.shape_point, goal_j, latest.t0, tb[:, None])
+        q_j = np.where(virtual[..., None], 0.0, q_j)
+
+        # Who leads: the lowest-id live robot when the leader is a robot (failover).
+        usable = view.valid & view.alive & ((t - latest.t0) <= cfg.stale_s)
+        usable &= ids[None, :] != self.robot_ids[:, None]
+        if cfg.leader_mode == "robot":
+            live = view.alive & (latest.seq >= 0) & (ids[None, :] >= 1)
+            live |= ids[None, :] == self.robot_ids[:, None]
+            self.leader_id = np.argmax(live, axis=1).astype(np.int64)
+            self.role = np.where(self.leader_id == self.robot_ids, ROLE_LEADER, ROLE_FOLLOWER)
+        leader = self.role == ROLE_LEADER
+
+        # Neighbourhood N_i: robots within h (A3), by broadcast states; the virtual leader is
+        # a reference every robot is given, not a body: it is never range-gated.
+        distance = np.linalg.norm(latest.position - self.estimate_position[:, None, :], axis=-1)
+        robot_sender = latest.role != ROLE_VIRTUAL
+        in_range = usable & robot_sender & (distance <= cfg.range_m)
+        mask = in_range | (usable & virtual)
+        self.neighbour_count = np.sum(in_range, axis=1)
+        c = confidence_weights(mask, np.where(virtual, 0.0, distance), policy=cfg.confidence, h=cfg.range_m)
+        self.orphan = ~np.any(mask, axis=1) & ~leader
+
+        # Continuity values d (eq. (6) constraints): derivatives 0..l-1 at t_c.
+        local = t - self.plan_t0
+        own = evaluate_rows(self.plan_coefficients, local, self._deriv)  # (D, B, 4)
+        d = np.moveaxis(own[: cfg.continuity], 0, -1)  # (B, 4, l)
+        if cfg.continuity_source == "state":
+            d = d.copy()
+            d[:, :3, 0] = self.estimate_position
+            if cfg.continuity >= 2:
+                d[:, :3, 1] = self.estimate_velocity
+
+        # Target τ_i = Σ_j c_ij (α_j - γ_ij), γ_ij = Q_j - Q_i over the horizon (PAPER-NOTES §1).
+        shifted = shift(latest.coefficients, (t - latest.t0)[..., None])  # (B, K, 4, P)
+        tau = np.einsum("bk,bkap->bap", c, shifted)
+        beta1, beta2 = sched.horizon_profiles(t, solver)  # (P,), (P,)
+        goal_next = sched.next_goal(tb, self.slot, goal)
+        goal_next_j = sched.next_goal(np.broadcast_to(tb[:, None], slot_j.shape), slot_j, goal_j)
+        goal_next_j = np.where(virtual[..., None], 0.0, goal_next_j)
+        dq = q - np.einsum("bk,bka->ba", c, q_j)
+        dg = (goal - q) - np.einsum("bk,bka->ba", c, goal_j - q_j)
+        dn = (goal_next - goal) - np.einsum("bk,bka->ba", c, goal_next_j - goal_j)
+        tau[..., 0] += dq
+        tau += dg[..., None] * beta1 + dn[..., None] * beta2
+
+        # The leader tracks the group trajectory from its slot (Sect. II-C).
+        if np.any(leader):
+            g = project_trajectory(self.trajectory, t, solver)  # (4, P)
+            lt = g[None] + (goal - q)[:, :, None] * beta1 + (goal_next - goal)[:, :, None] * beta2
+            lt[..., 0] += q
+            tau = np.where(leader[:, None, None], lt, tau)
+        # An orphan (no neighbour, no leader in range) holds where its plan is now.
+        if np.any(self.orphan):
+            hold = np.zeros_like(tau)
+            hold[..., 0] = own[0]
+            tau = np.where(self.orphan[:, None, None], hold, tau)
+
+        alpha = solver.solve(tau, d)
+        self.plan_coefficients = np.where(self.alive[:, None, None], alpha, self.plan_coefficients)
+        self.plan_t0 = np.where(self.alive, t, self.plan_t0)
+
+        # Algorithm 2 with the two-sided handshake (zform.assignment).
+        self._trade(t, view, latest, usable, in_range, q, goal, q_j, goal_j)
+
+        self.seq += 1
+        return self.broadcast()
+
+    def _trade(
+        self,
+        t: float,
+        view: NeighbourView,
+        latest: PlanBroadcast,
+        usable: BoolArray,
+        in_range: BoolArray,
+        q: FloatArray,
+        goal: FloatArray,
+        q_j: FloatArray,
+        goal_j: FloatArray,
+    ) -> None:
+        v = q_j[..., :3] - q[:, None, :3]
+        w = goal_j[..., :3] - goal[:, None, :3]
+        score = np.einsum("bka,bka->bk", v, w)  # eq. (9): trade iff v_ij . w_ij < 0
+        follower_pair = (latest.role == ROLE_FOLLOWER) & (self.role == ROLE_FOLLOWER)[:, None]
+        want = (score < 0.0) & in_range & follower_pair & (self.slot >= 0)[:, None] & (latest.slot >= 0)
+        may_propose = (
+            (self.role == ROLE_FOLLOWER) & self.schedule.in_transition(np.full(self.size, t)) & self.alive
+        )
+        tv = TradeView(
+            valid=usable & (latest.role == ROLE_FOLLOWER),
+            alive=view.alive,
+            # A dead robot owns nothing (its last message is kept for the handshake rules).
+            slot=np.where(view.alive, latest.slot, -1),
+            phase=latest.trade_phase,
+            partner=latest.trade_partner,
+            epoch=latest.trade_epoch,
+            give=latest.trade_give,
+            take=latest.trade_take,
+            want=want,
+        )
+        before = self.trade.trades
+        self.trade = trade_step(
+            self.trade, self.robot_ids, t, tv, may_propose=may_propose, score=score,
+            propose_timeout=self.config.trade_timeout_s,
+        )
+        self.trades_completed += self.trade.trades - before
+        self.slot = self.trade.slot.copy()
+
+    def broadcast(self) -> PlanBroadcast:
+        """The current plan messages of the batch."""
+        tr = self.trade
+        return PlanBroadcast(
+            robot_id=self.robot_ids.copy(),
+            seq=self.seq.copy(),
+            t0=self.plan_t0.copy(),
+            coefficients=self.plan_coefficients.copy(),
+            position=self.estimate_position.copy(),
+            velocity=self.estimate_velocity.copy(),
+            slot=self.slot.copy(),
+            shape_point=self.shape_point.copy(),
+            goal_point=self.schedule.goal(self.shape_index, self.slot, hold=self.shape_point),
+            role=self.role.copy(),
+            trade_phase=np.asarray(tr.phase, dtype=np.int64).copy(),
+            trade_partner=np.asarray(tr.partner, dtype=np.int64).copy(),
+            trade_epoch=np.asarray(tr.epoch, dtype=np.int64).copy(),
+            trade_give=np.asarray(tr.give, dtype=np.int64).copy(),
+            trade_take=np.asarray(tr.take, dtype=np.int64).copy(),
+        )
+
+    # ------------------------------------------------------------------ control
+    def reference(self, t: float) -> FloatArray:
+        """Plan derivatives 0..3 at t: (4, B, 4) — position, velocity, acceleration, jerk."""
+        return evaluate_rows(self.plan_coefficients, t - self.plan_t0, self._deriv[:4])
+
+    def command(self, t: float) -> AttitudeCommand:
+        """SE(3) control toward the plan at t (Lee et al. 2010, flatness feed-forward)."""
+        ref = self.reference(t)
+        return position_control(
+            self.estimate_position,
+            self.estimate_velocity,
+            self.attitude,
+            ref[0, :, :3],
+            ref[1, :, :3],
+            ref[2, :, :3],
+            ref[3, :, :3],
+            ref[0, :, 3],
+            ref[1, :, 3],
+            self.config.vehicle,
+            self.config.gains,
+        )
+
+    @property
+    def idle(self) -> BoolArray:
+        return np.asarray(self.trade.phase) == IDLE
+
+
+def _with_slot(state: TradeState, slot: IntArray) -> TradeState:
+    from dataclasses import replace
+
+    return replace(state, slot=slot.copy())
+
+
+def virtual_leader_broadcast(
+    trajectory: Trajectory, solver: FollowerSolver, t: float, seq: int, shape: tuple[int, ...] = ()
+) -> PlanBroadcast:
+    """The virtual leader's plan message: the projection of g over the horizon (PAPER-NOTES §6)."""
+    out = PlanBroadcast.empty(shape, solver.order)
+    coeffs = project_trajectory(trajectory, t, solver)
+    out.coefficients[...] = coeffs
+    pos = trajectory.evaluate(t)
+    vel = trajectory.evaluate(t, 1)
+    out.position[...] = pos[:3]
+    out.velocity[...] = vel[:3]
+    out.t0[...] = t
+    out.seq[...] = seq
+    out.role[...] = ROLE_VIRTUAL
+    out.robot_id[...] = 0
+    out.slot[...] = -1
+    return out

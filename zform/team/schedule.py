@@ -1,0 +1,195 @@
+"""The mission every robot knows: group trajectory g(t) and the shape schedule.
+
+Both are common knowledge (they come from the scenario file), so every agent can evaluate
+them for any time and for any neighbour. What robots *exchange* is only their plan, their
+state, their slot and their current and goal shape points (Sect. V: "the only information
+exchanged between robots is its trajectory β, current shape v_ij and goal shape w_ij").
+
+Shape points. Robot i's *shape point* q_i(t) is its desired position relative to the group
+reference, i.e. the shape vector s_{0,i}(t) from the (virtual) leader. Pairwise shape
+vectors follow as s_ij = q_j - q_i (PAPER-NOTES §1). During a transition toward goal
+G_i = offsets[slot_i] of the next shape, eq. (8) re-based at the latest update time is
+
+    q_i(t) = q_i(t_c) + β(t) (G_i - q_i(t_c)),   β(t) = (b(t) - b(t_c)) / (1 - b(t_c)),
+
+which is linear in (q, G): a goal change after a trade simply re-bases the interpolation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from zform.planner import FollowerSolver
+from zform.scenario import Scenario
+from zform.shapes import Progress, builtin_shape, progress
+from zform.trajectory import ConstantTrajectory, MinSnapTrajectory, Trajectory
+
+FloatArray = NDArray[np.float64]
+
+
+def build_group_trajectory(scenario: Scenario) -> Trajectory:
+    """The group trajectory g(t) of a scenario, in mission time (its start offset applied)."""
+    spec = scenario.trajectory
+    points = np.asarray(spec.waypoints, dtype=float)
+    if spec.kind == "hover":
+        return ConstantTrajectory(points[0])
+    traj = MinSnapTrajectory.from_waypoints(points, mean_speed=spec.mean_speed_mps, order=spec.order)
+    if spec.speed_factor != 1.0:
+        traj = traj.time_scaled(spec.speed_factor)
+    return _Delayed(traj, spec.start_s)
+
+
+@dataclass(frozen=True)
+class _Delayed:
+    """A trajectory that starts ``delay_s`` into the mission (holds its start before)."""
+
+    inner: MinSnapTrajectory
+    delay_s: float
+
+    @property
+    def duration(self) -> float:
+        return self.inner.duration + self.delay_s
+
+    def evaluate(self, t: FloatArray | float, derivative: int = 0) -> FloatArray:
+        return self.inner.evaluate(np.asarray(t, dtype=float) - self.delay_s, derivative)
+
+
+@dataclass(frozen=True)
+class ShapeSchedule:
+    """Shape offsets and transition times of a scenario.
+
+    Attributes
+    ----------
+    offsets : (S, N, 4) array, m, m, m, rad
+        slot offsets of each scheduled shape; ``offsets[0]`` is the initial shape.
+    starts, ends : (S,) arrays, s
+        transition k (k >= 1) moves toward ``offsets[k]`` over [starts[k], ends[k]];
+        entries 0 are -inf (the initial shape is already in place).
+    kind : Progress
+        b(t) profile (linear in the experiments, Sect. V).
+    slot_maps : (S, N) int array
+        for the ``optimal`` assignment rule: slot k of shape s-1 maps to slot_maps[s, k] of
+        shape s (Hungarian on the slot offsets, CAPT); the identity for the ``local`` rule,
+        where Algorithm 2 trades fix the assignment on the fly.
+    """
+
+    offsets: FloatArray
+    starts: FloatArray
+    ends: FloatArray
+    kind: Progress
+    slot_maps: NDArray[np.int64]
+
+    @classmethod
+    def from_scenario(cls, scenario: Scenario) -> ShapeSchedule:
+        n = scenario.robots
+        shapes = [builtin_shape(s.shape, n, **s.params).offsets for s in scenario.formation.shapes]
+        offsets = np.stack([np.asarray(o, dtype=float) for o in shapes])
+        starts = np.array([-np.inf] + [s.start_s for s in scenario.transitions])
+        ends = np.array([-np.inf] + [s.start_s + s.duration_s for s in scenario.transitions])
+        kind = Progress.LINEAR if scenario.formation.progress == "linear" else Progress.CONSTANT_SNAP
+        maps = np.tile(np.arange(n), (len(shapes), 1))
+        if scenario.formation.assignment == "optimal":
+            from zform.assignment import optimal_assignment
+
+            for s in range(1, len(shapes)):
+                maps[s] = optimal_assignment(offsets[s - 1, :, :3], offsets[s, :, :3])
+        return cls(offsets=offsets, starts=starts, ends=ends, kind=kind, slot_maps=maps)
+
+    @property
+    def slots(self) -> int:
+        return int(self.offsets.shape[1])
+
+    def active(self, t: FloatArray | float) -> NDArray[np.int64]:
+        """Index of the shape in force at t: the latest transition that has started."""
+        return np.searchsorted(self.starts, np.asarray(t, dtype=float), side="right").astype(np.int64) - 1
+
+    def b(self, index: NDArray[np.int64] | int, t: FloatArray | float, derivative: int = 0) -> FloatArray:
+        """b(t) of transition ``index`` (1 for the initial shape), vectorised."""
+        idx = np.asarray(index)
+        t = np.asarray(t, dtype=float)
+        s1 = self.starts[idx]
+        s2 = self.ends[idx]
+        initial = ~np.isfinite(s1)
+        s1 = np.where(initial, 0.0, s1)
+        s2 = np.where(initial, 1.0, s2)
+        span = s2 - s1
+        # b is a fixed profile of normalised time u = (t - t_s1)/(t_s2 - t_s1); the k-th
+        # derivative in t scales by span^-k.
+        val = progress(self.kind, (t - s1) / span, 0.0, 1.0, derivative) / span**derivative
+        if derivative == 0:
+            return np.where(initial, 1.0, val)
+        return np.where(initial, 0.0, val)
+
+    def in_transition(self, t: FloatArray | float) -> NDArray[np.bool_]:
+        """True while a transition is under way (Algorithm 2, line 2: t < t_s2)."""
+        idx = self.active(t)
+        return (idx > 0) & (np.asarray(t) < self.ends[idx])
+
+    def goal(self, index: NDArray[np.int64], slot: NDArray[np.int64], hold: FloatArray) -> FloatArray:
+        """Goal points offsets[index, slot] (..., 4); ``hold`` where slot < 0 (in transit)."""
+        idx = np.clip(index, 0, self.offsets.shape[0] - 1)
+        g = self.offsets[idx, np.clip(slot, 0, self.slots - 1)]
+        return np.where((slot >= 0)[..., None], g, hold)
+
+    def advance(
+        self, q: FloatArray, goal: FloatArray, t_from: FloatArray | float, t_to: FloatArray | float
+    ) -> FloatArray:
+        """eq. (8): move shape points q (..., 4) known at ``t_from`` to ``t_to`` toward ``goal``.
+
+        ``t_from`` may precede the start of the transition in force at ``t_to``; then
+        b(t_from) = 0 and the point is the previous goal, as it should be.
+        """
+        idx = self.active(t_to)
+        b_from = self.b(idx, t_from)
+        b_to = self.b(idx, t_to)
+        denom = 1.0 - b_from
+        beta = np.where(denom > 1e-12, (b_to - b_from) / np.where(denom > 1e-12, denom, 1.0), 1.0)
+        return q + beta[..., None] * (goal - q)
+
+    def horizon_profiles(self, t: FloatArray | float, solver: FollowerSolver) -> tuple[FloatArray, FloatArray]:
+        """Projected interpolation profiles over the horizon [t, t + t_h] (PAPER-NOTES §6).
+
+        Returns (β1, β2), each (..., p+1) monomial coefficients in local time: β1 carries the
+        transition in force from its current value to 1 (eq. (8)), β2 is b of the *next*
+        transition if it starts within the horizon. A shape point over the horizon is then
+        q(t+s) = q + β1(s) (G - q) + β2(s) (G' - G).
+        """
+        t = np.asarray(t, dtype=float)
+        nodes = t[..., None] + solver.nodes  # (..., Q)
+        idx = self.active(t)
+        b_now = self.b(idx, t)
+        denom = np.maximum(1.0 - b_now, 1e-12)
+        k = len(solver.kappa)
+        s1 = np.stack([self.b(idx[..., None], nodes, d) for d in range(k)], axis=-2)  # (..., k, Q)
+        s1[..., 0, :] -= b_now[..., None]
+        s1 = np.where((1.0 - b_now)[..., None, None] > 1e-12, s1 / denom[..., None, None], 0.0)
+        nxt = np.minimum(idx + 1, self.offsets.shape[0] - 1)
+        has_next = (idx + 1) < self.offsets.shape[0]
+        s2 = np.stack([self.b(nxt[..., None], nodes, d) for d in range(k)], axis=-2)
+        s2 = np.where(has_next[..., None, None], s2, 0.0)
+        return solver.project(s1), solver.project(s2)
+
+    def next_goal(self, t: FloatArray | float, slot: NDArray[np.int64], goal: FloatArray) -> FloatArray:
+        """G' = goal in the next shape (through the slot map), or ``goal`` if none / in transit."""
+        idx = self.active(t)
+        nxt = idx + 1
+        has_next = nxt < self.offsets.shape[0]
+        nxt_c = np.minimum(nxt, self.offsets.shape[0] - 1)
+        mapped = self.slot_maps[nxt_c, np.clip(slot, 0, self.slots - 1)]
+        g2 = self.offsets[nxt_c, mapped]
+        ok = has_next & (slot >= 0)
+        return np.where(ok[..., None], g2, goal)
+
+
+def project_trajectory(traj: Trajectory, t: float, solver: FollowerSolver) -> FloatArray:
+    """H-weighted projection of g over [t, t + t_h] onto one order-p polynomial (PAPER-NOTES §6).
+
+    Returns (4, p+1) monomial coefficients in local time (x, y, z, yaw).
+    """
+    nodes = t + solver.nodes
+    k = len(solver.kappa)
+    samples = np.stack([traj.evaluate(nodes, d) for d in range(k)], axis=0)  # (k, Q, 4)
+    return solver.project(np.moveaxis(samples, -1, 0))  # (4, k, Q) -> (4, p+1)

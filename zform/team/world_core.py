@@ -1,0 +1,170 @@
+"""The world logic: vehicle physics, onboard failsafe, mocap and safety monitoring.
+
+:class:`WorldBatch` integrates every vehicle at the physics rate (1 kHz), holding the latest
+command each vehicle received (zero-order hold, as the radio link delivers them at 50 Hz).
+The in-process simulator runs all vehicles of all trials in one batch; the world process runs
+one team. Both use these methods.
+
+Onboard failsafe (the robot's firmware, not the agent): when a vehicle has received no command
+for ``command_timeout_s``, it levels and holds altitude for ``failsafe_hover_s``, then
+descends at ``failsafe_descent_mps`` until it touches the ground, where its rotors stop. It
+stays in collision checks until landed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from zform.vehicle.params import VehicleParams
+from zform.vehicle.quadrotor import AttitudeCommand, VehicleState, hover_state, step
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+GRAVITY = 9.81
+
+FAILSAFE_NONE = 0
+FAILSAFE_HOVER = 1
+FAILSAFE_DESCEND = 2
+FAILSAFE_LANDED = 3
+
+
+@dataclass(frozen=True)
+class FailsafeConfig:
+    command_timeout_s: float = 0.25
+    hover_s: float = 1.0
+    descent_mps: float = 0.5
+    velocity_gain: float = 2.0  # 1/s, onboard velocity hold (IMU + baro)
+
+
+class WorldBatch:
+    """All vehicles of one or many teams.
+
+    Parameters
+    ----------
+    params : VehicleParams
+    positions : (B, 3) m — initial hover positions
+    yaw : (B,) rad
+    dt : physics step, s
+    """
+
+    def __init__(
+        self,
+        params: VehicleParams,
+        positions: FloatArray,
+        yaw: FloatArray | None = None,
+        *,
+        dt: float = 1e-3,
+        failsafe: FailsafeConfig | None = None,
+        start_time: float = 0.0,
+    ) -> None:
+        self.params = params
+        self.dt = dt
+        self.failsafe_config = failsafe or FailsafeConfig()
+        self.state: VehicleState = hover_state(np.asarray(positions, dtype=float), params, yaw=yaw)
+        b = self.state.position.shape[0]
+        self.size = b
+        hover_thrust = params.mass_kg * GRAVITY
+        self.command = AttitudeCommand(
+            thrust_n=np.full(b, hover_thrust),
+            attitude=self.state.attitude.copy(),
+            angular_velocity=np.zeros((b, 3)),
+        )
+        self.last_command_time = np.full(b, start_time)
+        self.failsafe = np.zeros(b, dtype=np.int64)
+        self.failsafe_since = np.zeros(b)
+        self.time = start_time
+
+    def apply(self, command: AttitudeCommand, mask: BoolArray | None = None) -> None:
+        """A command arrives for the vehicles in ``mask`` (all if None)."""
+        if mask is None:
+            mask = np.ones(self.size, dtype=bool)
+        ok = mask & (self.failsafe != FAILSAFE_LANDED)
+        self.command = AttitudeCommand(
+            thrust_n=np.where(ok, command.thrust_n, self.command.thrust_n),
+            attitude=np.where(ok[:, None], command.attitude, self.command.attitude),
+            angular_velocity=np.where(ok[:, None], command.angular_velocity, self.command.angular_velocity),
+        )
+        self.last_command_time = np.where(ok, self.time, self.last_command_time)
+        # A command ends a hover failsafe (the link came back); a descent is final.
+        self.failsafe = np.where(ok & (self.failsafe == FAILSAFE_HOVER), FAILSAFE_NONE, self.failsafe)
+
+    def _failsafe_command(self, active: BoolArray) -> AttitudeCommand:
+        cfg = self.failsafe_config
+        p = self.params
+        v = self.state.velocity
+        vz_target = np.where(self.failsafe == FAILSAFE_DESCEND, -cfg.descent_mps, 0.0)
+        # Level attitude with yaw kept; tilt slightly against horizontal velocity.
+        acc = np.zeros((self.size, 3))
+        acc[:, :2] = -cfg.velocity_gain * v[:, :2]
+        acc[:, 2] = GRAVITY + cfg.velocity_gain * (vz_target - v[:, 2])
+        acc[:, :2] = np.clip(acc[:, :2], -2.0, 2.0)
+        thrust = p.mass_kg * np.linalg.norm(acc, axis=1)
+        zb = acc / np.linalg.norm(acc, axis=1, keepdims=True)
+        q = self.state.attitude
+        w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+        yaw = np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+        att = _attitude_from_z_and_yaw(zb, yaw)
+        landed = self.failsafe == FAILSAFE_LANDED
+        thrust = np.where(landed, 0.0, thrust)
+        return AttitudeCommand(
+            thrust_n=np.where(active, thrust, self.command.thrust_n),
+            attitude=np.where(active[:, None], att, self.command.attitude),
+            angular_velocity=np.where(active[:, None], 0.0, self.command.angular_velocity),
+        )
+
+    def step(self, n_steps: int = 1) -> None:
+        """Advance physics by ``n_steps`` fixed steps of ``dt``."""
+        cfg = self.failsafe_config
+        for _ in range(n_steps):
+            stale = (self.time - self.last_command_time) > cfg.command_timeout_s
+            enter = stale & (self.failsafe == FAILSAFE_NONE)
+            if np.any(enter):
+                self.failsafe = np.where(enter, FAILSAFE_HOVER, self.failsafe)
+                self.failsafe_since = np.where(enter, self.time, self.failsafe_since)
+            if np.any(self.failsafe != FAILSAFE_NONE):
+                to_descend = (self.failsafe == FAILSAFE_HOVER) & (
+                    self.time - self.failsafe_since > cfg.hover_s
+                )
+                self.failsafe = np.where(to_descend, FAILSAFE_DESCEND, self.failsafe)
+                landed = (self.failsafe == FAILSAFE_DESCEND) & (self.state.position[:, 2] <= 0.02)
+                self.failsafe = np.where(landed, FAILSAFE_LANDED, self.failsafe)
+                command = self._failsafe_command(self.failsafe != FAILSAFE_NONE)
+            else:
+                command = self.command
+            self.state = step(self.state, command, self.params, self.dt)
+            self.time += self.dt
+
+    @property
+    def landed(self) -> BoolArray:
+        return self.failsafe == FAILSAFE_LANDED
+
+    def kill_motors(self, mask: BoolArray) -> None:
+        """Stop the rotors of the vehicles in ``mask`` (used only by tests of free fall)."""
+        self.state = replace(self.state, rotor_speed=np.where(mask[:, None], 0.0, self.state.rotor_speed))
+
+
+def _attitude_from_z_and_yaw(zb: FloatArray, yaw: FloatArray) -> FloatArray:
+    """Quaternion (scalar first) of the rotation whose third column is zb, with heading yaw."""
+    xc = np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], axis=1)
+    yb = np.cross(zb, xc)
+    yb /= np.linalg.norm(yb, axis=1, keepdims=True)
+    xb = np.cross(yb, zb)
+    r = np.stack([xb, yb, zb], axis=2)  # columns
+    return _quaternion_from_matrix(r)
+
+
+def _quaternion_from_matrix(r: FloatArray) -> FloatArray:
+    """Batched rotation matrices (B, 3, 3) to scalar-first quaternions (Shepperd's method)."""
+    tr = r[:, 0, 0] + r[:, 1, 1] + r[:, 2, 2]
+    q = np.empty((r.shape[0], 4))
+    s = np.sqrt(np.maximum(1.0 + tr, 1e-12)) * 2.0
+    q[:, 0] = 0.25 * s
+    q[:, 1] = (r[:, 2, 1] - r[:, 1, 2]) / s
+    q[:, 2] = (r[:, 0, 2] - r[:, 2, 0]) / s
+    q[:, 3] = (r[:, 1, 0] - r[:, 0, 1]) / s
+    # Near-180° rotations do not occur for a level failsafe attitude (tr > 0 there).
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
