@@ -18,20 +18,27 @@ ARG BASE_IMAGE=python:3.11-slim
 # ---------------------------------------------------------------- build stage: the venv
 FROM ${BASE_IMAGE} AS venv
 LABEL org.zform.stage=venv
+# Dependencies and the project may come from separate directories so that a change of the
+# zform sources reinstalls one small wheel, not the scientific stack (build-offline.sh does
+# this); with the flat `pip wheel . -w docker/wheelhouse` layout both name the same directory.
 ARG WHEELHOUSE=docker/wheelhouse
+ARG PROJECT_WHEELHOUSE=${WHEELHOUSE}
 ARG PIP_INSTALL_FLAGS=--no-index
-COPY ${WHEELHOUSE}/ /tmp/wheelhouse/
 # A venv works the same on python:3.11-slim and on Debian's python3, which refuses system-wide
-# pip installs (PEP 668). pip and setuptools are removed afterwards: the runtime needs neither,
-# and test suites of the scientific stack are never imported at run time.
+# pip installs (PEP 668). Test suites of the scientific stack are never imported at run time.
+COPY ${WHEELHOUSE}/ /tmp/wheelhouse/
 RUN python3 -m venv /opt/zform \
  && /opt/zform/bin/python -m pip install --no-cache-dir --disable-pip-version-check \
-        ${PIP_INSTALL_FLAGS} --find-links /tmp/wheelhouse zform \
- && /opt/zform/bin/python -m pip uninstall --yes --quiet pip setuptools \
+        ${PIP_INSTALL_FLAGS} --find-links /tmp/wheelhouse /tmp/wheelhouse/*.whl \
  && find /opt/zform/lib -depth -type d -name tests -path '*/site-packages/*' \
         \( -path '*/numpy/*' -o -path '*/scipy/*' -o -path '*/matplotlib/*' -o -path '*/pandas/*' \
            -o -path '*/fontTools/*' -o -path '*/contourpy/*' -o -path '*/kiwisolver/*' \) \
-        -exec rm -rf {} + \
+        -exec rm -rf {} +
+COPY ${PROJECT_WHEELHOUSE}/ /tmp/project/
+# pip and setuptools go last: the runtime needs neither.
+RUN /opt/zform/bin/python -m pip install --no-cache-dir --disable-pip-version-check \
+        ${PIP_INSTALL_FLAGS} --find-links /tmp/project --find-links /tmp/wheelhouse zform \
+ && /opt/zform/bin/python -m pip uninstall --yes --quiet pip setuptools \
  && /opt/zform/bin/python -c "import zform, zenoh, numpy, scipy, piqp, msgpack, typer"
 
 # ---------------------------------------------------------------- runtime stage

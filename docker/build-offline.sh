@@ -177,12 +177,17 @@ stage_wheels() {
         rm -rf "${deps_dir}" && mv "${deps_dir}.part" "${deps_dir}"
     fi
 
-    # Assemble the build context's wheelhouse: exactly one zform wheel plus its dependencies.
-    mkdir -p "${WHEELHOUSE}"
-    find "${WHEELHOUSE}" -maxdepth 1 -name '*.whl' -delete
-    cp -p "${deps_dir}"/*.whl "${zform_dir}"/zform-*.whl "${WHEELHOUSE}/"
+    # Assemble the build context's wheelhouse: dependencies in deps/, the one zform wheel in
+    # project/, so that Docker caches the dependency layer across source changes.
+    rm -rf "${WHEELHOUSE}"
+    mkdir -p "${WHEELHOUSE}/deps" "${WHEELHOUSE}/project"
+    cp -p "${deps_dir}"/*.whl "${WHEELHOUSE}/deps/"
+    cp -p "${zform_dir}"/zform-*.whl "${WHEELHOUSE}/project/"
     # The wheelhouse is a build artefact: keep it out of version control.
     printf '*\n' >"${WHEELHOUSE}/.gitignore"
+    # Wheels of superseded sources are useless: keep only the current one.
+    find "${CACHE_DIR}/wheels" -maxdepth 1 -name 'zform-*' ! -path "${zform_dir}" \
+        -exec rm -rf {} +
     log "stage b: wheelhouse $(find "${WHEELHOUSE}" -name '*.whl' | wc -l) wheels," \
         "$(du -sh "${WHEELHOUSE}" | cut -f1): $(elapsed "${t0}") s"
 }
@@ -191,8 +196,8 @@ stage_wheels() {
 stage_image() {
     local t0 args
     t0="$(now)"
-    args=(--build-arg "BASE_IMAGE=${BASE_IMAGE}" --build-arg "WHEELHOUSE=docker/wheelhouse"
-        -f "${SCRIPT_DIR}/Dockerfile")
+    args=(--build-arg "BASE_IMAGE=${BASE_IMAGE}" --build-arg "WHEELHOUSE=docker/wheelhouse/deps"
+        --build-arg "PROJECT_WHEELHOUSE=docker/wheelhouse/project" -f "${SCRIPT_DIR}/Dockerfile")
     # No BuildKit-only syntax in the Dockerfile, so the legacy builder (no buildx here) works.
     # The venv stage is tagged so that it stays as layer cache while superseded copies of it,
     # now untagged, can be pruned: repeated builds do not pile up 600 MB dangling images.

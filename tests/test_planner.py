@@ -11,6 +11,7 @@ from fractions import Fraction
 
 import mpmath
 import numpy as np
+import piqp
 import pytest
 
 from zform import planner as pl
@@ -37,6 +38,9 @@ KINK_RTOL = 5e-3  # measured 1.3e-3 (f' jumps)
 #: sup-norm of the follower-plan difference per unit cost-norm target difference (measured
 #: ~22 on the knot case; the plan difference lies in null(E), where sup <= C * cost norm).
 FOLLOWER_SUP_PER_COST = 50.0
+#: Bounded planner vs a second formulation (full Legendre variables, equality rows), m;
+#: measured 3e-6 m, limited by the second formulation's cond(H_L) ~ 1e13.
+SECOND_FORMULATION_TOL_M = 1e-4
 DENSE = np.linspace(0.0, 1.0, 201)
 RNG = np.random.default_rng(2012)
 
@@ -366,6 +370,47 @@ def test_constrained_respects_active_bounds() -> None:
         return sum(r[i] * h[i][j] * r[j] for i in range(11) for j in range(11))
 
     assert cost(got[0], tau[0]) >= cost(free[0], tau[0])
+
+
+def test_constrained_matches_second_formulation() -> None:
+    # Same QP posed directly in shifted-Legendre coefficients with E as equality rows.
+    tau, d = _active_case()
+    got = pl.solve_constrained(tau, d, BOX)
+    ml = poly.legendre_to_monomial_exact(10, 1.0)
+    h = poly.hessian_exact(10, 1.0, PAPER_KAPPA)
+    mlt = [list(r) for r in zip(*ml, strict=True)]
+    hl = poly.to_float(poly.exact_matmul(poly.exact_matmul(mlt, h), ml))
+    m = poly.to_float(ml)
+    el = poly.continuity_matrix(10, 3) @ m
+    t = np.linspace(0.0, 1.0, BOX.samples)
+    rows = np.concatenate(
+        [np.stack([poly.evaluate(m[:, n], t, k) for n in range(11)], axis=1) for k in range(3)]
+    )
+    keep = t > 0.0  # t = 0 rows are fixed by E
+    for axis in range(3):
+        limits = [
+            (BOX.position_min[axis], BOX.position_max[axis]),
+            (-BOX.velocity_max[axis], BOX.velocity_max[axis]),
+            (-BOX.acceleration_max[axis], BOX.acceleration_max[axis]),
+        ]
+        lo = np.concatenate([np.full(t.size, a) for a, _ in limits])
+        hi = np.concatenate([np.full(t.size, b) for _, b in limits])
+        mask = np.tile(keep, 3)
+        qp = piqp.DenseSolver()
+        qp.settings.verbose = False
+        tau_l = poly.monomial_to_legendre(10, 1.0) @ tau[axis]
+        qp.setup(
+            np.asfortranarray(hl),
+            -(hl @ tau_l),
+            np.asfortranarray(el),
+            d[axis],
+            np.asfortranarray(rows[mask]),
+            lo[mask],
+            hi[mask],
+        )
+        assert qp.solve() == piqp.PIQP_SOLVED
+        other = m @ qp.result.x
+        assert np.max(np.abs(poly.evaluate(other - got[axis], DENSE))) < SECOND_FORMULATION_TOL_M
 
 
 def test_constrained_raises_when_infeasible() -> None:

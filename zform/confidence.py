@@ -161,3 +161,47 @@ def is_row_stochastic(C: ArrayLike, atol: float = 1e-12) -> bool:
     if not np.all(np.isfinite(c)):
         return False
     return bool(np.all(c >= -atol) and np.all(np.abs(c.sum(axis=-1) - 1.0) <= atol))
+
+
+LEADER_WEIGHT_FLOOR = 0.5
+"""Default least confidence c_i,leader a follower puts on a leader it hears.
+
+Why: at δ = 1/40 s the per-tick update of a follower coupled to other followers through an
+eigenvalue λ of its follower block of C is (λ (I - ZE) + ZE) Y (eq. (7)). Its spectral
+radius is 0.928 for |λ| <= 0.75 but exceeds 1 for |λ| >~ 0.83 (1.06 at λ = 0.9, p = 10,
+l = 3, κ = (1, 2/3, 1/9); tests/test_consensus_stability.py). With neighbours' plans one
+extra period old the margin shrinks: |λ| = 0.75 gives 1.046, |λ| = 0.5 stays at 0.928 (one
+extra tick) and 0.954 (two). The uniform weights of a follower that hears n followers and
+the leader put |λ| near 1 - 1/(n+1), which diverges: Theorem 3.1 holds only for δ -> 0
+(PAPER-NOTES §7). A floor of 0.5 on the leader keeps every row of the follower block at sum
+<= 0.5, hence |λ| <= 0.5, with margin for up to 50 ms of extra message age.
+"""
+
+
+def with_leader_floor(
+    weights: ArrayLike, leader_mask: ArrayLike, floor: float = LEADER_WEIGHT_FLOOR
+) -> NDArray[np.float64]:
+    """Raise the weight of a heard leader to at least ``floor``, rescaling the others.
+
+    Parameters
+    ----------
+    weights : (..., K) row-stochastic weights (rows may be all zero)
+    leader_mask : (..., K) bool, True at the leader's column where it is heard
+    floor : in [0, 1]
+
+    Returns
+    -------
+    (..., K) weights, still summing to 1 per non-empty row.
+    """
+    if not 0.0 <= floor <= 1.0:
+        raise InvalidParameter(f"floor must be in [0, 1], got {floor!r}")
+    w = np.asarray(weights, dtype=np.float64)
+    lead = np.asarray(leader_mask, dtype=bool)
+    c_lead = np.sum(np.where(lead, w, 0.0), axis=-1, keepdims=True)
+    heard = np.any(lead, axis=-1, keepdims=True)
+    raise_it = heard & (c_lead < floor)
+    others = 1.0 - c_lead
+    scale = np.where(others > 0.0, (1.0 - floor) / np.where(others > 0.0, others, 1.0), 0.0)
+    n_lead = np.maximum(np.sum(lead, axis=-1, keepdims=True), 1)
+    new = np.where(lead, floor / n_lead, w * scale)
+    return np.where(raise_it, new, w)

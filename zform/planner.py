@@ -18,12 +18,21 @@ against an exact rational solution of the same QP over [0, t_h]:
 Why the exact composite works although max |I - Z E| ~ 4e3: the operators are computed
 without any float error and rounded once, so the only float error is the final product,
 ``~ eps * |P| |tau| ~ 1e-12``.  A change of basis alone does NOT cure H: even in the
-Legendre basis H has two eigenvalues ~1e-12 (relative to the largest), because the
+Legendre basis H has two eigenvalues ~1e-12 against a largest of 1.5e4 (cond ~3e18): the
 polynomials that approximate the homogeneous solutions ``(a + b t) exp(-3 t)`` of
 ``(1 + D/3)^2 e = 0`` nearly annihilate the weighted error.  Those two directions are
 exactly the ones the continuity constraints pin down (position and velocity at t = 0), so
 the problem restricted to the null space of E is well conditioned (cond ~ 5e3).  The
 bounded planner therefore works in an H-orthonormal basis of that null space.
+
+The unconstrained projection :meth:`FollowerSolver.project` inherits the two near-null
+directions: it reproduces an order-p polynomial to ~1e-7 m in value (float rounding of the
+samples amplified by ``D^-1``), but the follower plans computed from the projected and the
+original target agree to ~1e-11 m, because the error lies where the cost is blind.
+
+Timing (this machine, manual report ``python tests/test_planner.py``): ``solve`` on (4, 11)
+targets, median 2.4 us; ``solve_constrained`` with active bounds on all three axes, median
+~0.43 ms (piqp dense, 8 variables and 60 inequality rows per active axis).
 
 Where this module follows PAPER-NOTES instead of the paper: kappa[k] weights the k-th
 derivative of e inside the square (§2); E fixes derivatives 0..l-1 with l = 3 by default
@@ -89,15 +98,10 @@ def _exact_operators(
 
 def _derivative_row(order: int, t: Fraction, r: int) -> list[Fraction]:
     """Row of the r-th derivative at local time t in the monomial basis."""
-    return [poly.falling_factorial(k, r) * t ** (k - r) if k >= r else Fraction(0)
-            for k in range(order + 1)]
-
-
-def _weighted_row(order: int, t: Fraction, kappa: Sequence[Fraction]) -> list[Fraction]:
-    """Row of ``(sum_k kappa_k d^k/dt^k) t^j`` at local time t, j = 0..p."""
-    rows = [_derivative_row(order, t, k) for k in range(len(kappa))]
-    return [sum((kk * row[j] for kk, row in zip(kappa, rows, strict=True)), Fraction(0))
-            for j in range(order + 1)]
+    return [
+        poly.falling_factorial(k, r) * t ** (k - r) if k >= r else Fraction(0)
+        for k in range(order + 1)
+    ]
 
 
 # --------------------------------------------------------------------------- solver
@@ -192,8 +196,15 @@ class FollowerSolver:
         stage1 = np.linalg.solve(gram, (weights[:, np.newaxis] * phi).T).T  # (Q, n)
         stage1 = np.concatenate([float(k) * stage1 for k in self.kappa], axis=0)  # (K*Q, n)
         kap = [Fraction(k) for k in self.kappa]
-        dmat = [[kap[j - i] * poly.falling_factorial(j, j - i) if 0 <= j - i < len(kap)
-                 else Fraction(0) for j in range(n)] for i in range(n)]
+        dmat = [
+            [
+                kap[j - i] * poly.falling_factorial(j, j - i)
+                if 0 <= j - i < len(kap)
+                else Fraction(0)
+                for j in range(n)
+            ]
+            for i in range(n)
+        ]
         stage2 = poly.to_float(
             poly.exact_solve(dmat, poly.legendre_to_monomial_exact(p, self.horizon))
         )
@@ -256,15 +267,17 @@ def _ldl_inverse_transpose(a: poly.ExactMatrix) -> tuple[poly.ExactMatrix, list[
         diag[j] = a[j][j] - sum((lower[j][k] ** 2 * diag[k] for k in range(j)), Fraction(0))
         lower[j][j] = Fraction(1)
         for i in range(j + 1, n):
-            lower[i][j] = (a[i][j] - sum((lower[i][k] * lower[j][k] * diag[k] for k in range(j)),
-                                         Fraction(0))) / diag[j]
+            lower[i][j] = (
+                a[i][j] - sum((lower[i][k] * lower[j][k] * diag[k] for k in range(j)), Fraction(0))
+            ) / diag[j]
     upper = [[lower[j][i] for j in range(n)] for i in range(n)]  # L^T
     return poly.exact_inverse(upper), diag
 
 
 @lru_cache(maxsize=32)
-def _constraint_basis(solver: FollowerSolver, samples: int) -> tuple[FloatArray, FloatArray,
-                                                                       FloatArray]:
+def _constraint_basis(
+    solver: FollowerSolver, samples: int
+) -> tuple[FloatArray, FloatArray, FloatArray]:
     """Null-space basis N ((p+1, m)), its constraint rows G ((3S, m)) and rows V ((3S, p+1)).
 
     ``N^T H N = I`` and ``E N = 0`` exactly before rounding; rows are position, velocity,
@@ -279,8 +292,7 @@ def _constraint_basis(solver: FollowerSolver, samples: int) -> tuple[FloatArray,
     times = [Fraction(float(t)) for t in np.linspace(0.0, solver.horizon, samples)]
     v_exact = [_derivative_row(p, t, r) for r in range(3) for t in times]
     g_exact = poly.exact_matmul(v_exact, n_exact)
-    return (poly.to_float(n_exact) * scale, poly.to_float(g_exact) * scale,
-            poly.to_float(v_exact))
+    return (poly.to_float(n_exact) * scale, poly.to_float(g_exact) * scale, poly.to_float(v_exact))
 
 
 def _check_kappa_tuple(kappa: Sequence[float]) -> tuple[float, ...]:
@@ -289,7 +301,9 @@ def _check_kappa_tuple(kappa: Sequence[float]) -> tuple[float, ...]:
     except (TypeError, ValueError) as exc:
         raise InvalidParameter(f"kappa: expected a sequence of numbers, got {kappa!r}") from exc
     if not values or not all(math.isfinite(v) and v >= 0.0 for v in values) or values[0] <= 0:
-        raise InvalidParameter(f"kappa: expected finite weights >= 0 with kappa[0] > 0, got {kappa!r}")
+        raise InvalidParameter(
+            f"kappa: expected finite weights >= 0 with kappa[0] > 0, got {kappa!r}"
+        )
     return values
 
 
@@ -327,8 +341,11 @@ def follower_solver(
     if not math.isfinite(th) or th <= 0.0:
         raise InvalidParameter(f"horizon: expected a positive finite number (s), got {horizon!r}")
     kap = _check_kappa_tuple(kappa)
-    if (isinstance(continuity, bool) or not isinstance(continuity, int | np.integer)
-            or not 1 <= continuity <= order):
+    if (
+        isinstance(continuity, bool)
+        or not isinstance(continuity, int | np.integer)
+        or not 1 <= continuity <= order
+    ):
         raise InvalidParameter(f"continuity: expected an integer in [1, order], got {continuity!r}")
     return _build_solver(int(order), th, kap, int(continuity))
 
@@ -387,7 +404,9 @@ def solve_follower(
     if tau_a.ndim < 1 or tau_a.shape[-1] != order + 1:
         raise InvalidParameter(f"tau: expected shape (..., {order + 1}), got {tau_a.shape}")
     if d_a.ndim < 1 or not 1 <= d_a.shape[-1] <= order:
-        raise InvalidParameter(f"d: expected shape (..., l) with 1 <= l <= {order}, got {d_a.shape}")
+        raise InvalidParameter(
+            f"d: expected shape (..., l) with 1 <= l <= {order}, got {d_a.shape}"
+        )
     try:
         np.broadcast_shapes(tau_a.shape[:-1], d_a.shape[:-1])
     except ValueError as exc:
@@ -448,12 +467,20 @@ class PlanBounds:
 
 
 def _axis_limits(bounds: PlanBounds, axis: int, samples: int) -> tuple[FloatArray, FloatArray]:
-    lo = np.concatenate([np.full(samples, bounds.position_min[axis]),
-                         np.full(samples, -bounds.velocity_max[axis]),
-                         np.full(samples, -bounds.acceleration_max[axis])])
-    hi = np.concatenate([np.full(samples, bounds.position_max[axis]),
-                         np.full(samples, bounds.velocity_max[axis]),
-                         np.full(samples, bounds.acceleration_max[axis])])
+    lo = np.concatenate(
+        [
+            np.full(samples, bounds.position_min[axis]),
+            np.full(samples, -bounds.velocity_max[axis]),
+            np.full(samples, -bounds.acceleration_max[axis]),
+        ]
+    )
+    hi = np.concatenate(
+        [
+            np.full(samples, bounds.position_max[axis]),
+            np.full(samples, bounds.velocity_max[axis]),
+            np.full(samples, bounds.acceleration_max[axis]),
+        ]
+    )
     return lo, hi
 
 
@@ -522,9 +549,15 @@ def solve_constrained(
         free = ~fixed
         qp = piqp.DenseSolver()
         qp.settings.verbose = False
-        qp.setup(np.eye(m, order="F"), np.zeros(m), None, None,
-                 np.asfortranarray(rows_g[free]), lo[free] - values[free],
-                 hi[free] - values[free])
+        qp.setup(
+            np.eye(m, order="F"),
+            np.zeros(m),
+            None,
+            None,
+            np.asfortranarray(rows_g[free]),
+            lo[free] - values[free],
+            hi[free] - values[free],
+        )
         status = qp.solve()
         if status != piqp.PIQP_SOLVED:
             raise InfeasiblePlan(f"axis {axis}: bounded QP not solved (piqp status {status})")

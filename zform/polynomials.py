@@ -65,7 +65,9 @@ def _check_horizon(horizon: Number) -> Fraction:
     try:
         value = float(horizon)
     except (TypeError, ValueError) as exc:
-        raise InvalidParameter(f"horizon: expected a positive finite number, got {horizon!r}") from exc
+        raise InvalidParameter(
+            f"horizon: expected a positive finite number, got {horizon!r}"
+        ) from exc
     if not np.isfinite(value) or value <= 0.0:
         raise InvalidParameter(f"horizon: expected a positive finite number (s), got {horizon!r}")
     return Fraction(horizon)
@@ -75,7 +77,9 @@ def _check_kappa(kappa: Sequence[Number]) -> tuple[Fraction, ...]:
     try:
         values = tuple(Fraction(k) for k in kappa)
     except (TypeError, ValueError, OverflowError) as exc:
-        raise InvalidParameter(f"kappa: expected finite non-negative weights, got {kappa!r}") from exc
+        raise InvalidParameter(
+            f"kappa: expected finite non-negative weights, got {kappa!r}"
+        ) from exc
     if len(values) == 0:
         raise InvalidParameter("kappa: expected at least one weight")
     if any(v < 0 for v in values):
@@ -99,8 +103,10 @@ def falling_factorial(n: int, k: int) -> int:
 def exact_matmul(a: ExactMatrix, b: ExactMatrix) -> ExactMatrix:
     """Product of two exact matrices given as nested lists."""
     bt = list(zip(*b, strict=True))
-    return [[sum((x * y for x, y in zip(row, col, strict=True)), Fraction(0)) for col in bt]
-            for row in a]
+    return [
+        [sum((x * y for x, y in zip(row, col, strict=True)), Fraction(0)) for col in bt]
+        for row in a
+    ]
 
 
 def exact_solve(a: ExactMatrix, b: ExactMatrix) -> ExactMatrix:
@@ -188,8 +194,10 @@ def evaluate(coeffs: ArrayLike, t: ArrayLike, derivative: int = 0) -> FloatArray
     -------
     (...,) array if t is a scalar, else (..., Q) array.
     """
-    c = derivative_coefficients(coeffs, derivative) if derivative else np.asarray(
-        coeffs, dtype=np.float64
+    c = (
+        derivative_coefficients(coeffs, derivative)
+        if derivative
+        else np.asarray(coeffs, dtype=np.float64)
     )
     if c.ndim < 1:
         raise InvalidParameter(f"coeffs: expected shape (..., p+1), got {c.shape}")
@@ -335,8 +343,10 @@ def continuity_matrix_exact(order: int, l: int) -> ExactMatrix:
     p = _check_order(order)
     if isinstance(l, bool) or not isinstance(l, int | np.integer) or not 0 < l <= p + 1:
         raise InvalidParameter(f"l: expected an integer in [1, order+1], got {l!r}")
-    return [[Fraction(factorial(r)) if c == r else Fraction(0) for c in range(p + 1)]
-            for r in range(int(l))]
+    return [
+        [Fraction(factorial(r)) if c == r else Fraction(0) for c in range(p + 1)]
+        for r in range(int(l))
+    ]
 
 
 def continuity_matrix(order: int, l: int) -> FloatArray:
@@ -361,8 +371,15 @@ def legendre_to_monomial_exact(order: int, horizon: Number) -> ExactMatrix:
     """
     p = _check_order(order)
     th = _check_horizon(horizon)
-    return [[Fraction((-1) ** (n + k) * comb(n, k) * comb(n + k, k)) / th**k if k <= n
-             else Fraction(0) for n in range(p + 1)] for k in range(p + 1)]
+    return [
+        [
+            Fraction((-1) ** (n + k) * comb(n, k) * comb(n + k, k)) / th**k
+            if k <= n
+            else Fraction(0)
+            for n in range(p + 1)
+        ]
+        for k in range(p + 1)
+    ]
 
 
 def monomial_to_legendre_exact(order: int, horizon: Number) -> ExactMatrix:

@@ -160,7 +160,9 @@ class PoseDifferentiator:
         velocity = self._velocity + gain_v[:, None] * (velocity_raw - self._velocity)
         acceleration_raw = (velocity - self._velocity) / safe_dt[:, None]
         gain_a = np.where(valid, -np.expm1(-safe_dt / self.acceleration_tau_s), 0.0)
-        acceleration = self._acceleration + gain_a[:, None] * (acceleration_raw - self._acceleration)
+        acceleration = self._acceleration + gain_a[:, None] * (
+            acceleration_raw - self._acceleration
+        )
         yaw_rate_raw = _wrap(heading - self._yaw) / safe_dt
         yaw_rate = self._yaw_rate + gain_v * (yaw_rate_raw - self._yaw_rate)
 

@@ -7,7 +7,8 @@ body-fixed thrust controllers operating on each robot"):
 
     F   = -k_x e_x - k_v e_v + m g e3 + m a_ref (+ R D R^T v_ref, the body drag at v_ref)
     T   = F . R e3                    (collective thrust, clipped to what 4 rotors give)
-    R_d = [b1d, b2d, b3d],  b3d = F / |F|,  b2d = b3d x b1c / |b3d x b1c|,  b1c = (cos psi, sin psi, 0)
+    R_d = [b1d, b2d, b3d],  b3d = F / |F|,  b2d = b3d x b1c / |b3d x b1c|,
+          b1c = (cos psi, sin psi, 0)
     W_d = (-h . b2d, h . b1d, psi' e3 . b3d),  h = m / |F| (j_ref - (b3d . j_ref) b3d)
 
 The last line is the differential-flatness map of Mellinger & Kumar (ICRA 2011) from jerk and yaw
@@ -24,11 +25,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from zform.errors import InvalidParameter
 from zform.vehicle.params import GRAVITY_M_S2, VehicleParams
-from zform.vehicle.quadrotor import (
-    AttitudeCommand,
-    quaternion_to_rotation_matrix,
-    rotation_matrix_to_quaternion,
-)
+from zform.vehicle.quadrotor import AttitudeCommand
 
 __all__ = ["PositionGains", "position_control"]
 
@@ -98,11 +95,6 @@ class PositionGains:
         )
 
 
-def _unit(vectors: FloatArray) -> FloatArray:
-    result: FloatArray = vectors / np.linalg.norm(vectors, axis=-1, keepdims=True)
-    return result
-
-
 def position_control(
     estimate_position: ArrayLike,
     estimate_velocity: ArrayLike,
@@ -135,49 +127,87 @@ def position_control(
     """
     gains = PositionGains() if gains is None else gains
     mass = params.mass_kg
-    x = np.asarray(estimate_position, dtype=float)
-    v = np.asarray(estimate_velocity, dtype=float)
-    q = np.asarray(attitude, dtype=float)
-    v_ref = np.asarray(reference_velocity, dtype=float)
-    jerk = np.asarray(reference_jerk, dtype=float)
+    # component-major views (3, B): every operation below loops over the B robots contiguously
+    x = np.asarray(estimate_position, dtype=float).T
+    v = np.asarray(estimate_velocity, dtype=float).T
+    v_ref = np.asarray(reference_velocity, dtype=float).T
+    jerk = np.asarray(reference_jerk, dtype=float).T
     yaw = np.asarray(reference_yaw, dtype=float)
     yaw_rate = np.asarray(reference_yaw_rate, dtype=float)
+    axes = _body_axes(np.asarray(attitude, dtype=float))  # (3 axes, 3 components, B)
 
-    rotation = quaternion_to_rotation_matrix(q)  # (B, 3, 3)
-    error_x = x - np.asarray(reference_position, dtype=float)
-    error_v = v - v_ref
     force = (
-        -np.asarray(gains.kx) * error_x
-        - np.asarray(gains.kv) * error_v
-        + mass * np.asarray(reference_acceleration, dtype=float)
+        np.asarray(gains.kx)[:, None] * (np.asarray(reference_position, dtype=float).T - x)
+        + np.asarray(gains.kv)[:, None] * (v_ref - v)
+        + mass * np.asarray(reference_acceleration, dtype=float).T
     )
-    force[:, 2] += mass * GRAVITY_M_S2
-    if gains.drag_compensation:
-        v_ref_body = np.einsum("bji,bj->bi", rotation, v_ref)
-        force += np.einsum("bij,bj->bi", rotation, np.asarray(params.body_drag) * v_ref_body)
+    force[2] += mass * GRAVITY_M_S2
+    if gains.drag_compensation:  # + R D R^T v_ref = sum_k d_k (b_k . v_ref) b_k
+        for k, drag in enumerate(params.body_drag):
+            if drag != 0.0:
+                force += (drag * np.einsum("ib,ib->b", axes[k], v_ref)) * axes[k]
 
     # limits: keep a minimum upward force and a maximum tilt of the force from the vertical
-    force[:, 2] = np.maximum(force[:, 2], gains.min_vertical_force_fraction * params.weight_n)
-    horizontal = np.linalg.norm(force[:, :2], axis=1)
-    allowed = force[:, 2] * math.tan(gains.max_tilt_rad)
+    np.maximum(force[2], gains.min_vertical_force_fraction * params.weight_n, out=force[2])
+    horizontal = np.sqrt(force[0] ** 2 + force[1] ** 2)
+    allowed = force[2] * math.tan(gains.max_tilt_rad)
     shrink = np.where(horizontal > allowed, allowed / np.maximum(horizontal, 1e-300), 1.0)
-    force[:, :2] *= shrink[:, None]
+    force[:2] *= shrink
 
-    thrust = np.einsum("bi,bi->b", force, rotation[:, :, 2])  # F . R e3
-    thrust = np.clip(thrust, params.min_thrust_n, params.max_thrust_n)
+    thrust = np.clip(
+        np.einsum("ib,ib->b", force, axes[2]), params.min_thrust_n, params.max_thrust_n
+    )  # F . R e3
+    force_norm = np.sqrt(np.einsum("ib,ib->b", force, force))
+    b3 = force / force_norm
 
-    force_norm = np.linalg.norm(force, axis=1)
-    b3 = force / force_norm[:, None]
-    heading = np.stack([np.cos(yaw), np.sin(yaw), np.zeros_like(yaw)], axis=1)
-    b2 = _unit(np.cross(b3, heading))  # |b3 x b1c| > 0 because the tilt is below pi/2
-    b1 = np.cross(b2, b3)
-    desired = np.stack([b1, b2, b3], axis=2)  # columns are the body axes in the world
-    q_desired = np.ascontiguousarray(rotation_matrix_to_quaternion(desired))
+    # R_d = R_z(psi) R_x(phi) R_y(theta) is exactly the construction b2 ∝ b3 x b1c above
+    # (its b2 = R_z (0, cos phi, sin phi) is orthogonal to b1c); with b3 = R_z (sin theta,
+    # -sin phi cos theta, cos phi cos theta) the angles follow from b3 in the heading frame.
+    # The tilt limit keeps b3_z >= cos(max_tilt) > 0, so |phi|, |theta| < pi/2.
+    cos_yaw, sin_yaw = np.cos(yaw), np.sin(yaw)
+    sin_theta = cos_yaw * b3[0] + sin_yaw * b3[1]
+    cos_theta = np.sqrt(np.maximum(1.0 - sin_theta**2, 0.0))
+    sin_phi = (sin_yaw * b3[0] - cos_yaw * b3[1]) / cos_theta
+    cos_phi = b3[2] / cos_theta
+    c_phi = np.sqrt(0.5 * (1.0 + cos_phi))  # half angles
+    s_phi = sin_phi / (2.0 * c_phi)
+    c_theta = np.sqrt(0.5 * (1.0 + cos_theta))
+    s_theta = sin_theta / (2.0 * c_theta)
+    c_yaw, s_yaw = np.cos(0.5 * yaw), np.sin(0.5 * yaw)
+    tilt_w, tilt_x = c_phi * c_theta, s_phi * c_theta  # q_x(phi) ⊗ q_y(theta)
+    tilt_y, tilt_z = c_phi * s_theta, s_phi * s_theta
+    q_desired = np.stack(  # q_z(psi) ⊗ tilt
+        [
+            c_yaw * tilt_w - s_yaw * tilt_z,
+            c_yaw * tilt_x - s_yaw * tilt_y,
+            c_yaw * tilt_y + s_yaw * tilt_x,
+            c_yaw * tilt_z + s_yaw * tilt_w,
+        ],
+        axis=1,
+    )
+    # desired body axes b1 = R_z (cos theta, sin phi sin theta, -cos phi sin theta), b2 as above
+    u0, u1 = cos_theta, sin_phi * sin_theta
+    b1 = (cos_yaw * u0 - sin_yaw * u1, sin_yaw * u0 + cos_yaw * u1, -cos_phi * sin_theta)
+    b2 = (-sin_yaw * cos_phi, cos_yaw * cos_phi, sin_phi)
 
     # flatness feed-forward (Mellinger & Kumar 2011): body rate from jerk and yaw rate
-    h = (mass / force_norm)[:, None] * (jerk - np.einsum("bi,bi->b", b3, jerk)[:, None] * b3)
-    rate = np.empty((x.shape[0], 3), order="F")
-    rate[:, 0] = -np.einsum("bi,bi->b", h, b2)
-    rate[:, 1] = np.einsum("bi,bi->b", h, b1)
-    rate[:, 2] = yaw_rate * b3[:, 2]
-    return AttitudeCommand(thrust_n=np.ascontiguousarray(thrust), attitude=q_desired, angular_velocity=rate)
+    h = (mass / force_norm) * (jerk - np.einsum("ib,ib->b", b3, jerk) * b3)
+    rate = np.empty((yaw.shape[0], 3), order="F")
+    rate[:, 0] = -(h[0] * b2[0] + h[1] * b2[1] + h[2] * b2[2])
+    rate[:, 1] = h[0] * b1[0] + h[1] * b1[1] + h[2] * b1[2]
+    rate[:, 2] = yaw_rate * b3[2]
+    return AttitudeCommand(thrust_n=thrust, attitude=q_desired, angular_velocity=rate)
+
+
+def _body_axes(q: FloatArray) -> FloatArray:
+    """(B, 4) quaternions -> (3, 3, B): ``axes[k]`` is body axis k in the world, (3, B)."""
+    w, x, y, z = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    ww, xx, yy, zz = w * w, x * x, y * y, z * z
+    xy, xz, yz, wx, wy, wz = x * y, x * z, y * z, w * x, w * y, w * z
+    return np.array(
+        [
+            [ww + xx - yy - zz, 2 * (xy + wz), 2 * (xz - wy)],
+            [2 * (xy - wz), ww - xx + yy - zz, 2 * (yz + wx)],
+            [2 * (xz + wy), 2 * (yz - wx), ww - xx - yy + zz],
+        ]
+    )

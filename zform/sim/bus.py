@@ -113,12 +113,14 @@ class MemoryBus:
         """The receivers' views after this tick's deliveries: batch (T*N, K)."""
         shape = (self.trials, self.robots, self.senders)
         if self.loss == 0.0 and self.delay_s == 0.0 and self.jitter_s == 0.0:
-            candidate = np.full(shape, self.tick - 1, dtype=np.int64)
+            candidate = np.full(shape, self.tick, dtype=np.int64)
             arrived = np.ones(shape, dtype=bool)
         else:
             u = self.streams.uniform("jitter", shape[1:])
             delay = self.delay_s + self.jitter_s * (2.0 * u - 1.0)
-            age = 1 + np.rint(np.maximum(delay, 0.0) / self.period).astype(np.int64)
+            # deliver() runs before this tick's publish: age 0 is the message of the previous
+            # plan tick (one period old), each further tick of delay one period more.
+            age = np.rint(np.maximum(delay, 0.0) / self.period).astype(np.int64)
             age = np.minimum(age, self.depth - 1)
             candidate = self.tick - age
             arrived = self.streams.uniform("loss", shape[1:]) >= self.loss

@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from zform.assignment import IDLE, TradeState, TradeView, initial_trade_state, trade_step
-from zform.confidence import confidence_weights
+from zform.confidence import LEADER_WEIGHT_FLOOR, confidence_weights, with_leader_floor
 from zform.control.estimator import PoseDifferentiator
 from zform.control.se3 import PositionGains, position_control
 from zform.planner import FollowerSolver, follower_solver
@@ -62,6 +62,7 @@ class AgentConfig:
     trade_timeout_s: float
     vehicle: VehicleParams
     gains: PositionGains = field(default_factory=PositionGains)
+    leader_weight_floor: float = LEADER_WEIGHT_FLOOR  # least c_i,leader when heard (confidence.py)
     stale_s: float = 0.5  # a neighbour plan older than this is not used (several lost messages)
 
     @property
@@ -232,6 +233,9 @@ class AgentBatch:
         mask = in_range | (usable & virtual)
         self.neighbour_count = np.sum(in_range, axis=1)
         c = confidence_weights(mask, np.where(virtual, 0.0, distance), policy=cfg.confidence, h=cfg.range_m)
+        # Stability at δ = 1/40 s needs enough confidence in the leader (confidence.py).
+        is_leader_col = mask & (virtual | (latest.role == ROLE_LEADER))
+        c = with_leader_floor(c, is_leader_col, cfg.leader_weight_floor)
         self.orphan = ~np.any(mask, axis=1) & ~leader
 
         # Continuity values d (eq. (6) constraints): derivatives 0..l-1 at t_c.
@@ -294,13 +298,13 @@ class AgentBatch:
         v = q_j[..., :3] - q[:, None, :3]
         w = goal_j[..., :3] - goal[:, None, :3]
         score = np.einsum("bka,bka->bk", v, w)  # eq. (9): trade iff v_ij . w_ij < 0
-        follower_pair = (latest.role == ROLE_FOLLOWER) & (self.role == ROLE_FOLLOWER)[:, None]
+        # Every robot trades, the leader included: its slot is an offset from g(t) like any
+        # other (a leader that could not trade would block the followers' paths through it).
+        follower_pair = (latest.role != ROLE_VIRTUAL) & (self.role != ROLE_VIRTUAL)[:, None]
         want = (score < 0.0) & in_range & follower_pair & (self.slot >= 0)[:, None] & (latest.slot >= 0)
-        may_propose = (
-            (self.role == ROLE_FOLLOWER) & self.schedule.in_transition(np.full(self.size, t)) & self.alive
-        )
+        may_propose = self.schedule.in_transition(np.full(self.size, t)) & self.alive
         tv = TradeView(
-            valid=usable & (latest.role == ROLE_FOLLOWER),
+            valid=usable & (latest.role != ROLE_VIRTUAL),
             alive=view.alive,
             # A dead robot owns nothing (its last message is kept for the handshake rules).
             slot=np.where(view.alive, latest.slot, -1),

@@ -56,7 +56,9 @@ class MocapConfig:
                 raise InvalidParameter(f"MocapConfig.{name}: expected a number, got {value!r}")
             if not math.isfinite(value) or value < 0 or (value == 0 and not zero_ok):
                 bound = ">= 0" if zero_ok else "> 0"
-                raise InvalidParameter(f"MocapConfig.{name}: expected finite {bound}, got {value!r}")
+                raise InvalidParameter(
+                    f"MocapConfig.{name}: expected finite {bound}, got {value!r}"
+                )
 
     @property
     def period_s(self) -> float:

@@ -83,7 +83,7 @@ class VehicleParams:
     # ------------------------------------------------------------------ derived quantities
     @property
     def physical_diameter_m(self) -> float:
-        """Rotor tip to rotor tip, ``2 (arm_length + rotor_radius)``, m (0.54 m for the Hummingbird)."""
+        """Rotor tip to tip, ``2 (arm_length + rotor_radius)``, m (0.54 m for the Hummingbird)."""
         return 2.0 * (self.arm_length_m + self.rotor_radius_m)
 
     @property
@@ -93,7 +93,7 @@ class VehicleParams:
 
     @property
     def hover_rotor_speed_rad_s(self) -> float:
-        """Rotor speed at which four rotors carry the weight, ``sqrt(m g / (4 k_thrust))``, rad/s."""
+        """Speed at which four rotors carry the weight, ``sqrt(m g / (4 k_thrust))``, rad/s."""
         return math.sqrt(self.weight_n / (4.0 * self.k_thrust))
 
     @property
@@ -142,7 +142,7 @@ class VehicleParams:
         ``omega_squared = mixer_matrix @ [T, Mx, My, Mz]`` gives the squared rotor speeds,
         (rad/s)^2, that produce a wrench (before clipping to the speed limits).
         """
-        matrix = np.linalg.inv(self.allocation_matrix) / self.k_thrust
+        matrix = np.asarray(np.linalg.inv(self.allocation_matrix), dtype=np.float64) / self.k_thrust
         matrix.setflags(write=False)
         return matrix
 
@@ -270,10 +270,12 @@ _FIELD_SPECS: dict[str, _Spec] = {
 
 
 def _check_consistency(params: VehicleParams, fail: Any) -> None:
-    """Cross-field checks: a rigid body, a vehicle that can hover, an envelope around the airframe."""
+    """Cross-field checks: a rigid body, able to hover, an envelope around the airframe."""
     ixx, iyy, izz = params.inertia_kg_m2
     if not (ixx + iyy >= izz and iyy + izz >= ixx and izz + ixx >= iyy):
-        raise fail("inertia_kg_m2", "principal moments obeying the triangle inequality", [ixx, iyy, izz])
+        raise fail(
+            "inertia_kg_m2", "principal moments obeying the triangle inequality", [ixx, iyy, izz]
+        )
     if 2.0 * params.rotor_radius_m > math.sqrt(2.0) * params.arm_length_m:
         raise fail(
             "rotor_radius_m",

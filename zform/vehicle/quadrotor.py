@@ -18,9 +18,9 @@ stiffest element, the 5 ms motor lag, is discretised exactly (``1 - exp(-dt/tau)
 ``dt``); the attitude uses the exact exponential map for the body rate held over the step and is
 renormalised each step, so the quaternion stays unit to rounding.
 
-The hot path is written for few, large numpy calls: the quaternion product, quaternion-to-matrix
-and cross product are bilinear maps evaluated as one outer product followed by one small matrix
-product with a constant tensor.
+The hot path is written for few numpy calls over contiguous length-B arrays (see the layout note
+above :func:`step`); the general-shape helpers (``quaternion_multiply`` ...) evaluate the bilinear
+maps as one outer product and one small matrix product with a constant tensor.
 """
 
 from __future__ import annotations
@@ -117,11 +117,7 @@ def _quadratic_tensor(n: int, form: object) -> FloatArray:
 
 
 _MULTIPLY = _bilinear_tensor(4, 4, _hamilton_scalar)  # (16, 4): p ⊗ q
-_CONJUGATE_MULTIPLY = _bilinear_tensor(
-    4, 4, lambda p, q: _hamilton_scalar(p * np.array([1.0, -1.0, -1.0, -1.0]), q)
-)  # (16, 4): conj(p) ⊗ q
 _TO_MATRIX = _quadratic_tensor(4, _rotation_scalar)  # (16, 9): R(q), row-major
-_CROSS = _bilinear_tensor(3, 3, np.cross)  # (9, 3): a x b
 
 
 # ---------------------------------------------------------------------- quaternion helpers
@@ -170,8 +166,16 @@ def rotation_matrix_to_quaternion(rotation: ArrayLike) -> FloatArray:
     pick = np.argmax(squares, axis=-1)
     big = 0.5 * np.sqrt(np.maximum(np.take_along_axis(squares, pick[..., None], -1)[..., 0], 0))
     s = 0.25 / big
-    d21, d02, d10 = m[..., 2, 1] - m[..., 1, 2], m[..., 0, 2] - m[..., 2, 0], m[..., 1, 0] - m[..., 0, 1]
-    s01, s02, s12 = m[..., 0, 1] + m[..., 1, 0], m[..., 0, 2] + m[..., 2, 0], m[..., 1, 2] + m[..., 2, 1]
+    d21, d02, d10 = (
+        m[..., 2, 1] - m[..., 1, 2],
+        m[..., 0, 2] - m[..., 2, 0],
+        m[..., 1, 0] - m[..., 0, 1],
+    )
+    s01, s02, s12 = (
+        m[..., 0, 1] + m[..., 1, 0],
+        m[..., 0, 2] + m[..., 2, 0],
+        m[..., 1, 2] + m[..., 2, 1],
+    )
     candidates = np.stack(
         [
             np.stack([big, d21 * s, d02 * s, d10 * s], axis=-1),
@@ -253,9 +257,10 @@ class VehicleState:
         angular_velocity: ArrayLike,
         rotor_speed: ArrayLike,
     ) -> VehicleState:
-        """Validated constructor: converts to column-major float64, checks shapes and finiteness.
+        """Validated constructor: converts to float64, checks shapes and finiteness.
 
-        Column-major (B, n) arrays are what :func:`step` reads without a copy.
+        Vectors are stored column-major and the attitude row-major, the layouts :func:`step`
+        reads without a copy.
 
         Raises
         ------
@@ -272,7 +277,11 @@ class VehicleState:
         converted: dict[str, FloatArray] = {}
         batch: int | None = None
         for name, (raw, width) in arrays.items():
-            array = np.asfortranarray(raw, dtype=np.float64)
+            array = (
+                np.ascontiguousarray(raw, dtype=np.float64)
+                if name == "attitude"
+                else np.asfortranarray(raw, dtype=np.float64)
+            )
             if array.ndim != 2 or array.shape[1] != width:
                 raise InvalidParameter(f"{name}: expected shape (B, {width}), got {array.shape}")
             if batch is None:
@@ -334,7 +343,7 @@ def hover_command(state: VehicleState, params: VehicleParams) -> AttitudeCommand
     batch = state.batch_size
     return AttitudeCommand(
         thrust_n=np.full(batch, params.weight_n),
-        attitude=np.asfortranarray(quaternion_from_yaw(yaw_from_quaternion(state.attitude))),
+        attitude=np.ascontiguousarray(quaternion_from_yaw(yaw_from_quaternion(state.attitude))),
         angular_velocity=np.zeros((batch, 3), order="F"),
     )
 
@@ -356,7 +365,7 @@ def _rows(array: FloatArray) -> FloatArray:
 
 def _complex_pair(q: FloatArray) -> tuple[NDArray[np.complex128], NDArray[np.complex128]]:
     """(B, 4) quaternions -> (w + x i, y + z i), two (B,) complex views."""
-    pair = np.ascontiguousarray(q).view(np.complex128)
+    pair = np.ascontiguousarray(q, dtype=np.float64).view(np.complex128)
     return pair[:, 0], pair[:, 1]
 
 
@@ -490,9 +499,7 @@ def step(
     np.multiply(err_a.real, err_b.imag, out=half_error[2])
     wrench_cmd = np.empty((4, batch))
     wrench_cmd[0] = command.thrust_n
-    np.subtract(
-        gyroscopic - c.moment_p * half_error, c.moment_d * rate_error, out=wrench_cmd[1:]
-    )
+    np.subtract(gyroscopic - c.moment_p * half_error, c.moment_d * rate_error, out=wrench_cmd[1:])
 
     # --- mixer and motors (first-order lag, exact for a command held over the tick)
     speed = c.mixer @ wrench_cmd

@@ -130,7 +130,7 @@ class SafetyMonitor:
     _in_envelope: BoolArray = field(init=False, repr=False)
     _collisions: IntArray = field(init=False, repr=False)
     _near_misses: IntArray = field(init=False, repr=False)
-    _min_pair: FloatArray = field(init=False, repr=False)
+    _min_pair_sq: FloatArray = field(init=False, repr=False)
     _steps: int = field(init=False, default=0, repr=False)
 
     def __post_init__(self) -> None:
@@ -153,7 +153,7 @@ class SafetyMonitor:
         self._in_envelope = np.zeros((self.n_trials, n_pairs), dtype=bool)
         self._collisions = np.zeros(self.n_trials, dtype=np.int64)
         self._near_misses = np.zeros(self.n_trials, dtype=np.int64)
-        self._min_pair = np.full((self.n_trials, n_pairs), np.inf)
+        self._min_pair_sq = np.full((self.n_trials, n_pairs), np.inf)
 
     @classmethod
     def from_params(cls, params: VehicleParams, n_trials: int, n_robots: int) -> SafetyMonitor:
@@ -185,12 +185,17 @@ class SafetyMonitor:
         if self._pair_i.size == 0:
             return
         relative = x[:, self._pair_j] - x[:, self._pair_i]  # (T, P, 3)
-        squared = np.einsum("tpk,tpk->tp", relative, relative)
-        distance = np.sqrt(squared)
-        contact = distance < self.physical_diameter_m
-        envelope = (distance < self.effective_diameter_m) | inside_downwash(
-            relative, self.downwash_radius_m, self.downwash_half_height_m
-        )
+        # squared distances throughout (no square root per step); the minimum is rooted on read
+        component_sq = relative * relative
+        horizontal_sq = component_sq[..., 0] + component_sq[..., 1]
+        vertical_sq = component_sq[..., 2]
+        distance_sq = horizontal_sq + vertical_sq
+        contact = distance_sq < self.physical_diameter_m**2
+        envelope = (distance_sq < self.effective_diameter_m**2) | (
+            horizontal_sq * self.downwash_radius_m**-2
+            + vertical_sq * self.downwash_half_height_m**-2
+            < 1.0
+        )  # the same test as inside_downwash
         if alive_mask is not None:
             alive = np.asarray(alive_mask, dtype=bool)
             if alive.shape != (self.n_trials, self.n_robots):
@@ -201,17 +206,17 @@ class SafetyMonitor:
             both = alive[:, self._pair_i] & alive[:, self._pair_j]
             contact &= both
             envelope &= both
-            distance = np.where(both, distance, np.inf)
+            distance_sq = np.where(both, distance_sq, np.inf)
         # an event is a pair that enters the region now and was outside at the last update
         self._collisions += np.count_nonzero(contact & ~self._in_contact, axis=1)
         self._near_misses += np.count_nonzero(envelope & ~self._in_envelope, axis=1)
         self._in_contact = contact
         self._in_envelope = envelope
-        np.minimum(self._min_pair, distance, out=self._min_pair)
+        np.minimum(self._min_pair_sq, distance_sq, out=self._min_pair_sq)
 
     def summary(self) -> SafetySummary:
         """Per-trial statistics so far (copies; the monitor keeps accumulating)."""
-        pair_min = self._min_pair.copy()
+        pair_min = np.sqrt(self._min_pair_sq)
         overall = pair_min.min(axis=1) if pair_min.shape[1] else np.full(self.n_trials, np.inf)
         return SafetySummary(
             collisions=self._collisions.copy(),

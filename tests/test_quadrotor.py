@@ -1,0 +1,354 @@
+"""Vehicle parameters and quadrotor physics: checked against physical laws and a second,
+independent (per-vehicle, rotation-matrix, scipy) formulation of the same model."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from zform.errors import InvalidScenario
+from zform.vehicle import quadrotor as quad
+from zform.vehicle.params import GRAVITY_M_S2, VehicleParams, load_vehicle
+
+DT = 1e-3
+HOVER_DRIFT_M = 1e-3
+REFERENCE_STEP_TOL = 1e-9
+QUATERNION_NORM_TOL = 1e-9
+FREE_FALL_DISCRETE_TOL_M = 1e-9
+# 10 degree roll step. Linear model: wn = 30 rad/s, zeta = 0.8 -> overshoot 1.5 %, 2 % settling
+# ~ 4 / (zeta wn) = 0.17 s. The motors add a 5 ms lag, so allow 0.25 s and 5 % overshoot.
+ROLL_STEP_RAD = math.radians(10.0)
+SETTLE_TIME_S = 0.25
+SETTLE_BAND = 0.02
+OVERSHOOT_MAX = 0.05
+MODEL_MATCH_TOL_RAD = 0.15 * ROLL_STEP_RAD
+
+PARAMS = load_vehicle()
+
+
+# ---------------------------------------------------------------------- parameters
+def test_default_vehicle_is_the_hummingbird() -> None:
+    assert PARAMS.physical_diameter_m == pytest.approx(0.54)
+    assert PARAMS.mass_kg == 0.5
+    assert PARAMS.inertia_kg_m2 == (3.65e-3, 3.68e-3, 7.03e-3)
+    assert PARAMS.effective_diameter_m == 0.7
+    assert PARAMS.downwash_half_height_m > PARAMS.downwash_radius_m
+    # four rotors at hover speed carry the weight
+    assert 4 * PARAMS.k_thrust * PARAMS.hover_rotor_speed_rad_s**2 == pytest.approx(
+        PARAMS.mass_kg * GRAVITY_M_S2
+    )
+
+
+def test_mixer_inverts_allocation() -> None:
+    wrench = np.array([5.0, 0.1, -0.05, 0.01])
+    speed_sq = PARAMS.mixer_matrix @ wrench
+    back = PARAMS.k_thrust * PARAMS.allocation_matrix @ speed_sq
+    np.testing.assert_allclose(back, wrench, rtol=1e-12)
+    # independent check of the roll moment: r x (0, 0, f) summed over the rotors
+    forces = PARAMS.k_thrust * speed_sq
+    moment = np.sum(np.cross(PARAMS.rotor_positions_m, forces[:, None] * [0, 0, 1]), axis=0)
+    np.testing.assert_allclose(moment[:2], wrench[1:3], atol=1e-12)
+
+
+def _default_text() -> str:
+    path = Path(__file__).resolve().parents[1] / "zform" / "vehicle" / "hummingbird.toml"
+    return path.read_text()
+
+
+@pytest.mark.parametrize(
+    ("edit", "field"),
+    [
+        (lambda t: t.replace("mass_kg = 0.500", ""), "mass_kg"),
+        (lambda t: t.replace("mass_kg = 0.500", "mass_kg = -0.5"), "mass_kg"),
+        (lambda t: t.replace("mass_kg = 0.500", 'mass_kg = "heavy"'), "mass_kg"),
+        (lambda t: t.replace("k_thrust = 5.57e-6", "k_thrust = nan"), "k_thrust"),
+        (lambda t: t + "\nwingspan_m = 1.0\n", "wingspan_m"),
+        (
+            lambda t: t.replace("body_drag = [0.223, 0.223, 0.435]", "body_drag = [0.2, 0.2]"),
+            "body_drag",
+        ),
+        (
+            lambda t: t.replace(
+                "attitude_kp = [900.0, 900.0, 100.0]", "attitude_kp = [900.0, 900.0, true]"
+            ),
+            "attitude_kp",
+        ),
+        (
+            lambda t: t.replace("downwash_half_height_m = 1.4", "downwash_half_height_m = 0.3"),
+            "downwash_half_height_m",
+        ),
+        (
+            lambda t: t.replace("rotor_speed_max_rad_s = 1500.0", "rotor_speed_max_rad_s = 300.0"),
+            "rotor_speed_max_rad_s",
+        ),
+        (
+            lambda t: t.replace("effective_diameter_m = 0.7", "effective_diameter_m = 0.4"),
+            "effective_diameter_m",
+        ),
+    ],
+)
+def test_broken_vehicle_file_names_file_and_field(tmp_path: Path, edit: object, field: str) -> None:
+    path = tmp_path / "broken.toml"
+    path.write_text(edit(_default_text()))  # type: ignore[operator]
+    with pytest.raises(InvalidScenario) as caught:
+        load_vehicle(path)
+    assert caught.value.field == field
+    assert caught.value.path == str(path)
+    assert str(path) in str(caught.value) and field in str(caught.value)
+
+
+def test_unparsable_toml_is_invalid_scenario(tmp_path: Path) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text("mass_kg = = 1")
+    with pytest.raises(InvalidScenario) as caught:
+        load_vehicle(path)
+    assert caught.value.path == str(path)
+
+
+def test_from_mapping_with_prefix_and_defaults() -> None:
+    params = VehicleParams.from_mapping({"mass_kg": 0.6}, "scenario.toml", defaults=PARAMS)
+    assert params.mass_kg == 0.6 and params.k_thrust == PARAMS.k_thrust
+    with pytest.raises(InvalidScenario) as caught:
+        VehicleParams.from_mapping(
+            {"mass_kg": 0}, "s.toml", field_prefix="vehicle", defaults=PARAMS
+        )
+    assert caught.value.field == "vehicle.mass_kg"
+
+
+# ---------------------------------------------------------------------- helpers
+def test_quaternion_helpers_agree_with_scipy() -> None:
+    rng = np.random.default_rng(1)
+    q = Rotation.random(50, random_state=3).as_quat()[:, [3, 0, 1, 2]]
+    p = Rotation.random(50, random_state=4).as_quat()[:, [3, 0, 1, 2]]
+    to_scipy = lambda x: Rotation.from_quat(x[:, [1, 2, 3, 0]])  # noqa: E731
+    np.testing.assert_allclose(
+        quad.quaternion_to_rotation_matrix(q), to_scipy(q).as_matrix(), atol=1e-12
+    )
+    np.testing.assert_allclose(
+        quad.quaternion_to_rotation_matrix(quad.quaternion_multiply(p, q)),
+        (to_scipy(p) * to_scipy(q)).as_matrix(),
+        atol=1e-12,
+    )
+    back = quad.rotation_matrix_to_quaternion(to_scipy(q).as_matrix())
+    np.testing.assert_allclose(np.abs(np.sum(back * q, axis=1)), 1.0, atol=1e-12)
+    rv = rng.normal(size=(50, 3))
+    np.testing.assert_allclose(
+        quad.quaternion_to_rotation_matrix(quad.quaternion_from_rotation_vector(rv)),
+        Rotation.from_rotvec(rv).as_matrix(),
+        atol=1e-12,
+    )
+    yaw = rng.uniform(-3, 3, 50)
+    np.testing.assert_allclose(
+        quad.yaw_from_quaternion(quad.quaternion_from_yaw(yaw)), yaw, atol=1e-12
+    )
+
+
+# ---------------------------------------------------------------------- physics
+def _reference_step(
+    state: quad.VehicleState, command: quad.AttitudeCommand, params: VehicleParams, dt: float
+) -> quad.VehicleState:
+    """The same model written per vehicle with rotation matrices and scipy (slow, obvious)."""
+    inertia = np.diag(params.inertia_kg_m2)
+    kp, kd = np.asarray(params.attitude_kp), np.asarray(params.attitude_kd)
+    allocation = params.allocation_matrix
+    out = {k: [] for k in ("p", "v", "q", "w", "s")}
+    for b in range(state.batch_size):
+        rot = Rotation.from_quat(state.attitude[b, [1, 2, 3, 0]]).as_matrix()
+        rot_d = Rotation.from_quat(command.attitude[b, [1, 2, 3, 0]]).as_matrix()
+        w = state.angular_velocity[b]
+        e_r_hat = 0.5 * (rot_d.T @ rot - rot.T @ rot_d)
+        e_r = np.array([e_r_hat[2, 1], e_r_hat[0, 2], e_r_hat[1, 0]])
+        e_w = w - rot.T @ rot_d @ command.angular_velocity[b]
+        gyro = np.cross(w, inertia @ w)
+        moment = inertia @ (-kp * e_r - kd * e_w) + gyro
+        forces = np.linalg.solve(allocation, np.r_[command.thrust_n[b], moment])
+        speed_cmd = np.sqrt(
+            np.clip(
+                forces / params.k_thrust,
+                params.rotor_speed_min_rad_s**2,
+                params.rotor_speed_max_rad_s**2,
+            )
+        )
+        blend = 1 - math.exp(-dt / params.motor_time_constant_s)
+        speed = state.rotor_speed[b] + blend * (speed_cmd - state.rotor_speed[b])
+        thrust_moment = allocation @ (params.k_thrust * speed**2)
+        drag = -rot @ np.diag(params.body_drag) @ rot.T @ state.velocity[b]
+        accel = (rot[:, 2] * thrust_moment[0] + drag) / params.mass_kg - [0, 0, GRAVITY_M_S2]
+        v = state.velocity[b] + accel * dt
+        p = state.position[b] + v * dt
+        w_new = w + np.linalg.solve(inertia, thrust_moment[1:] - gyro) * dt
+        q = (Rotation.from_matrix(rot) * Rotation.from_rotvec(w_new * dt)).as_quat()[[3, 0, 1, 2]]
+        for key, value in zip("pvqws", (p, v, q, w_new, speed), strict=True):
+            out[key].append(value)
+    return quad.VehicleState(*(np.array(out[k]) for k in "pvqws"))
+
+
+def _random_state(rng: np.random.Generator, batch: int) -> quad.VehicleState:
+    return quad.VehicleState.from_arrays(
+        position=rng.uniform(1, 3, (batch, 3)),
+        velocity=rng.normal(0, 2, (batch, 3)),
+        attitude=Rotation.random(batch, random_state=int(rng.integers(1 << 30))).as_quat()[
+            :, [3, 0, 1, 2]
+        ],
+        angular_velocity=rng.normal(0, 3, (batch, 3)),
+        rotor_speed=rng.uniform(200, 900, (batch, 4)),
+    )
+
+
+def test_step_matches_independent_reference() -> None:
+    rng = np.random.default_rng(7)
+    batch = 40
+    state = _random_state(rng, batch)
+    command = quad.AttitudeCommand(
+        thrust_n=rng.uniform(0, 12, batch),
+        attitude=Rotation.random(batch, random_state=11).as_quat()[:, [3, 0, 1, 2]],
+        angular_velocity=rng.normal(0, 2, (batch, 3)),
+    )
+    fast = quad.step(state, command, PARAMS, DT)
+    slow = _reference_step(state, command, PARAMS, DT)
+    for name in ("position", "velocity", "angular_velocity", "rotor_speed"):
+        np.testing.assert_allclose(
+            getattr(fast, name), getattr(slow, name), rtol=REFERENCE_STEP_TOL, atol=1e-9
+        )
+    np.testing.assert_allclose(
+        np.abs(np.sum(fast.attitude * slow.attitude, axis=1)), 1.0, atol=1e-12
+    )
+    # anisotropic drag exercises the b1 branch
+    params = dataclasses.replace(PARAMS, body_drag=(0.1, 0.3, 0.5))
+    np.testing.assert_allclose(
+        quad.step(state, command, params, DT).velocity,
+        _reference_step(state, command, params, DT).velocity,
+        rtol=REFERENCE_STEP_TOL,
+        atol=1e-9,
+    )
+
+
+def test_hover_is_an_equilibrium() -> None:
+    rng = np.random.default_rng(2)
+    start = quad.hover_state(rng.uniform(0.5, 3, (8, 3)), PARAMS, yaw=rng.uniform(-3, 3, 8))
+    command = quad.hover_command(start, PARAMS)
+    end = quad.step_many(start, command, PARAMS, DT, n_steps=5000)
+    assert np.max(np.linalg.norm(end.position - start.position, axis=1)) < HOVER_DRIFT_M
+    np.testing.assert_allclose(
+        np.abs(np.sum(end.attitude * start.attitude, axis=1)), 1.0, atol=1e-12
+    )
+
+
+def test_free_fall_follows_gravity_then_rests_on_ground() -> None:
+    params = dataclasses.replace(PARAMS, body_drag=(0.0, 0.0, 0.0))
+    z0 = 2.0
+    state = quad.VehicleState.from_arrays(
+        position=[[0.0, 0.0, z0]],
+        velocity=np.zeros((1, 3)),
+        attitude=[[1.0, 0, 0, 0]],
+        angular_velocity=np.zeros((1, 3)),
+        rotor_speed=np.zeros((1, 4)),
+    )
+    command = quad.AttitudeCommand(np.zeros(1), np.array([[1.0, 0, 0, 0]]), np.zeros((1, 3)))
+    heights = []
+    for _ in range(1000):
+        state = quad.step(state, command, params, DT)
+        heights.append(state.position[0, 2])
+    n = np.arange(1, 1001)
+    t = n * DT
+    airborne = t < math.sqrt(2 * z0 / GRAVITY_M_S2) - 0.01
+    # semi-implicit Euler, exactly: z_n = z0 - g dt^2 n (n + 1) / 2 ...
+    discrete = z0 - GRAVITY_M_S2 * DT**2 * n * (n + 1) / 2
+    np.testing.assert_allclose(
+        np.array(heights)[airborne], discrete[airborne], atol=FREE_FALL_DISCRETE_TOL_M
+    )
+    # ... which is z0 - g t^2 / 2 up to the first-order term g dt t / 2
+    continuous = z0 - 0.5 * GRAVITY_M_S2 * t**2
+    assert (
+        np.max(np.abs(np.array(heights)[airborne] - continuous[airborne]))
+        <= 0.5 * GRAVITY_M_S2 * DT * 0.64 + 1e-12
+    )
+    # then it rests on the ground, at rest
+    assert state.position[0, 2] == 0.0 and np.all(state.velocity == 0.0)
+    assert np.min(heights) >= 0.0
+
+
+def test_free_fall_with_linear_drag_matches_analytic_velocity() -> None:
+    state = quad.hover_state([[0.0, 0.0, 50.0]], PARAMS)
+    state = dataclasses.replace(state, rotor_speed=np.zeros((1, 4), order="F"))
+    command = quad.AttitudeCommand(np.zeros(1), np.array([[1.0, 0, 0, 0]]), np.zeros((1, 3)))
+    state = quad.step_many(state, command, PARAMS, DT, n_steps=1000)
+    k = PARAMS.body_drag[2] / PARAMS.mass_kg  # v' = -g - k v
+    expected = -GRAVITY_M_S2 / k * (1 - math.exp(-k * 1.0))
+    assert state.velocity[0, 2] == pytest.approx(expected, rel=2e-3)
+
+
+def test_takeoff_from_ground_and_sitting_on_it() -> None:
+    ground = quad.hover_state([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]], PARAMS)
+    command = quad.hover_command(ground, PARAMS)
+    command = dataclasses.replace(command, thrust_n=np.array([1.3, 0.5]) * PARAMS.weight_n)
+    end = quad.step_many(ground, command, PARAMS, DT, n_steps=500)
+    assert end.position[0, 2] > 0.2  # 0.3 g net upwards for ~0.5 s
+    assert end.position[1, 2] == 0.0 and np.all(end.velocity[1] == 0.0)
+
+
+def test_quaternion_stays_unit_under_aggressive_commands() -> None:
+    rng = np.random.default_rng(5)
+    batch = 16
+    state = quad.hover_state(np.c_[np.zeros((batch, 2)), np.full(batch, 100.0)], PARAMS)
+    worst = 0.0
+    for k in range(10_000):
+        if k % 20 == 0:  # a new command every 20 ms, large angles and rates
+            command = quad.AttitudeCommand(
+                thrust_n=rng.uniform(0, PARAMS.max_thrust_n, batch),
+                attitude=Rotation.random(batch, random_state=k).as_quat()[:, [3, 0, 1, 2]],
+                angular_velocity=rng.normal(0, 10, (batch, 3)),
+            )
+        state = quad.step(state, command, PARAMS, DT)
+        worst = max(worst, float(np.max(np.abs(np.linalg.norm(state.attitude, axis=1) - 1))))
+    assert worst < QUATERNION_NORM_TOL
+    assert np.max(np.abs(state.angular_velocity)) > 1.0  # it really was aggressive
+
+
+def _roll(q: np.ndarray) -> np.ndarray:
+    w, x, y, z = q.T
+    return np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+
+
+def test_attitude_firmware_roll_step() -> None:
+    state = quad.hover_state([[0.0, 0.0, 20.0]], PARAMS)
+    target = quad.quaternion_from_rotation_vector(np.array([[ROLL_STEP_RAD, 0.0, 0.0]]))
+    command = quad.AttitudeCommand(np.array([PARAMS.weight_n]), target, np.zeros((1, 3)))
+    rolls = []
+    for _ in range(600):
+        state = quad.step(state, command, PARAMS, DT)
+        rolls.append(_roll(state.attitude)[0])
+    roll = np.array(rolls)
+    t = np.arange(1, 601) * DT
+    assert np.max(roll) < ROLL_STEP_RAD * (1 + OVERSHOOT_MAX)
+    settled = t >= SETTLE_TIME_S
+    assert np.max(np.abs(roll[settled] - ROLL_STEP_RAD)) < SETTLE_BAND * ROLL_STEP_RAD
+    # the response follows the designed second-order model (wn = 30 rad/s, zeta = 0.8) ...
+    wn = math.sqrt(PARAMS.attitude_kp[0])
+    zeta = PARAMS.attitude_kd[0] / (2 * wn)
+    wd = wn * math.sqrt(1 - zeta**2)
+    model = ROLL_STEP_RAD * (
+        1
+        - np.exp(-zeta * wn * t) * (np.cos(wd * t) + zeta / math.sqrt(1 - zeta**2) * np.sin(wd * t))
+    )
+    assert np.max(np.abs(roll - model)) < MODEL_MATCH_TOL_RAD
+    # ... and is not instantaneous: a rigid body needs time to turn
+    assert roll[19] < 0.5 * ROLL_STEP_RAD
+
+
+def test_rotor_limits_and_motor_lag() -> None:
+    state = quad.hover_state([[0.0, 0.0, 5.0]], PARAMS)
+    command = quad.AttitudeCommand(np.array([1e3]), np.array([[1.0, 0, 0, 0]]), np.zeros((1, 3)))
+    one = quad.step(state, command, PARAMS, DT)
+    blend = 1 - math.exp(-DT / PARAMS.motor_time_constant_s)
+    hover = PARAMS.hover_rotor_speed_rad_s
+    np.testing.assert_allclose(
+        one.rotor_speed, hover + blend * (PARAMS.rotor_speed_max_rad_s - hover), rtol=1e-12
+    )
+    many = quad.step_many(state, command, PARAMS, DT, n_steps=200)
+    np.testing.assert_allclose(many.rotor_speed, PARAMS.rotor_speed_max_rad_s, rtol=1e-9)
