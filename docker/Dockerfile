@@ -15,14 +15,15 @@
 # the legacy builder works too.
 ARG BASE_IMAGE=python:3.11-slim
 
-# ---------------------------------------------------------------- build stage: the venv
-FROM ${BASE_IMAGE} AS venv
-LABEL org.zform.stage=venv
-# Dependencies and the project may come from separate directories so that a change of the
-# zform sources reinstalls one small wheel, not the scientific stack (build-offline.sh does
-# this); with the flat `pip wheel . -w docker/wheelhouse` layout both name the same directory.
+# ---------------------------------------------------------------- build stages
+# deps: the venv with every dependency; project: zform installed on top, its own files
+# gathered under /stage. The runtime copies them as two layers, so a change of the zform
+# sources rebuilds a layer of kilobytes, not the ~330 MB scientific stack.
+FROM ${BASE_IMAGE} AS deps
+LABEL org.zform.stage=deps
+# With the flat `pip wheel . -w docker/wheelhouse` layout both arguments name the same
+# directory; build-offline.sh passes deps/ and project/ separately.
 ARG WHEELHOUSE=docker/wheelhouse
-ARG PROJECT_WHEELHOUSE=${WHEELHOUSE}
 ARG PIP_INSTALL_FLAGS=--no-index
 # A venv works the same on python:3.11-slim and on Debian's python3, which refuses system-wide
 # pip installs (PEP 668). Test suites of the scientific stack are never imported at run time.
@@ -30,16 +31,25 @@ COPY ${WHEELHOUSE}/ /tmp/wheelhouse/
 RUN python3 -m venv /opt/zform \
  && /opt/zform/bin/python -m pip install --no-cache-dir --disable-pip-version-check \
         ${PIP_INSTALL_FLAGS} --find-links /tmp/wheelhouse /tmp/wheelhouse/*.whl \
+ && /opt/zform/bin/python -m pip uninstall --yes --quiet setuptools zform \
  && find /opt/zform/lib -depth -type d -name tests -path '*/site-packages/*' \
         \( -path '*/numpy/*' -o -path '*/scipy/*' -o -path '*/matplotlib/*' -o -path '*/pandas/*' \
            -o -path '*/fontTools/*' -o -path '*/contourpy/*' -o -path '*/kiwisolver/*' \) \
         -exec rm -rf {} +
+
+FROM deps AS venv
+LABEL org.zform.stage=venv
+ARG WHEELHOUSE=docker/wheelhouse
+ARG PROJECT_WHEELHOUSE=${WHEELHOUSE}
+ARG PIP_INSTALL_FLAGS=--no-index
 COPY ${PROJECT_WHEELHOUSE}/ /tmp/project/
-# pip and setuptools go last: the runtime needs neither.
 RUN /opt/zform/bin/python -m pip install --no-cache-dir --disable-pip-version-check \
         ${PIP_INSTALL_FLAGS} --find-links /tmp/project --find-links /tmp/wheelhouse zform \
- && /opt/zform/bin/python -m pip uninstall --yes --quiet pip setuptools \
- && /opt/zform/bin/python -c "import zform, zenoh, numpy, scipy, piqp, msgpack, typer"
+ && /opt/zform/bin/python -c "import zform, zenoh, numpy, scipy, piqp, msgpack, typer" \
+ && /opt/zform/bin/python -c "import importlib.metadata as md, os, shutil; \
+[ (os.makedirs(os.path.dirname('/stage' + p), exist_ok=True), shutil.copy2(p, '/stage' + p)) \
+  for p in (os.path.normpath(str(md.distribution('zform').locate_file(f))) \
+            for f in md.distribution('zform').files) if os.path.isfile(p) ]"
 
 # ---------------------------------------------------------------- runtime stage
 FROM ${BASE_IMAGE}
@@ -56,7 +66,8 @@ RUN groupadd --system --gid ${ZFORM_GID} zform \
  && mkdir -p /out \
  && chown zform:zform /out
 
-COPY --from=venv /opt/zform /opt/zform
+COPY --from=deps /opt/zform /opt/zform
+COPY --from=venv /stage/ /
 COPY docker/healthcheck.sh /opt/zform/bin/zform-healthcheck
 COPY docker/seed_router.py /opt/zform/share/zform/seed_router.py
 

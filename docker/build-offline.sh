@@ -206,7 +206,9 @@ stage_image() {
             && docker build -t "${IMAGE}" "${args[@]}" "${REPO_ROOT}"
     } >"${CACHE_DIR}/docker-build.log" 2>&1 \
         || { cat "${CACHE_DIR}/docker-build.log" >&2; die "docker build failed"; }
-    docker image prune --force --filter "label=org.zform.stage=venv" >/dev/null
+    # Superseded (now untagged) build stages and images of this Dockerfile only.
+    docker image prune --force --filter "label=org.zform.stage" >/dev/null
+    docker image prune --force --filter "label=org.opencontainers.image.title=zform" >/dev/null
     log "stage c: image ${IMAGE} ($(docker image inspect -f '{{ .Size }}' "${IMAGE}" \
         | awk '{ printf "%.0f MB", $1 / 1e6 }')): $(elapsed "${t0}") s"
 }

@@ -220,9 +220,6 @@ class AgentProcess:
         rates = self.scenario.rates
         self.stats.frames += 1
         core.on_pose(t, np.asarray(position)[None, :], np.asarray(attitude)[None, :])
-        if t + EPS_S >= self._next_plan:
-            self._plan(t)
-            self._next_plan = (math.floor(t * rates.plan_hz + 1e-6) + 1) / rates.plan_hz
         if t + EPS_S >= self._next_command:
             cmd = core.command(t)
             self._cmd_seq += 1
@@ -236,6 +233,11 @@ class AgentProcess:
             latency = time.perf_counter() - received
             self.stats.latencies_us.append(latency * 1e6)
             self._next_command = (math.floor(t * rates.command_hz + 1e-6) + 1) / rates.command_hz
+        # The replan comes after the command: the command is the latency-critical output, the
+        # new plan is used from the next command on.
+        if t + EPS_S >= self._next_plan:
+            self._plan(t)
+            self._next_plan = (math.floor(t * rates.plan_hz + 1e-6) + 1) / rates.plan_hz
         if self.lockstep:
             self.transport.put(keys.ack(self.swarm, self.robot_id), encode(AckMessage(self.robot_id, frame)))
         if time.perf_counter() - received > 1.0 / rates.mocap_hz:

@@ -274,15 +274,17 @@ class Launcher:
     def _failovers(self, events: list[dict[str, Any]]) -> list[dict[str, Any]]:
         out = []
         for k in self.kills:
-            if k.get("robot_id") is None or k["action"] != "kill":
+            if k.get("robot_id") is None:
                 continue
             ev = next((e for e in events if e["dead_id"] == k["robot_id"]), None)
             if ev is None:
-                out.append({"dead_id": k["robot_id"], "new_leader_id": None, "detected_after_ms": None,
+                out.append({"action": k["action"], "dead_id": k["robot_id"], "new_leader_id": None,
+                            "detected_after_ms": None,
                             "new_plan_after_ms": None})
                 continue
             new_plan = ev.get("new_plan_wall")
             out.append({
+                "action": k["action"],
                 "dead_id": k["robot_id"],
                 "was_leader": ev.get("was_leader", False),
                 "new_leader_id": ev.get("new_leader_id"),

@@ -50,6 +50,7 @@ from zform.vehicle.safety import SafetyMonitor
 STATUS_HZ = 10.0
 METRICS_HZ = 40.0
 RECORD_HZ = 20.0
+RECOVERED_M = 0.1  # shape error under which the team counts as back in formation
 
 
 @dataclass
@@ -75,6 +76,7 @@ class WorldStats:
     commands_received: int = 0
     plans_received: int = 0
     mocap_sent: int = 0
+    slot_conflicts: int = 0
     failovers: list[FailoverEvent] = field(default_factory=list)
 
 
@@ -133,6 +135,7 @@ class WorldProcess:
         self._plan_filter = SequenceFilter(self.drops)
         self._sq_err = np.zeros(3)
         self._err_samples = 0
+        self._err_series: list[tuple[float, float, float]] = []  # (sim t, wall, max error m)
         self._rec_t: list[float] = []
         self._rec_pos: list[np.ndarray] = []
         self._rec_des: list[np.ndarray] = []
@@ -385,6 +388,11 @@ class WorldProcess:
 
     def _metrics(self, t: float) -> None:
         des, flying = self._desired(t)
+        with self._lock:
+            live_slots = [m.slot for r, m in self._plans.items() if r in self._alive and m.slot >= 0]
+        # The assignment must stay a permutation at every instant (PAPER-NOTES §8).
+        if len(live_slots) != len(set(live_slots)):
+            self.stats.slot_conflicts += 1
         if np.count_nonzero(flying) < 2:
             return
         x = self.world.state.position[flying]
@@ -392,6 +400,7 @@ class WorldProcess:
         e = (x - x.mean(axis=0)) - (d - d.mean(axis=0))
         self._sq_err += np.mean(e**2, axis=0)
         self._err_samples += 1
+        self._err_series.append((t, time.time(), float(np.max(np.linalg.norm(e, axis=1)))))
 
     def _record(self, t: float) -> None:
         des, _ = self._desired(t)
@@ -401,6 +410,20 @@ class WorldProcess:
         self._rec_ref.append(self.trajectory.evaluate(t).copy())
 
     # ------------------------------------------------------------------ report
+    def _recovery(self) -> list[dict[str, Any]]:
+        """After each robot loss: how long until the live robots' shape error stays < 0.1 m."""
+        out = []
+        for ev in self.stats.failovers:
+            after = [(w, e) for (_, w, e) in self._err_series if w >= ev.detected_wall]
+            back = None
+            for i, (w, _) in enumerate(after):
+                if all(e < RECOVERED_M for _, e in after[i:]):
+                    back = w - ev.detected_wall
+                    break
+            worst = max((e for _, e in after), default=float("nan"))
+            out.append({"dead_id": ev.dead_id, "back_within_0_1m_after_s": back, "worst_error_m": worst})
+        return out
+
     def _write_report(self, t: float, *, partial: bool) -> dict[str, Any]:
         from zform.cli.report import report_document, write_json_atomic
 
@@ -455,6 +478,8 @@ class WorldProcess:
                 "dropped": self.drops.snapshot(),
             },
             "failover_events": [e.to_json() for e in self.stats.failovers],
+            "slot_conflicts": self.stats.slot_conflicts,
+            "recovery": self._recovery(),
             "landed": [int(i) + 1 for i in np.nonzero(self.world.landed)[0]],
             "alive": sorted(alive),
         }

@@ -100,7 +100,10 @@ class WorldBatch:
         # Level attitude with yaw kept; tilt slightly against horizontal velocity.
         acc = np.zeros((self.size, 3))
         acc[:, :2] = -cfg.velocity_gain * v[:, :2]
-        acc[:, 2] = GRAVITY + cfg.velocity_gain * (vz_target - v[:, 2])
+        # Feed-forward of the body drag at the target descent rate, so the vehicle really
+        # descends at descent_mps (drag is linear in velocity, params.body_drag).
+        drag_z = float(np.asarray(p.body_drag)[2]) / p.mass_kg
+        acc[:, 2] = GRAVITY + cfg.velocity_gain * (vz_target - v[:, 2]) + drag_z * vz_target
         acc[:, :2] = np.clip(acc[:, :2], -2.0, 2.0)
         thrust = p.mass_kg * np.linalg.norm(acc, axis=1)
         zb = acc / np.linalg.norm(acc, axis=1, keepdims=True)

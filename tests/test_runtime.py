@@ -1,0 +1,139 @@
+"""Integration tests of the multi-process runtime: real world + agent processes over Zenoh on
+loopback, killed (SIGKILL) and stopped (SIGSTOP) mid-flight; assertions on the run report.
+
+Every process is started by :class:`zform.runtime.launcher.Launcher`, bounded in time and
+terminated on every exit path; each test checks that none is left behind.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from zform.runtime.launcher import Action, Launcher
+from zform.scenario import load_scenario
+from zform.sim.simulator import run_batch
+
+pytestmark = pytest.mark.slow
+
+DETECT_LIMIT_MS = 50.0  # issue figure: SIGKILL of the leader detected within 50 ms
+NEW_PLAN_LIMIT_MS = 100.0  # new leader's first plan within 100 ms of the kill
+LEASE_LIMIT_MS = 1000.0  # a stopped peer is declared dead within the lease (<= 1 s)
+RECOVERY_LIMIT_S = 3.0  # back within 0.1 m of the shape within 3 s
+LOCKSTEP_VS_SIM_M = 0.05
+
+LEADER_SCENARIO = """
+name = "leader-short"
+robots = 4
+duration_s = 9.0
+leader = "robot"
+initial_assignment = "ordered"
+[trajectory]
+kind = "waypoints"
+mean_speed_mps = 0.3
+order = 7
+start_s = 0.5
+waypoints = [[0.0, 0.0, 1.6, 0.0], [1.5, 0.5, 1.8, 0.0]]
+[formation]
+range_m = 3.0
+[[formation.shapes]]
+shape = "v_shape"
+params = { spacing = 1.2, angle_rad = 1.4 }
+"""
+
+STUDY1_SHORT = """
+name = "study1-short"
+robots = 4
+duration_s = 8.0
+leader = "virtual"
+initial_assignment = "random"
+[trajectory]
+kind = "hover"
+waypoints = [[0.0, 0.0, 1.5, 0.0]]
+[formation]
+range_m = "delta"
+[[formation.shapes]]
+shape = "square"
+params = { edge = 1.0 }
+[[formation.shapes]]
+shape = "line"
+params = { spacing = 1.0 }
+start_s = 1.0
+duration_s = 4.0
+"""
+
+
+def fly(tmp_path: Path, text: str, actions: list[Action], clock: str = "realtime", seed: int = 0) -> dict[str, Any]:
+    path = tmp_path / "scenario.toml"
+    path.write_text(text)
+    sc = load_scenario(str(path))
+    launcher = Launcher(str(path), sc, agents=sc.robots, clock=clock, actions=actions, seed=seed,
+                        workdir=tmp_path / "run", timeout_s=120.0)
+    try:
+        doc = launcher.run()
+    finally:
+        pids = list(launcher.pids().values())
+    for pid in pids:  # nothing left behind
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    assert doc.get("summary"), f"no report; logs in {tmp_path / 'run'}"
+    assert len(set(pids)) == sc.robots + 1  # world + one process per robot, distinct PIDs
+    return doc
+
+
+def test_sigkill_of_the_leader_fails_over(tmp_path: Path) -> None:
+    doc = fly(tmp_path, LEADER_SCENARIO, [Action("kill", 0, 3.0)])
+    rt = doc["runtime"]
+    (fo,) = rt["failovers"]
+    assert fo["dead_id"] == 1
+    assert fo["new_leader_id"] == 2  # lowest-id live robot
+    assert fo["detected_after_ms"] <= DETECT_LIMIT_MS
+    assert fo["new_plan_after_ms"] <= NEW_PLAN_LIMIT_MS
+    assert doc["summary"]["collisions"] == 0
+    (rec,) = rt["recovery"]
+    assert rec["back_within_0_1m_after_s"] is not None
+    assert rec["back_within_0_1m_after_s"] <= RECOVERY_LIMIT_S
+    assert rt["slot_conflicts"] == 0
+
+
+def test_sigkill_of_the_virtual_leader_host_rehosts(tmp_path: Path) -> None:
+    doc = fly(tmp_path, STUDY1_SHORT, [Action("kill", 0, 0.8)])
+    (fo,) = doc["runtime"]["failovers"]
+    assert fo["dead_id"] == 1  # the lowest id hosts the group reference first
+    assert fo["new_leader_id"] == 2
+    assert fo["new_plan_after_ms"] is not None and fo["new_plan_after_ms"] <= NEW_PLAN_LIMIT_MS
+    assert doc["summary"]["collisions"] == 0
+
+
+def test_sigstop_peer_declared_dead_within_lease(tmp_path: Path) -> None:
+    # Long enough for the failsafe: 0.25 s without commands, 1 s hover, descent at 0.5 m/s.
+    doc = fly(tmp_path, LEADER_SCENARIO.replace("duration_s = 9.0", "duration_s = 9.5"), [Action("stop", 3, 2.0)])
+    (fo,) = doc["runtime"]["failovers"]
+    assert fo["action"] == "stop" and fo["dead_id"] == 3
+    assert fo["detected_after_ms"] is not None
+    assert fo["detected_after_ms"] <= LEASE_LIMIT_MS
+    # The stopped robot's vehicle fails safe and lands; the others keep flying.
+    assert 3 in doc["runtime"]["landed"]
+    assert doc["summary"]["collisions"] == 0
+
+
+def test_sigkill_of_a_follower_during_a_trade_keeps_a_permutation(tmp_path: Path) -> None:
+    # Trades of Study 1 happen about 1-2.5 s into the transition; kill robot 3 in the middle.
+    doc = fly(tmp_path, STUDY1_SHORT, [Action("kill", 3, 2.2)], seed=3)
+    rt = doc["runtime"]
+    assert rt["slot_conflicts"] == 0  # never two live robots owning one slot
+    assert 3 not in rt["alive"]
+
+
+def test_lockstep_matches_the_in_process_simulator(tmp_path: Path) -> None:
+    doc = fly(tmp_path, STUDY1_SHORT, [], clock="lockstep", seed=5)
+    path = tmp_path / "scenario.toml"
+    (ref,), _ = run_batch(load_scenario(str(path)), [5])
+    s = doc["summary"]
+    assert s["collisions"] == 0 and ref.collisions == 0
+    assert s["converged"] == 1 and ref.converged
+    assert abs(s["max_final_shape_error_m"] - ref.final_shape_error_m) <= LOCKSTEP_VS_SIM_M
+    assert doc["runtime"]["world"]["lockstep_timeouts"] <= 5
