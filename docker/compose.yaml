@@ -24,7 +24,7 @@ services:
       ZFORM_ROLE: "world"
       ZFORM_ID: "0"
       ZFORM_SWARM: "${ZFORM_SWARM:-zform}"
-      ZFORM_LISTEN: "tcp/0.0.0.0:7447"
+      ZFORM_LISTEN: ""
       ZFORM_H: "${ZFORM_H:-}"
       ZFORM_CONNECT: "${ZFORM_WORLD_CONNECT:-}"
     networks:

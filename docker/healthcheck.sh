@@ -3,7 +3,8 @@
 # own process (role ZFORM_ROLE, id ZFORM_ID, swarm ZFORM_SWARM) is visible on Zenoh.
 #
 # The probe connects only to the process in this container (its listen endpoint on loopback)
-# and must not listen itself: it would collide with the process's own port.
+# and must not listen itself: it would collide with the process's own port (ZFORM_LISTEN and
+# ZFORM_ENDPOINT are dropped).
 set -eu
 role="${ZFORM_ROLE:-agent}"
 id="${ZFORM_ID:-0}"
@@ -12,4 +13,4 @@ set -- --role "$role" --id "$id"
 if [ -n "${ZFORM_SWARM:-}" ]; then
     set -- --swarm "$ZFORM_SWARM" "$@"
 fi
-exec env -u ZFORM_LISTEN ZFORM_CONNECT="$connect" zform health "$@"
+exec env -u ZFORM_LISTEN -u ZFORM_ENDPOINT ZFORM_CONNECT="$connect" zform health "$@"

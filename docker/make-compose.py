@@ -91,6 +91,9 @@ def render(n_robots: int, first_id: int = 1) -> str:
     out = [HEADER.format(n=n_robots, first=first, port=ZENOH_PORT).rstrip("\n"), "", "services:"]
 
     world_env = _common_env("world", 0)
+    # The world listens on --endpoint; listening on the same port again via ZFORM_LISTEN (the
+    # image default) would fail with "address in use". Empty = unset for the CLI.
+    world_env["ZFORM_LISTEN"] = ""
     world_env["ZFORM_CONNECT"] = "${ZFORM_WORLD_CONNECT:-}"
     out += _service(
         "world",

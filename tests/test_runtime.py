@@ -66,12 +66,22 @@ duration_s = 4.0
 """
 
 
-def fly(tmp_path: Path, text: str, actions: list[Action], clock: str = "realtime", seed: int = 0) -> dict[str, Any]:
+def fly(
+    tmp_path: Path, text: str, actions: list[Action], clock: str = "realtime", seed: int = 0
+) -> dict[str, Any]:
     path = tmp_path / "scenario.toml"
     path.write_text(text)
     sc = load_scenario(str(path))
-    launcher = Launcher(str(path), sc, agents=sc.robots, clock=clock, actions=actions, seed=seed,
-                        workdir=tmp_path / "run", timeout_s=120.0)
+    launcher = Launcher(
+        str(path),
+        sc,
+        agents=sc.robots,
+        clock=clock,
+        actions=actions,
+        seed=seed,
+        workdir=tmp_path / "run",
+        timeout_s=120.0,
+    )
     try:
         doc = launcher.run()
     finally:
@@ -110,7 +120,11 @@ def test_sigkill_of_the_virtual_leader_host_rehosts(tmp_path: Path) -> None:
 
 def test_sigstop_peer_declared_dead_within_lease(tmp_path: Path) -> None:
     # Long enough for the failsafe: 0.25 s without commands, 1 s hover, descent at 0.5 m/s.
-    doc = fly(tmp_path, LEADER_SCENARIO.replace("duration_s = 9.0", "duration_s = 9.5"), [Action("stop", 3, 2.0)])
+    doc = fly(
+        tmp_path,
+        LEADER_SCENARIO.replace("duration_s = 9.0", "duration_s = 9.5"),
+        [Action("stop", 3, 2.0)],
+    )
     (fo,) = doc["runtime"]["failovers"]
     assert fo["action"] == "stop" and fo["dead_id"] == 3
     assert fo["detected_after_ms"] is not None

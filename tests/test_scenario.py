@@ -77,7 +77,10 @@ def test_good_file_loads(tmp_path: Path) -> None:
         (lambda s: s.replace('range_m = "delta"', "range_m = -1.0"), "formation.range_m"),
         (lambda s: s.replace("edge = 1.0", "edge = 0.5"), "formation.shapes[0]"),
         (lambda s: s.replace('shape = "line"', 'shape = "blob"'), "formation.shapes[1]"),
-        (lambda s: s.replace("duration_s = 4.0", "duration_s = 0.0"), "formation.shapes[1].duration_s"),
+        (
+            lambda s: s.replace("duration_s = 4.0", "duration_s = 0.0"),
+            "formation.shapes[1].duration_s",
+        ),
         (lambda s: "bogus = 1\n" + s, "bogus"),
         (lambda s: s + "\n[planner]\nkappa = [0.0, 1.0]\n", "planner.kappa[0]"),
         (lambda s: s + "\n[rates]\nplan_hz = 5000.0\n", "rates.plan_hz"),

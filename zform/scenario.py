@@ -21,9 +21,21 @@ from typing import Any
 from zform.errors import InvalidScenario
 
 ALLOWED_TOP = {
-    "name", "description", "robots", "duration_s", "leader", "initial_assignment",
-    "vehicle", "trajectory", "formation", "planner", "rates", "mocap", "network",
-    "control", "bounds",
+    "name",
+    "description",
+    "robots",
+    "duration_s",
+    "leader",
+    "initial_assignment",
+    "vehicle",
+    "trajectory",
+    "formation",
+    "planner",
+    "rates",
+    "mocap",
+    "network",
+    "control",
+    "bounds",
 }
 
 
@@ -201,13 +213,16 @@ def load_scenario(name_or_path: str) -> Scenario:
     else:
         if not path.exists():
             raise InvalidScenario(
-                str(path), "<file>",
+                str(path),
+                "<file>",
                 f"an existing TOML file or a built-in name ({', '.join(builtin_names())})",
             )
         try:
             text = path.read_text()
         except (OSError, UnicodeDecodeError) as exc:
-            raise InvalidScenario(str(path), "<file>", "a readable UTF-8 TOML file", str(exc)) from exc
+            raise InvalidScenario(
+                str(path), "<file>", "a readable UTF-8 TOML file", str(exc)
+            ) from exc
         source = str(path)
     try:
         data = tomllib.loads(text)
@@ -225,7 +240,9 @@ def scenario_from_mapping(data: dict[str, Any], source: str | None = None) -> Sc
     duration = _float(source, "duration_s", _required(source, "duration_s", data), 0.5, 3600.0)
     leader = _choice(source, "leader", data.get("leader", "virtual"), ("virtual", "robot"))
     init = _choice(
-        source, "initial_assignment", data.get("initial_assignment", "random"),
+        source,
+        "initial_assignment",
+        data.get("initial_assignment", "random"),
         ("random", "ordered"),
     )
     vehicle = data.get("vehicle", {})
@@ -254,10 +271,21 @@ def scenario_from_mapping(data: dict[str, Any], source: str | None = None) -> Sc
             source, "duration_s", f">= the end of the last shape change ({last_end:g} s)", duration
         )
     return Scenario(
-        name=name, description=description, robots=robots, duration_s=duration, leader=leader,
-        initial_assignment=init, vehicle_file=vehicle_file, trajectory=trajectory,
-        formation=formation, planner=planner, rates=rates, mocap=mocap, network=network,
-        control=control, source=source,
+        name=name,
+        description=description,
+        robots=robots,
+        duration_s=duration,
+        leader=leader,
+        initial_assignment=init,
+        vehicle_file=vehicle_file,
+        trajectory=trajectory,
+        formation=formation,
+        planner=planner,
+        rates=rates,
+        mocap=mocap,
+        network=network,
+        control=control,
+        source=source,
     )
 
 
@@ -267,7 +295,9 @@ def scenario_from_mapping(data: dict[str, Any], source: str | None = None) -> Sc
 def _trajectory(source: str | None, t: Any) -> TrajectorySpec:
     _table(source, "trajectory", t)
     _no_unknown(
-        source, "trajectory", t,
+        source,
+        "trajectory",
+        t,
         {"kind", "waypoints", "mean_speed_mps", "order", "start_s", "speed_factor"},
     )
     kind = _choice(source, "trajectory.kind", t.get("kind", "hover"), ("hover", "waypoints"))
@@ -286,14 +316,20 @@ def _trajectory(source: str | None, t: Any) -> TrajectorySpec:
             raise InvalidScenario(source, f + "[2]", "an altitude z >= 0.3 m", vals[2])
         points.append((vals[0], vals[1], vals[2], vals[3]))
     if kind == "waypoints" and len(points) < 2:
-        raise InvalidScenario(source, "trajectory.waypoints", "at least 2 waypoints for kind 'waypoints'")
+        raise InvalidScenario(
+            source, "trajectory.waypoints", "at least 2 waypoints for kind 'waypoints'"
+        )
     return TrajectorySpec(
         kind=kind,
         waypoints=tuple(points),
-        mean_speed_mps=_float(source, "trajectory.mean_speed_mps", t.get("mean_speed_mps", 0.5), 0.01, 20.0),
+        mean_speed_mps=_float(
+            source, "trajectory.mean_speed_mps", t.get("mean_speed_mps", 0.5), 0.01, 20.0
+        ),
         order=_int(source, "trajectory.order", t.get("order", 7), 7, 15),
         start_s=_float(source, "trajectory.start_s", t.get("start_s", 0.0), 0.0, 3600.0),
-        speed_factor=_float(source, "trajectory.speed_factor", t.get("speed_factor", 1.0), 0.05, 20.0),
+        speed_factor=_float(
+            source, "trajectory.speed_factor", t.get("speed_factor", 1.0), 0.05, 20.0
+        ),
     )
 
 
@@ -302,20 +338,39 @@ def _formation(source: str | None, f: Any, robots: int) -> FormationSpec:
         raise InvalidScenario(source, "formation", "a [formation] table with [[formation.shapes]]")
     _table(source, "formation", f)
     _no_unknown(
-        source, "formation", f,
-        {"range_m", "effective_diameter_m", "delta_m", "confidence", "assignment", "progress", "shapes"},
+        source,
+        "formation",
+        f,
+        {
+            "range_m",
+            "effective_diameter_m",
+            "delta_m",
+            "confidence",
+            "assignment",
+            "progress",
+            "shapes",
+        },
     )
-    d_r = _float(source, "formation.effective_diameter_m", f.get("effective_diameter_m", 0.7), 0.05, 10.0)
+    d_r = _float(
+        source, "formation.effective_diameter_m", f.get("effective_diameter_m", 0.7), 0.05, 10.0
+    )
     delta = _float(source, "formation.delta_m", f.get("delta_m", math.sqrt(2.0) * d_r), 0.05, 20.0)
     if delta < math.sqrt(2.0) * d_r - 1e-9:
         raise InvalidScenario(
-            source, "formation.delta_m", f">= sqrt(2) * d_r = {math.sqrt(2.0) * d_r:.4f} m (eq. (10))", delta
+            source,
+            "formation.delta_m",
+            f">= sqrt(2) * d_r = {math.sqrt(2.0) * d_r:.4f} m (eq. (10))",
+            delta,
         )
     raw_range = f.get("range_m", "delta")
-    range_m = delta if raw_range == "delta" else _float(source, "formation.range_m", raw_range, 0.05, 1e4)
+    range_m = (
+        delta if raw_range == "delta" else _float(source, "formation.range_m", raw_range, 0.05, 1e4)
+    )
     shapes_raw = f.get("shapes")
     if not isinstance(shapes_raw, list) or not shapes_raw:
-        raise InvalidScenario(source, "formation.shapes", "a non-empty array of tables [[formation.shapes]]")
+        raise InvalidScenario(
+            source, "formation.shapes", "a non-empty array of tables [[formation.shapes]]"
+        )
     steps: list[ShapeStep] = []
     last_end = -math.inf
     for k, s in enumerate(shapes_raw):
@@ -326,7 +381,8 @@ def _formation(source: str | None, f: Any, robots: int) -> FormationSpec:
         params = s.get("params", {})
         _table(source, fld + ".params", params)
         clean: dict[str, float] = {
-            str(key): v if isinstance(v, int) and not isinstance(v, bool)
+            str(key): v
+            if isinstance(v, int) and not isinstance(v, bool)
             else _float(source, f"{fld}.params.{key}", v, -1e4, 1e4)
             for key, v in params.items()
         }
@@ -337,7 +393,10 @@ def _formation(source: str | None, f: Any, robots: int) -> FormationSpec:
                 raise InvalidScenario(source, fld + ".duration_s", "a transition time > 0 s", dur)
             if start < last_end:
                 raise InvalidScenario(
-                    source, fld + ".start_s", f">= the end of the previous change ({last_end:g} s)", start
+                    source,
+                    fld + ".start_s",
+                    f">= the end of the previous change ({last_end:g} s)",
+                    start,
                 )
             last_end = start + dur
         else:
@@ -347,9 +406,15 @@ def _formation(source: str | None, f: Any, robots: int) -> FormationSpec:
         range_m=range_m,
         effective_diameter_m=d_r,
         delta_m=delta,
-        confidence=_choice(source, "formation.confidence", f.get("confidence", "uniform"), ("uniform", "distance")),
-        assignment=_choice(source, "formation.assignment", f.get("assignment", "local"), ("local", "optimal")),
-        progress=_choice(source, "formation.progress", f.get("progress", "linear"), ("linear", "constant-snap")),
+        confidence=_choice(
+            source, "formation.confidence", f.get("confidence", "uniform"), ("uniform", "distance")
+        ),
+        assignment=_choice(
+            source, "formation.assignment", f.get("assignment", "local"), ("local", "optimal")
+        ),
+        progress=_choice(
+            source, "formation.progress", f.get("progress", "linear"), ("linear", "constant-snap")
+        ),
         shapes=tuple(steps),
     )
     _check_shapes(source, spec, robots)
@@ -371,19 +436,29 @@ def _check_shapes(source: str | None, spec: FormationSpec, robots: int) -> None:
             check_separation(shape, spec.delta_m - 1e-9)
         except InvalidShape as exc:
             raise InvalidScenario(
-                source, fld, f"slots separated by at least Δ = {spec.delta_m:.3f} m (eq. (10)): {exc}"
+                source,
+                fld,
+                f"slots separated by at least Δ = {spec.delta_m:.3f} m (eq. (10)): {exc}",
             ) from exc
 
 
 def _planner(source: str | None, p: Any) -> PlannerSpec:
     _table(source, "planner", p)
-    _no_unknown(source, "planner", p, {"order", "horizon_s", "kappa", "continuity", "continuity_source"})
+    _no_unknown(
+        source, "planner", p, {"order", "horizon_s", "kappa", "continuity", "continuity_source"}
+    )
     kappa_raw = p.get("kappa", [1.0, 2.0 / 3.0, 1.0 / 9.0])
     if not isinstance(kappa_raw, list) or not 1 <= len(kappa_raw) <= 5:
-        raise InvalidScenario(source, "planner.kappa", "a list of 1..5 non-negative weights", kappa_raw)
-    kappa = tuple(_float(source, f"planner.kappa[{k}]", v, 0.0, 1e6) for k, v in enumerate(kappa_raw))
+        raise InvalidScenario(
+            source, "planner.kappa", "a list of 1..5 non-negative weights", kappa_raw
+        )
+    kappa = tuple(
+        _float(source, f"planner.kappa[{k}]", v, 0.0, 1e6) for k, v in enumerate(kappa_raw)
+    )
     if kappa[0] <= 0.0:
-        raise InvalidScenario(source, "planner.kappa[0]", "> 0 (kappa_1 > 0 ensures convergence)", kappa[0])
+        raise InvalidScenario(
+            source, "planner.kappa[0]", "> 0 (kappa_1 > 0 ensures convergence)", kappa[0]
+        )
     order = _int(source, "planner.order", p.get("order", 10), 5, 16)
     continuity = _int(source, "planner.continuity", p.get("continuity", 3), 1, 4)
     return PlannerSpec(
@@ -392,7 +467,10 @@ def _planner(source: str | None, p: Any) -> PlannerSpec:
         kappa=kappa,
         continuity=continuity,
         continuity_source=_choice(
-            source, "planner.continuity_source", p.get("continuity_source", "plan"), ("plan", "state")
+            source,
+            "planner.continuity_source",
+            p.get("continuity_source", "plan"),
+            ("plan", "state"),
         ),
     )
 
@@ -405,7 +483,9 @@ def _rates(source: str | None, r: Any) -> RatesSpec:
             raise InvalidScenario(source, f"rates.{name}", "a rate in [1, 10000] Hz", v)
     for name in ("mocap_hz", "command_hz", "plan_hz"):
         if getattr(spec, name) > spec.physics_hz:
-            raise InvalidScenario(source, f"rates.{name}", "<= rates.physics_hz", getattr(spec, name))
+            raise InvalidScenario(
+                source, f"rates.{name}", "<= rates.physics_hz", getattr(spec, name)
+            )
     return spec
 
 
@@ -442,7 +522,9 @@ def _no_unknown(source: str | None, prefix: str, t: dict[str, Any], allowed: set
     for key in t:
         if key not in allowed:
             fld = f"{prefix}.{key}" if prefix else key
-            raise InvalidScenario(source, fld, f"one of the known fields ({', '.join(sorted(allowed))})")
+            raise InvalidScenario(
+                source, fld, f"one of the known fields ({', '.join(sorted(allowed))})"
+            )
 
 
 def _str(source: str | None, fld: str, v: Any) -> str:

@@ -59,8 +59,10 @@ def bench_planner() -> dict[str, Any]:
     batched = _timeit(lambda: solver.solve(tau_b, d_b), repeat=20, number=5)
     # piqp with active bounds: a target far outside a small box.
     bounds = PlanBounds(
-        position_min=np.array([-1.0, -1.0, 0.5]), position_max=np.array([1.0, 1.0, 2.5]),
-        velocity_max=np.array([1.0, 1.0, 1.0]), acceleration_max=np.array([3.0, 3.0, 3.0]),
+        position_min=np.array([-1.0, -1.0, 0.5]),
+        position_max=np.array([1.0, 1.0, 2.5]),
+        velocity_max=np.array([1.0, 1.0, 1.0]),
+        acceleration_max=np.array([3.0, 3.0, 3.0]),
     )
     tau_c = np.zeros((4, p))
     tau_c[:3, 0] = [3.0, 0.0, 1.5]
@@ -68,7 +70,9 @@ def bench_planner() -> dict[str, Any]:
     d_c = np.zeros((4, solver.continuity))
     d_c[:3, 0] = [0.0, 0.0, 1.5]
     try:
-        constrained = _timeit(lambda: solve_constrained(tau_c, d_c, bounds, solver), repeat=30, number=5)
+        constrained = _timeit(
+            lambda: solve_constrained(tau_c, d_c, bounds, solver), repeat=30, number=5
+        )
         unconstrained_ok = True
     except InfeasiblePlan:
         constrained, unconstrained_ok = [float("nan")], False
@@ -86,9 +90,15 @@ def bench_planner() -> dict[str, Any]:
 
 
 def bench_physics() -> dict[str, Any]:
-    """Physics step time vs N (attitude firmware + motors + rigid body), per step and per vehicle."""
+    """Physics step time vs N (attitude firmware, motors, rigid body), per step and vehicle."""
     from zform.vehicle.params import load_vehicle
-    from zform.vehicle.quadrotor import hover_command, hover_state, step
+    from zform.vehicle.quadrotor import (
+        AttitudeCommand,
+        VehicleState,
+        hover_command,
+        hover_state,
+        step,
+    )
 
     params = load_vehicle()
     rows = []
@@ -98,10 +108,20 @@ def bench_physics() -> dict[str, Any]:
         state = hover_state(pos, params)
         cmd = hover_command(state, params)
         number = max(20, 2000 // max(1, n // 16))
-        ts = _timeit(lambda s=state, c=cmd: step(s, c, params, 1e-3), repeat=5, number=number)
+
+        def one_step(s: VehicleState = state, c: AttitudeCommand = cmd) -> object:
+            return step(s, c, params, 1e-3)
+
+        ts = _timeit(one_step, repeat=5, number=number)
         t = statistics.median(ts)
-        rows.append({"vehicles": n, "step_us": t * 1e6, "per_vehicle_us": t * 1e6 / n,
-                     "realtime_factor_at_1kHz": 1e-3 / t})
+        rows.append(
+            {
+                "vehicles": n,
+                "step_us": t * 1e6,
+                "per_vehicle_us": t * 1e6 / n,
+                "realtime_factor_at_1kHz": 1e-3 / t,
+            }
+        )
     return {"rows": rows}
 
 
@@ -168,7 +188,11 @@ def _cpu_count() -> int:
 def update_benchmarks_file(path: Path, name: str, section: str) -> None:
     """Replace (or append) the section of benchmark ``name`` in BENCHMARKS.md."""
     marker = f"## zform bench {name}\n"
-    text = path.read_text() if path.exists() else "# zform benchmarks\n\nEach section is written by the command it names.\n\n"
+    text = (
+        path.read_text()
+        if path.exists()
+        else "# zform benchmarks\n\nEach section is written by the command it names.\n\n"
+    )
     if marker in text:
         start = text.index(marker)
         nxt = text.find("\n## zform bench ", start + len(marker))

@@ -9,12 +9,16 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
 
 from zform.errors import InvalidScenario, ZformError
+
+if TYPE_CHECKING:
+    from zform.runtime.transport import TransportConfig
+    from zform.scenario import Scenario
 
 app = typer.Typer(
     add_completion=False,
@@ -24,11 +28,11 @@ app = typer.Typer(
 console = Console(stderr=True)
 
 
-def _load(scenario: str, **overrides: object) -> object:
+def _load(scenario: str, **overrides: Any) -> Scenario:
     from zform.scenario import load_scenario
 
     try:
-        return load_scenario(scenario).with_overrides(**overrides)  # type: ignore[arg-type]
+        return load_scenario(scenario).with_overrides(**overrides)
     except InvalidScenario as exc:
         console.print(f"[bold red]error:[/] {exc}")
         raise typer.Exit(2) from exc
@@ -41,13 +45,19 @@ def sim(
     seed: Annotated[int, typer.Option(help="seed of the first trial (trial k uses seed + k)")] = 0,
     h: Annotated[float | None, typer.Option("--h", help="communication range h, m")] = None,
     speed: Annotated[float | None, typer.Option(help="group trajectory speed factor")] = None,
-    assignment: Annotated[str | None, typer.Option(help="local (Algorithm 2) | optimal (Hungarian)")] = None,
+    assignment: Annotated[
+        str | None, typer.Option(help="local (Algorithm 2) | optimal (Hungarian)")
+    ] = None,
     loss: Annotated[float | None, typer.Option(help="plan message loss probability")] = None,
     delay: Annotated[float | None, typer.Option(help="plan message delay, ms")] = None,
     jitter: Annotated[float | None, typer.Option(help="plan message delay jitter, ms")] = None,
     workers: Annotated[int, typer.Option(min=1, max=64, help="worker processes")] = 2,
-    json_path: Annotated[Path | None, typer.Option("--json", help="write the JSON report here")] = None,
-    plots: Annotated[Path | None, typer.Option(help="write Fig. 5 / Fig. 6 PNGs into this folder")] = None,
+    json_path: Annotated[
+        Path | None, typer.Option("--json", help="write the JSON report here")
+    ] = None,
+    plots: Annotated[
+        Path | None, typer.Option(help="write Fig. 5 / Fig. 6 PNGs into this folder")
+    ] = None,
 ) -> None:
     """Run the in-process team simulator (world + agents through an in-memory bus)."""
     from rich.progress import Progress
@@ -58,20 +68,31 @@ def sim(
     if assignment is not None and assignment not in ("local", "optimal"):
         console.print("[bold red]error:[/] --assignment: expected 'local' or 'optimal'")
         raise typer.Exit(2)
-    sc = _load(scenario, range_m=h, speed_factor=speed, assignment=assignment,
-               loss=loss, delay_ms=delay, jitter_ms=jitter)
+    sc = _load(
+        scenario,
+        range_m=h,
+        speed_factor=speed,
+        assignment=assignment,
+        loss=loss,
+        delay_ms=delay,
+        jitter_ms=jitter,
+    )
     try:
         with Progress(console=console, transient=True, disable=trials < 2) as bar:
-            task = bar.add_task(f"{sc.name}: {trials} trials", total=trials)  # type: ignore[attr-defined]
+            task = bar.add_task(f"{sc.name}: {trials} trials", total=trials)
             results, rec, wall = run_trials(
-                sc, trials, seed, workers=workers, record=min(10, trials),  # type: ignore[arg-type]
+                sc,
+                trials,
+                seed,
+                workers=workers,
+                record=min(10, trials),
                 on_progress=lambda done, total: bar.update(task, completed=done),
             )
     except ZformError as exc:
         console.print(f"[bold red]error:[/] {exc}")
         raise typer.Exit(2) from exc
     summary = summarise(results, wall)
-    name = sc.name  # type: ignore[attr-defined]
+    name = sc.name
     if json_path is not None:
         write_json_atomic(json_path, report_document(name, results, summary))
     if plots is not None:
@@ -89,7 +110,9 @@ def bench(
     what: Annotated[str, typer.Argument(help="planner | physics | sim | runtime")],
     json_path: Annotated[Path | None, typer.Option("--json", help="write results as JSON")] = None,
     trials: Annotated[int, typer.Option(help="Monte Carlo trials for 'sim'")] = 1000,
-    markdown: Annotated[Path, typer.Option(help="benchmarks file to update")] = Path("BENCHMARKS.md"),
+    markdown: Annotated[Path, typer.Option(help="benchmarks file to update")] = Path(
+        "BENCHMARKS.md"
+    ),
 ) -> None:
     """Measure the planner, the physics, the simulator or the runtime; update BENCHMARKS.md."""
     import json as _json
@@ -107,7 +130,10 @@ def bench(
 
         runners["runtime"] = bench_runtime
     if what not in runners:
-        console.print(f"[bold red]error:[/] unknown benchmark {what!r}: expected one of planner, physics, sim, runtime")
+        console.print(
+            f"[bold red]error:[/] unknown benchmark {what!r}: "
+            "expected one of planner, physics, sim, runtime"
+        )
         raise typer.Exit(2)
     result = runners[what]()
     typer.echo(_json.dumps(result, indent=2))
@@ -119,15 +145,22 @@ def bench(
 SwarmOpt = Annotated[str, typer.Option(envvar="ZFORM_SWARM", help="swarm name: scopes every key")]
 EndpointOpt = Annotated[
     str | None,
-    typer.Option(envvar="ZFORM_ENDPOINT", help="seed peer endpoint: the world listens on it, agents connect to it"),
+    typer.Option(
+        envvar="ZFORM_ENDPOINT",
+        help="seed peer endpoint: the world listens on it, agents connect to it",
+    ),
 ]
 ListenOpt = Annotated[
-    str | None, typer.Option(envvar="ZFORM_LISTEN", help="extra endpoints to listen on (comma-separated)")
+    str | None,
+    typer.Option(envvar="ZFORM_LISTEN", help="extra endpoints to listen on (comma-separated)"),
 ]
 ConnectOpt = Annotated[
-    str | None, typer.Option(envvar="ZFORM_CONNECT", help="extra endpoints to connect to (comma-separated)")
+    str | None,
+    typer.Option(envvar="ZFORM_CONNECT", help="extra endpoints to connect to (comma-separated)"),
 ]
-ScoutOpt = Annotated[bool, typer.Option(envvar="ZFORM_MULTICAST", help="also discover peers by UDP multicast")]
+ScoutOpt = Annotated[
+    bool, typer.Option(envvar="ZFORM_MULTICAST", help="also discover peers by UDP multicast")
+]
 ClockOpt = Annotated[str, typer.Option(envvar="ZFORM_CLOCK", help="realtime | lockstep")]
 SeedOpt = Annotated[int, typer.Option(envvar="ZFORM_SEED", help="seed of the initial assignment")]
 
@@ -136,12 +169,16 @@ def _split(value: str | None) -> tuple[str, ...]:
     return tuple(v.strip() for v in value.split(",") if v.strip()) if value else ()
 
 
-def _transport(swarm: str, listen: tuple[str, ...], connect: tuple[str, ...], multicast: bool) -> object:
+def _transport(
+    swarm: str, listen: tuple[str, ...], connect: tuple[str, ...], multicast: bool
+) -> TransportConfig:
     from zform.errors import InvalidParameter
     from zform.runtime.transport import TransportConfig
 
     try:
-        return TransportConfig(swarm=swarm, listen=listen, connect=connect, multicast_scouting=multicast)
+        return TransportConfig(
+            swarm=swarm, listen=listen, connect=connect, multicast_scouting=multicast
+        )
     except InvalidParameter as exc:
         console.print(f"[bold red]error:[/] {exc}")
         raise typer.Exit(2) from exc
@@ -149,19 +186,25 @@ def _transport(swarm: str, listen: tuple[str, ...], connect: tuple[str, ...], mu
 
 def _check_clock(clock: str) -> None:
     if clock not in ("realtime", "lockstep"):
-        console.print(f"[bold red]error:[/] --clock: expected 'realtime' or 'lockstep', got {clock!r}")
+        console.print(
+            f"[bold red]error:[/] --clock: expected 'realtime' or 'lockstep', got {clock!r}"
+        )
         raise typer.Exit(2)
 
 
 @app.command()
 def world(
-    scenario: Annotated[str, typer.Argument(envvar="ZFORM_SCENARIO", help="built-in name or TOML path")],
+    scenario: Annotated[
+        str, typer.Argument(envvar="ZFORM_SCENARIO", help="built-in name or TOML path")
+    ],
     clock: ClockOpt = "realtime",
     endpoint: EndpointOpt = None,
     listen: ListenOpt = None,
     connect: ConnectOpt = None,
     multicast: ScoutOpt = False,
-    report: Annotated[Path | None, typer.Option(envvar="ZFORM_REPORT", help="write the report JSON here")] = None,
+    report: Annotated[
+        Path | None, typer.Option(envvar="ZFORM_REPORT", help="write the report JSON here")
+    ] = None,
     swarm: SwarmOpt = "zform",
     seed: SeedOpt = 0,
     startup_timeout: Annotated[float, typer.Option(help="wait this long for all agents, s")] = 30.0,
@@ -175,8 +218,14 @@ def world(
     lst = _split(listen) + ((endpoint,) if endpoint else ())
     cfg = _transport(swarm, lst, _split(connect), multicast)
     exit_on_signals()
-    wp = WorldProcess(sc, cfg, clock=clock, seed=seed, report_path=report,  # type: ignore[arg-type]
-                      startup_timeout_s=startup_timeout)
+    wp = WorldProcess(
+        sc,
+        cfg,
+        clock=clock,
+        seed=seed,
+        report_path=report,
+        startup_timeout_s=startup_timeout,
+    )
     with wp:
         try:
             doc = wp.run()
@@ -191,7 +240,9 @@ def world(
 
 @app.command()
 def agent(
-    scenario: Annotated[str, typer.Argument(envvar="ZFORM_SCENARIO", help="built-in name or TOML path")],
+    scenario: Annotated[
+        str, typer.Argument(envvar="ZFORM_SCENARIO", help="built-in name or TOML path")
+    ],
     robot_id: Annotated[int, typer.Option("--id", envvar="ZFORM_ID", help="robot id, 1..N")],
     endpoint: EndpointOpt = None,
     listen: ListenOpt = None,
@@ -200,7 +251,9 @@ def agent(
     clock: ClockOpt = "realtime",
     swarm: SwarmOpt = "zform",
     seed: SeedOpt = 0,
-    stats: Annotated[Path | None, typer.Option(envvar="ZFORM_STATS", help="write agent counters here at exit")] = None,
+    stats: Annotated[
+        Path | None, typer.Option(envvar="ZFORM_STATS", help="write agent counters here at exit")
+    ] = None,
 ) -> None:
     """One robot: estimation, planning at 40 Hz, trades, SE(3) control, over Zenoh."""
     from zform.errors import InvalidParameter
@@ -213,8 +266,14 @@ def agent(
     cfg = _transport(swarm, _split(listen), con, multicast)
     exit_on_signals()
     try:
-        ap = AgentProcess(sc, robot_id, cfg, seed=seed, lockstep=clock == "lockstep",  # type: ignore[arg-type]
-                          stats_path=stats)
+        ap = AgentProcess(
+            sc,
+            robot_id,
+            cfg,
+            seed=seed,
+            lockstep=clock == "lockstep",
+            stats_path=stats,
+        )
     except InvalidParameter as exc:
         console.print(f"[bold red]error:[/] {exc}")
         raise typer.Exit(2) from exc
@@ -225,13 +284,23 @@ def agent(
 @app.command()
 def up(
     scenario: Annotated[str, typer.Argument(help="built-in name or TOML path")] = "square-to-line",
-    agents: Annotated[int | None, typer.Option(help="number of agents (default: the scenario's robots)")] = None,
+    agents: Annotated[
+        int | None, typer.Option(help="number of agents (default: the scenario's robots)")
+    ] = None,
     clock: ClockOpt = "realtime",
-    kill_leader_at: Annotated[float | None, typer.Option(help="SIGKILL whoever leads at this time, s")] = None,
-    kill: Annotated[list[str] | None, typer.Option(help="SIGKILL robot ID at SECONDS: ID@SECONDS")] = None,
-    stop: Annotated[list[str] | None, typer.Option(help="SIGSTOP robot ID at SECONDS: ID@SECONDS")] = None,
+    kill_leader_at: Annotated[
+        float | None, typer.Option(help="SIGKILL whoever leads at this time, s")
+    ] = None,
+    kill: Annotated[
+        list[str] | None, typer.Option(help="SIGKILL robot ID at SECONDS: ID@SECONDS")
+    ] = None,
+    stop: Annotated[
+        list[str] | None, typer.Option(help="SIGSTOP robot ID at SECONDS: ID@SECONDS")
+    ] = None,
     seed: Annotated[int, typer.Option(help="seed of the initial assignment")] = 0,
-    json_path: Annotated[Path | None, typer.Option("--json", help="write the JSON report here")] = None,
+    json_path: Annotated[
+        Path | None, typer.Option("--json", help="write the JSON report here")
+    ] = None,
     plots: Annotated[Path | None, typer.Option(help="write plots into this folder")] = None,
     workdir: Annotated[Path | None, typer.Option(help="logs and per-process files")] = None,
     quiet: Annotated[bool, typer.Option(help="no live status table")] = False,
@@ -244,21 +313,32 @@ def up(
 
     _check_clock(clock)
     sc = _load(scenario)
-    n = agents or sc.robots  # type: ignore[attr-defined]
-    if n != sc.robots:  # type: ignore[attr-defined]
-        console.print(f"[bold red]error:[/] --agents {n}: this scenario flies {sc.robots} robots")  # type: ignore[attr-defined]
+    n = agents or sc.robots
+    if n != sc.robots:
+        console.print(f"[bold red]error:[/] --agents {n}: this scenario flies {sc.robots} robots")
         raise typer.Exit(2)
     try:
-        actions = [Action.parse("kill", k) for k in kill or []] + [Action.parse("stop", s) for s in stop or []]
+        actions = [Action.parse("kill", k) for k in kill or []] + [
+            Action.parse("stop", s) for s in stop or []
+        ]
     except InvalidParameter as exc:
         console.print(f"[bold red]error:[/] {exc}")
         raise typer.Exit(2) from exc
     if kill_leader_at is not None:
         actions.append(Action("kill", 0, kill_leader_at))
-    launcher = Launcher(scenario, sc, agents=n, clock=clock, actions=actions, seed=seed,  # type: ignore[arg-type]
-                        workdir=workdir)
-    console.print(f"zform up: world + {n} agents, swarm {launcher.swarm}, seed peer {launcher.endpoint}, "
-                  f"logs in {launcher.workdir}")
+    launcher = Launcher(
+        scenario,
+        sc,
+        agents=n,
+        clock=clock,
+        actions=actions,
+        seed=seed,
+        workdir=workdir,
+    )
+    console.print(
+        f"zform up: world + {n} agents, swarm {launcher.swarm}, seed peer {launcher.endpoint}, "
+        f"logs in {launcher.workdir}"
+    )
     doc = live_table(launcher, quiet=quiet, console=console)
     from zform.cli.report import print_up_summary
 
@@ -267,7 +347,9 @@ def up(
     if plots is not None:
         from zform.cli.plots import plot_recording
 
-        for p in plot_recording(plots, doc.get("scenario", scenario), launcher.workdir / "report.npz", sc):
+        for p in plot_recording(
+            plots, doc.get("scenario", scenario), launcher.workdir / "report.npz", sc
+        ):
             console.print(f"plot written: {p}")
     print_up_summary(doc, Console())
     s = doc.get("summary", {})
@@ -279,7 +361,9 @@ def up(
 def health(
     swarm: SwarmOpt = "zform",
     role: Annotated[str, typer.Option(envvar="ZFORM_ROLE", help="agent | world")] = "agent",
-    robot_id: Annotated[int, typer.Option("--id", envvar="ZFORM_ID", help="robot id (0 for the world)")] = 0,
+    robot_id: Annotated[
+        int, typer.Option("--id", envvar="ZFORM_ID", help="robot id (0 for the world)")
+    ] = 0,
     endpoint: EndpointOpt = None,
     connect: ConnectOpt = None,
     timeout: Annotated[float, typer.Option(help="seconds to wait for the answer")] = 2.0,
@@ -290,7 +374,7 @@ def health(
 
     con = _split(connect) + ((endpoint,) if endpoint else ())
     cfg = _transport(swarm, (), con, False)
-    with Transport(cfg) as t:  # type: ignore[arg-type]
+    with Transport(cfg) as t:
         found = t.get_presence(keys.presence(swarm, role, robot_id), timeout_s=timeout)
     if not found:
         raise typer.Exit(1)

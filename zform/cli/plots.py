@@ -40,10 +40,24 @@ def plot_paths(
     for r in range(trials):
         for i in range(robots):
             ax.plot(rel[:, r, i, 0], rel[:, r, i, 1], color=colours(i % 10), lw=0.7, alpha=0.6)
-    ax.scatter(rel[0, :, :, 0].ravel(), rel[0, :, :, 1].ravel(), marker="s", s=60,
-               facecolors="none", edgecolors="tab:blue", label="start")
-    ax.scatter(rel[-1, :, :, 0].ravel(), rel[-1, :, :, 1].ravel(), marker="o", s=60,
-               facecolors="none", edgecolors="tab:red", label="end")
+    ax.scatter(
+        rel[0, :, :, 0].ravel(),
+        rel[0, :, :, 1].ravel(),
+        marker="s",
+        s=60,
+        facecolors="none",
+        edgecolors="tab:blue",
+        label="start",
+    )
+    ax.scatter(
+        rel[-1, :, :, 0].ravel(),
+        rel[-1, :, :, 1].ravel(),
+        marker="o",
+        s=60,
+        facecolors="none",
+        edgecolors="tab:red",
+        label="end",
+    )
     ax.set_aspect("equal")
     ax.set_xlabel("x relative to group reference (m)")
     ax.set_ylabel("y relative to group reference (m)")
@@ -71,7 +85,9 @@ def plot_relative_shape(
     """
     plt = _pyplot()
     robots = positions.shape[2]
-    fig, axes = plt.subplots(robots - 1, 1, figsize=(8, 2.2 * (robots - 1)), sharex=True, squeeze=False)
+    fig, axes = plt.subplots(
+        robots - 1, 1, figsize=(8, 2.2 * (robots - 1)), sharex=True, squeeze=False
+    )
     for j in range(1, robots):
         ax = axes[j - 1, 0]
         tracked = positions[:, 0, j, :] - positions[:, 0, 0, :]
@@ -92,18 +108,33 @@ def plot_relative_shape(
     return path
 
 
-def plot_run(directory: str | Path, scenario: str, arrays: dict[str, FloatArray],
-             transitions: list[tuple[float, float]]) -> list[Path]:
+def plot_run(
+    directory: str | Path,
+    scenario: str,
+    arrays: dict[str, FloatArray],
+    transitions: list[tuple[float, float]],
+) -> list[Path]:
     """Write fig5-paths.png and fig6-shape.png into ``directory``; returns the paths."""
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     if arrays["positions"].size == 0:
         return []
     written = [
-        plot_paths(out / "fig5-paths.png", arrays["time"], arrays["positions"], arrays["reference"],
-                   f"{scenario}: x-y paths of {arrays['positions'].shape[1]} trials"),
-        plot_relative_shape(out / "fig6-shape.png", arrays["time"], arrays["positions"],
-                            arrays["desired"], transitions, f"{scenario}: relative shape"),
+        plot_paths(
+            out / "fig5-paths.png",
+            arrays["time"],
+            arrays["positions"],
+            arrays["reference"],
+            f"{scenario}: x-y paths of {arrays['positions'].shape[1]} trials",
+        ),
+        plot_relative_shape(
+            out / "fig6-shape.png",
+            arrays["time"],
+            arrays["positions"],
+            arrays["desired"],
+            transitions,
+            f"{scenario}: relative shape",
+        ),
     ]
     return written
 

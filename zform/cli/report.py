@@ -113,16 +113,20 @@ def print_up_summary(doc: dict[str, Any], console: Console | None = None) -> Non
     table.add_row("deadline misses", str(rt.get("deadline_misses")))
     lat = rt.get("latency_us", {})
     if lat:
-        table.add_row("pose-to-command latency p50 / p99 (worst agent)",
-                      f"{lat.get('p50_max', 0):.0f} / {lat.get('p99_max', 0):.0f} µs")
+        table.add_row(
+            "pose-to-command latency p50 / p99 (worst agent)",
+            f"{lat.get('p50_max', 0):.0f} / {lat.get('p99_max', 0):.0f} µs",
+        )
     msgs = rt.get("messages", {})
     table.add_row("messages sent", json.dumps(msgs.get("sent", {})))
     table.add_row("messages received", json.dumps(msgs.get("received", {})))
     table.add_row("messages dropped", json.dumps(msgs.get("dropped", {})))
     for f in rt.get("failovers", []):
-        table.add_row(f"failover of robot {f['dead_id']}",
-                      f"new leader {f.get('new_leader_id')}, detected {_ms(f.get('detected_after_ms'))}, "
-                      f"new plan {_ms(f.get('new_plan_after_ms'))}")
+        table.add_row(
+            f"failover of robot {f['dead_id']}",
+            f"new leader {f.get('new_leader_id')}, detected {_ms(f.get('detected_after_ms'))}, "
+            f"new plan {_ms(f.get('new_plan_after_ms'))}",
+        )
     console.print(table)
 
 

@@ -13,6 +13,7 @@ gating (A3) happens in the core, from the sender's broadcast state and this robo
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import threading
@@ -27,7 +28,6 @@ from zform.runtime import keys
 from zform.runtime.messages import (
     AckMessage,
     CommandMessage,
-    DropCounter,
     PlanMessage,
     SequenceFilter,
     decode_counted,
@@ -120,8 +120,13 @@ class AgentProcess:
         g0 = self.trajectory.evaluate(0.0)
         pos = g0[:3] + self.schedule.offsets[0, slot, :3]
         self.core = AgentBatch(
-            self.config, self.schedule, self.trajectory, np.array([robot_id]), pos[None, :],
-            np.array([slot]), scenario.robots + 1,
+            self.config,
+            self.schedule,
+            self.trajectory,
+            np.array([robot_id]),
+            pos[None, :],
+            np.array([slot]),
+            scenario.robots + 1,
         )
         self.senders = scenario.robots + 1
         self._lock = threading.Lock()
@@ -155,17 +160,16 @@ class AgentProcess:
         if self.stats_path is not None:
             from zform.cli.report import write_json_atomic
 
-            try:
+            # Best effort at exit: a full disk must not turn a clean stop into a crash.
+            with contextlib.suppress(OSError):
                 write_json_atomic(self.stats_path, self.stats.to_json(self.drops.snapshot()))
-            except OSError:
-                pass
         self.transport.close()
 
     # ------------------------------------------------------------------ callbacks (zenoh threads)
     def _on_plan(self, key: str, payload: bytes) -> None:
         try:
             sender = keys.parse_robot_id(key)
-        except Exception:  # noqa: BLE001 - a bad key is a counted drop, never an exception
+        except Exception:
             self.drops.count("bad_key")
             return
         if sender == self.robot_id:
@@ -185,7 +189,7 @@ class AgentProcess:
     def _on_presence(self, key: str, present: bool) -> None:
         try:
             role, rid = keys.parse_presence(key)
-        except Exception:  # noqa: BLE001
+        except Exception:
             self.drops.count("bad_key")
             return
         if role != "agent":
@@ -209,7 +213,7 @@ class AgentProcess:
             if item is None:
                 continue
             received = time.perf_counter()
-            key, payload = item
+            _, payload = item
             pose = decode_counted(decode_mocap, payload, self.robot_id, self.drops)
             if pose is None or not self.mocap_filter.accept(self.robot_id, pose.seq):
                 continue
@@ -224,9 +228,13 @@ class AgentProcess:
             cmd = core.command(t)
             self._cmd_seq += 1
             msg = CommandMessage(
-                robot_id=self.robot_id, seq=self._cmd_seq, time=t,
-                thrust_n=float(cmd.thrust_n[0]), attitude=cmd.attitude[0],
-                angular_velocity=cmd.angular_velocity[0], frame=frame,
+                robot_id=self.robot_id,
+                seq=self._cmd_seq,
+                time=t,
+                thrust_n=float(cmd.thrust_n[0]),
+                attitude=cmd.attitude[0],
+                angular_velocity=cmd.angular_velocity[0],
+                frame=frame,
             )
             self.transport.put(keys.command(self.swarm, self.robot_id), encode(msg))
             self.stats.commands_sent += 1
@@ -239,7 +247,9 @@ class AgentProcess:
             self._plan(t)
             self._next_plan = (math.floor(t * rates.plan_hz + 1e-6) + 1) / rates.plan_hz
         if self.lockstep:
-            self.transport.put(keys.ack(self.swarm, self.robot_id), encode(AckMessage(self.robot_id, frame)))
+            self.transport.put(
+                keys.ack(self.swarm, self.robot_id), encode(AckMessage(self.robot_id, frame))
+            )
         if time.perf_counter() - received > 1.0 / rates.mocap_hz:
             self.stats.deadline_misses += 1
 
@@ -247,7 +257,9 @@ class AgentProcess:
         with self._lock:
             latest = dict(self._latest)
             alive = set(self._alive) | {self.robot_id}
-        view = build_view(latest, alive, self.senders, self.config.order, now=t, stale_s=self.config.stale_s)
+        view = build_view(
+            latest, alive, self.senders, self.config.order, now=t, stale_s=self.config.stale_s
+        )
         out = self.core.plan(t, view)
         yaw = float(yaw_of(self.core.attitude)[0])
         msg = plan_message(out, 0, self.config.horizon_s, yaw)
@@ -262,12 +274,18 @@ class AgentProcess:
                 if not self._is_host:
                     self._is_host = True
                     self.stats.host_since_wall = time.time()
-                    self.transport.declare_presence(keys.presence(self.swarm, "leader-host", self.robot_id))
+                    self.transport.declare_presence(
+                        keys.presence(self.swarm, "leader-host", self.robot_id)
+                    )
                 self._vl_seq += 1
-                vl = virtual_leader_broadcast(self.trajectory, self.core.solver, t, self._vl_seq, (1,))
+                vl = virtual_leader_broadcast(
+                    self.trajectory, self.core.solver, t, self._vl_seq, (1,)
+                )
                 # Sequence numbers of the virtual leader must grow across hosts: use time.
-                vl.seq[0] = int(round(t * self.scenario.rates.plan_hz))
-                self.transport.put(keys.plan(self.swarm, 0), encode(plan_message(vl, 0, self.config.horizon_s)))
+                vl.seq[0] = round(t * self.scenario.rates.plan_hz)
+                self.transport.put(
+                    keys.plan(self.swarm, 0), encode(plan_message(vl, 0, self.config.horizon_s))
+                )
                 with self._lock:
                     self._latest[0] = plan_message(vl, 0, self.config.horizon_s)
 

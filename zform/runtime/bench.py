@@ -50,7 +50,9 @@ def _run(scenario_arg: str, n: int) -> dict[str, Any]:
     doc = launcher.run()
     rt = doc.get("runtime", {})
     agents = rt.get("agents", [])
-    frames = sum(int(a.get("frames", 0)) for a in agents) + int(rt.get("world", {}).get("frames", 0))
+    frames = sum(int(a.get("frames", 0)) for a in agents) + int(
+        rt.get("world", {}).get("frames", 0)
+    )
     misses = int(rt.get("deadline_misses", 0))
     p50 = max((a["latency_us"]["p50"] for a in agents), default=float("nan"))
     p99 = max((a["latency_us"]["p99"] for a in agents), default=float("nan"))

@@ -92,7 +92,9 @@ class Launcher:
         self.port = free_tcp_port()
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         # Lockstep may run slower than real time under load: bound generously.
-        self.timeout_s = timeout_s or (scenario.duration_s * (6.0 if clock == "lockstep" else 2.0) + 60.0)
+        self.timeout_s = timeout_s or (
+            scenario.duration_s * (6.0 if clock == "lockstep" else 2.0) + 60.0
+        )
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self.live = LiveState()
         self.kills: list[dict[str, Any]] = []
@@ -104,21 +106,51 @@ class Launcher:
     def _spawn(self, name: str, args: list[str]) -> None:
         log = open(self.workdir / f"{name}.log", "wb")  # noqa: SIM115 - closed with the process
         proc = subprocess.Popen(
-            [sys.executable, "-m", "zform", *args], stdout=log, stderr=subprocess.STDOUT,
-            stdin=subprocess.DEVNULL, start_new_session=True,
+            [sys.executable, "-m", "zform", *args],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
         )
         log.close()
         self.procs[name] = proc
 
     def start(self) -> None:
         common = ["--swarm", self.swarm, "--seed", str(self.seed)]
-        self._spawn("world", ["world", self.scenario_arg, "--clock", self.clock, "--endpoint", self.endpoint,
-                              "--report", str(self.workdir / "report.json"), *common])
+        self._spawn(
+            "world",
+            [
+                "world",
+                self.scenario_arg,
+                "--clock",
+                self.clock,
+                "--endpoint",
+                self.endpoint,
+                "--report",
+                str(self.workdir / "report.json"),
+                *common,
+            ],
+        )
         for i in range(1, self.agents + 1):
             listen = f"tcp/127.0.0.1:{free_tcp_port()}"
-            self._spawn(f"agent{i}", ["agent", self.scenario_arg, "--id", str(i), "--endpoint", self.endpoint,
-                                      "--listen", listen, "--clock", self.clock,
-                                      "--stats", str(self.workdir / f"agent{i}.json"), *common])
+            self._spawn(
+                f"agent{i}",
+                [
+                    "agent",
+                    self.scenario_arg,
+                    "--id",
+                    str(i),
+                    "--endpoint",
+                    self.endpoint,
+                    "--listen",
+                    listen,
+                    "--clock",
+                    self.clock,
+                    "--stats",
+                    str(self.workdir / f"agent{i}.json"),
+                    *common,
+                ],
+            )
         cfg = TransportConfig(swarm=self.swarm, connect=(self.endpoint,))
         self.transport = Transport(cfg)
         # The world may not listen yet: retry the session for a few seconds.
@@ -174,7 +206,7 @@ class Launcher:
     def _on_plan(self, key: str, payload: bytes) -> None:
         try:
             rid = keys.parse_robot_id(key)
-        except Exception:  # noqa: BLE001
+        except Exception:
             return
         m = decode_counted(decode_plan, payload, rid, self.drops)
         if m is not None and rid > 0:
@@ -185,7 +217,7 @@ class Launcher:
     def _on_presence(self, key: str, present: bool) -> None:
         try:
             role, rid = keys.parse_presence(key)
-        except Exception:  # noqa: BLE001
+        except Exception:
             return
         if role == "leader-host":
             with self._lock:
@@ -195,7 +227,11 @@ class Launcher:
         """Robot id of the process that holds the leader role now."""
         with self._lock:
             if self.scenario.leader == "robot":
-                leaders = [r for r, role in self.live.roles.items() if role == "leader" and r in self.live.alive]
+                leaders = [
+                    r
+                    for r, role in self.live.roles.items()
+                    if role == "leader" and r in self.live.alive
+                ]
                 return min(leaders) if leaders else None
             return min(self.live.hosts) if self.live.hosts else None
 
@@ -223,7 +259,9 @@ class Launcher:
     def _act(self, action: Action, now: float) -> None:
         rid = action.robot_id if action.robot_id > 0 else self.leader_process()
         if rid is None:
-            self.kills.append({"action": action.kind, "robot_id": None, "at_s": now, "error": "no leader found"})
+            self.kills.append(
+                {"action": action.kind, "robot_id": None, "at_s": now, "error": "no leader found"}
+            )
             return
         proc = self.procs.get(f"agent{rid}")
         if proc is None or proc.poll() is not None:
@@ -231,8 +269,16 @@ class Launcher:
         sig = signal.SIGKILL if action.kind == "kill" else signal.SIGSTOP
         wall = time.time()
         os.kill(proc.pid, sig)
-        self.kills.append({"action": action.kind, "robot_id": rid, "pid": proc.pid, "at_s": now,
-                           "wall": wall, "leader": action.robot_id == 0})
+        self.kills.append(
+            {
+                "action": action.kind,
+                "robot_id": rid,
+                "pid": proc.pid,
+                "at_s": now,
+                "wall": wall,
+                "leader": action.robot_id == 0,
+            }
+        )
 
     def _report(self) -> dict[str, Any]:
         path = self.workdir / "report.json"
@@ -278,17 +324,25 @@ class Launcher:
                 continue
             ev = next((e for e in events if e["dead_id"] == k["robot_id"]), None)
             if ev is None:
-                out.append({"action": k["action"], "dead_id": k["robot_id"], "new_leader_id": None,
-                            "detected_after_ms": None,
-                            "new_plan_after_ms": None})
+                out.append(
+                    {
+                        "action": k["action"],
+                        "dead_id": k["robot_id"],
+                        "new_leader_id": None,
+                        "detected_after_ms": None,
+                        "new_plan_after_ms": None,
+                    }
+                )
                 continue
             new_plan = ev.get("new_plan_wall")
-            out.append({
-                "action": k["action"],
-                "dead_id": k["robot_id"],
-                "was_leader": ev.get("was_leader", False),
-                "new_leader_id": ev.get("new_leader_id"),
-                "detected_after_ms": (ev["detected_wall"] - k["wall"]) * 1000.0,
-                "new_plan_after_ms": (new_plan - k["wall"]) * 1000.0 if new_plan else None,
-            })
+            out.append(
+                {
+                    "action": k["action"],
+                    "dead_id": k["robot_id"],
+                    "was_leader": ev.get("was_leader", False),
+                    "new_leader_id": ev.get("new_leader_id"),
+                    "detected_after_ms": (ev["detected_wall"] - k["wall"]) * 1000.0,
+                    "new_plan_after_ms": (new_plan - k["wall"]) * 1000.0 if new_plan else None,
+                }
+            )
         return out

@@ -13,8 +13,10 @@ from zform.runtime.launcher import Launcher
 
 def _table(launcher: Launcher) -> Table:
     live = launcher.live
-    table = Table(title=f"zform up — t = {live.time:6.2f} s  collisions {live.collisions}  "
-                        f"near misses {live.near_misses}  dropped {launcher.drops.total()}")
+    table = Table(
+        title=f"zform up — t = {live.time:6.2f} s  collisions {live.collisions}  "
+        f"near misses {live.near_misses}  dropped {launcher.drops.total}"
+    )
     for col in ("robot", "pid", "process", "role", "slot", "alive"):
         table.add_column(col)
     for name, proc in launcher.procs.items():
@@ -22,8 +24,14 @@ def _table(launcher: Launcher) -> Table:
             continue
         rid = int(name[5:])
         state = "running" if proc.poll() is None else f"exited {proc.returncode}"
-        table.add_row(str(rid), str(proc.pid), state, live.roles.get(rid, "-"),
-                      str(live.slots.get(rid, "-")), "yes" if rid in live.alive else "no")
+        table.add_row(
+            str(rid),
+            str(proc.pid),
+            state,
+            live.roles.get(rid, "-"),
+            str(live.slots.get(rid, "-")),
+            "yes" if rid in live.alive else "no",
+        )
     return table
 
 

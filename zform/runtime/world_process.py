@@ -111,11 +111,16 @@ class WorldProcess:
         g0 = self.trajectory.evaluate(0.0)
         positions = g0[None, :3] + self.schedule.offsets[0, slots, :3]
         self.world = WorldBatch(
-            self.vehicle, positions, np.full(self.n, g0[3]), dt=1.0 / scenario.rates.physics_hz,
+            self.vehicle,
+            positions,
+            np.full(self.n, g0[3]),
+            dt=1.0 / scenario.rates.physics_hz,
             failsafe=FailsafeConfig(command_timeout_s=scenario.control.command_timeout_s),
         )
         self.safety = SafetyMonitor(
-            1, self.n, physical_diameter_m=self.vehicle.physical_diameter_m,
+            1,
+            self.n,
+            physical_diameter_m=self.vehicle.physical_diameter_m,
             effective_diameter_m=scenario.formation.effective_diameter_m,
             downwash_radius_m=self.vehicle.downwash_radius_m,
             downwash_half_height_m=self.vehicle.downwash_half_height_m,
@@ -167,7 +172,7 @@ class WorldProcess:
     def _key_id(self, key: str) -> int | None:
         try:
             return keys.parse_robot_id(key)
-        except Exception:  # noqa: BLE001 - counted, never raised into the loop
+        except Exception:
             self.drops.count("bad_key")
             return None
 
@@ -201,7 +206,11 @@ class WorldProcess:
             self._plan_wall[rid] = now
             self.stats.plans_received += 1
             for ev in self.stats.failovers:
-                if ev.new_plan_wall is None and ev.was_leader and self._is_new_leader_plan(rid, msg, ev):
+                if (
+                    ev.new_plan_wall is None
+                    and ev.was_leader
+                    and self._is_new_leader_plan(rid, msg, ev)
+                ):
                     ev.new_leader_id = rid if rid != 0 else min(self._hosts, default=None)
                     ev.new_plan_wall = now
 
@@ -223,7 +232,7 @@ class WorldProcess:
     def _on_presence(self, key: str, present: bool) -> None:
         try:
             role, rid = keys.parse_presence(key)
-        except Exception:  # noqa: BLE001
+        except Exception:
             self.drops.count("bad_key")
             return
         now = time.time()
@@ -243,10 +252,16 @@ class WorldProcess:
                 self._plan_filter.reset(rid)
                 return
             self._alive.discard(rid)
-            was_leader = self._leader_id() == rid or (self.scenario.leader == "virtual" and rid in self._hosts_before())
+            was_leader = self._leader_id() == rid or (
+                self.scenario.leader == "virtual" and rid in self._hosts_before()
+            )
             self.stats.failovers.append(
-                FailoverEvent(dead_id=rid, last_heard_wall=self._plan_wall.get(rid, now),
-                              detected_wall=now, was_leader=was_leader)
+                FailoverEvent(
+                    dead_id=rid,
+                    last_heard_wall=self._plan_wall.get(rid, now),
+                    detected_wall=now,
+                    was_leader=was_leader,
+                )
             )
 
     def _hosts_before(self) -> set[int]:
@@ -283,7 +298,7 @@ class WorldProcess:
             t_frame = frame * frame_dt
             if t_frame > duration + 1e-9:
                 break
-            target_step = int(round(t_frame / dt))
+            target_step = round(t_frame / dt)
             self._apply_commands()
             while step < target_step:
                 self.safety.update(self.world.state.position[None])
@@ -349,14 +364,22 @@ class WorldProcess:
             att[i] = c.attitude
             rate[i] = c.angular_velocity
             self._applied_seq[r] = c.seq
-        self.world.apply(AttitudeCommand(thrust_n=thrust, attitude=att, angular_velocity=rate), mask)
+        self.world.apply(
+            AttitudeCommand(thrust_n=thrust, attitude=att, angular_velocity=rate), mask
+        )
 
     def _publish_mocap(self, t: float, frame: int) -> None:
         st = self.world.state
         self._frame_seq += 1
         for i in range(self.n):
-            msg = MocapMessage(robot_id=i + 1, seq=self._frame_seq, time=t, position=st.position[i],
-                               attitude=st.attitude[i], frame=frame)
+            msg = MocapMessage(
+                robot_id=i + 1,
+                seq=self._frame_seq,
+                time=t,
+                position=st.position[i],
+                attitude=st.attitude[i],
+                frame=frame,
+            )
             self.transport.put(keys.mocap(self.swarm, i + 1), encode(msg))
             self.stats.mocap_sent += 1
 
@@ -365,9 +388,14 @@ class WorldProcess:
             alive = sorted(self._alive)
         summ = self.safety.summary()
         msg = WorldStatus(
-            time=t, frame=self.stats.frames, clock=self.clock, alive=tuple(alive),
+            time=t,
+            frame=self.stats.frames,
+            clock=self.clock,
+            alive=tuple(alive),
             landed=tuple(int(i) + 1 for i in np.nonzero(self.world.landed)[0]),
-            collisions=int(summ.collisions[0]), near_misses=int(summ.near_misses[0]), done=done,
+            collisions=int(summ.collisions[0]),
+            near_misses=int(summ.near_misses[0]),
+            done=done,
         )
         self.transport.put(keys.world_status(self.swarm), encode(msg))
 
@@ -380,7 +408,9 @@ class WorldProcess:
             alive = set(self._alive)
         for r, m in plans.items():
             if 1 <= r <= self.n:
-                q = self.schedule.advance(np.asarray(m.shape_point), np.asarray(m.goal_point), m.t0, t)
+                q = self.schedule.advance(
+                    np.asarray(m.shape_point), np.asarray(m.goal_point), m.t0, t
+                )
                 des[r - 1] = g[:3] + q[:3]
         flying = np.array([(r + 1) in alive for r in range(self.n)]) & ~self.world.landed
         flying &= np.all(np.isfinite(des), axis=1)
@@ -389,7 +419,9 @@ class WorldProcess:
     def _metrics(self, t: float) -> None:
         des, flying = self._desired(t)
         with self._lock:
-            live_slots = [m.slot for r, m in self._plans.items() if r in self._alive and m.slot >= 0]
+            live_slots = [
+                m.slot for r, m in self._plans.items() if r in self._alive and m.slot >= 0
+            ]
         # The assignment must stay a permutation at every instant (PAPER-NOTES §8).
         if len(live_slots) != len(set(live_slots)):
             self.stats.slot_conflicts += 1
@@ -421,7 +453,9 @@ class WorldProcess:
                     back = w - ev.detected_wall
                     break
             worst = max((e for _, e in after), default=float("nan"))
-            out.append({"dead_id": ev.dead_id, "back_within_0_1m_after_s": back, "worst_error_m": worst})
+            out.append(
+                {"dead_id": ev.dead_id, "back_within_0_1m_after_s": back, "worst_error_m": worst}
+            )
         return out
 
     def _write_report(self, t: float, *, partial: bool) -> dict[str, Any]:
@@ -453,16 +487,27 @@ class WorldProcess:
         rms_axis = np.sqrt(self._sq_err / max(self._err_samples, 1))
         rms = float(np.sqrt(np.sum(self._sq_err) / max(self._err_samples, 1)))
         trial = TrialResult(
-            seed=self.seed, collisions=int(summ.collisions[0]), near_misses=int(summ.near_misses[0]),
-            min_separation_m=float(summ.min_separation_m[0]), final_shape_error_m=final_err,
-            rms_shape_error_m=rms, rms_shape_error_axis_m=[float(v) for v in rms_axis], swaps=swaps,
+            seed=self.seed,
+            collisions=int(summ.collisions[0]),
+            near_misses=int(summ.near_misses[0]),
+            min_separation_m=float(summ.min_separation_m[0]),
+            final_shape_error_m=final_err,
+            rms_shape_error_m=rms,
+            rms_shape_error_axis_m=[float(v) for v in rms_axis],
+            swaps=swaps,
             converged=bool(np.isfinite(final_err) and final_err < CONVERGED_TOLERANCE_M and unique),
         )
         wall = time.time() - (self.started_wall or time.time())
         summary = RunSummary(
-            trials=1, collisions=trial.collisions, near_misses=trial.near_misses,
-            min_separation_m=trial.min_separation_m, max_final_shape_error_m=final_err,
-            rms_shape_error_m=rms, max_swaps=swaps, converged=int(trial.converged), wall_s=wall,
+            trials=1,
+            collisions=trial.collisions,
+            near_misses=trial.near_misses,
+            min_separation_m=trial.min_separation_m,
+            max_final_shape_error_m=final_err,
+            rms_shape_error_m=rms,
+            max_swaps=swaps,
+            converged=int(trial.converged),
+            wall_s=wall,
         )
         runtime = {
             "clock": self.clock,
@@ -474,7 +519,10 @@ class WorldProcess:
                 "deadline_misses": self.stats.deadline_misses,
                 "lockstep_timeouts": self.stats.lockstep_timeouts,
                 "sent": {"mocap": self.stats.mocap_sent},
-                "received": {"command": self.stats.commands_received, "plan": self.stats.plans_received},
+                "received": {
+                    "command": self.stats.commands_received,
+                    "plan": self.stats.plans_received,
+                },
                 "dropped": self.drops.snapshot(),
             },
             "failover_events": [e.to_json() for e in self.stats.failovers],
@@ -483,13 +531,17 @@ class WorldProcess:
             "landed": [int(i) + 1 for i in np.nonzero(self.world.landed)[0]],
             "alive": sorted(alive),
         }
-        doc = report_document(self.scenario.name, [trial], summary, {"partial": partial, "runtime": runtime})
+        doc = report_document(
+            self.scenario.name, [trial], summary, {"partial": partial, "runtime": runtime}
+        )
         if self.report_path is not None:
             write_json_atomic(self.report_path, doc)
             if not partial and self._rec_t:
                 np.savez_compressed(
-                    self.report_path.with_suffix(".npz"), time=np.asarray(self._rec_t),
-                    positions=np.asarray(self._rec_pos)[:, None], desired=np.asarray(self._rec_des)[:, None],
+                    self.report_path.with_suffix(".npz"),
+                    time=np.asarray(self._rec_t),
+                    positions=np.asarray(self._rec_pos)[:, None],
+                    desired=np.asarray(self._rec_des)[:, None],
                     reference=np.asarray(self._rec_ref),
                 )
         return doc

@@ -150,5 +150,3 @@ class MemoryBus:
         alive = (self.tick - self.last_sent) <= self.lease_ticks  # (T, K)
         alive_v = np.repeat(alive, self.robots, axis=0)
         return NeighbourView(latest=self.inbox, valid=held, alive=alive_v)
-
-

@@ -136,30 +136,43 @@ def run_batch(
     positions0 = (g0[None, None, :3] + offsets0[..., :3]).reshape(-1, 3)
     yaw0 = np.full(trials * n, g0[3])
     world = WorldBatch(
-        vehicle, positions0, yaw0, dt=dt,
+        vehicle,
+        positions0,
+        yaw0,
+        dt=dt,
         failsafe=FailsafeConfig(command_timeout_s=scenario.control.command_timeout_s),
     )
     robot_ids = np.tile(np.arange(1, n + 1), trials)
     agents = AgentBatch(cfg, schedule, traj, robot_ids, positions0, slots.reshape(-1), n + 1)
     bus = MemoryBus(
-        trials, n, cfg.order, 1.0 / rates.plan_hz,
-        loss=scenario.network.loss, delay_s=scenario.network.delay_ms / 1000.0,
-        jitter_s=scenario.network.jitter_ms / 1000.0, streams=streams,
+        trials,
+        n,
+        cfg.order,
+        1.0 / rates.plan_hz,
+        loss=scenario.network.loss,
+        delay_s=scenario.network.delay_ms / 1000.0,
+        jitter_s=scenario.network.jitter_ms / 1000.0,
+        streams=streams,
     )
     safety = SafetyMonitor(
-        trials, n, physical_diameter_m=vehicle.physical_diameter_m,
+        trials,
+        n,
+        physical_diameter_m=vehicle.physical_diameter_m,
         effective_diameter_m=scenario.formation.effective_diameter_m,
-        downwash_radius_m=vehicle.downwash_radius_m, downwash_half_height_m=vehicle.downwash_half_height_m,
+        downwash_radius_m=vehicle.downwash_radius_m,
+        downwash_half_height_m=vehicle.downwash_half_height_m,
     )
     mocap_cfg = scenario.mocap
-    rec = Recording(transitions=[(s.start_s, s.start_s + s.duration_s) for s in scenario.transitions])
+    rec = Recording(
+        transitions=[(s.start_s, s.start_s + s.duration_s) for s in scenario.transitions]
+    )
     record = min(record, trials)
 
-    steps = int(round(scenario.duration_s / dt))
+    steps = round(scenario.duration_s / dt)
     mocap_every = rates.physics_hz / rates.mocap_hz
-    plan_every = int(round(rates.physics_hz / rates.plan_hz))
-    command_every = int(round(rates.physics_hz / rates.command_hz))
-    record_every = int(round(rates.physics_hz / RECORD_HZ))
+    plan_every = round(rates.physics_hz / rates.plan_hz)
+    command_every = round(rates.physics_hz / rates.command_hz)
+    record_every = round(rates.physics_hz / RECORD_HZ)
     next_mocap = 0.0
     plan_seq = 0
     sq_err = np.zeros((trials, 3))
@@ -176,10 +189,7 @@ def run_batch(
             agents.on_pose(t, pos, att)
         if k % plan_every == 0:
             view = bus.deliver() if k > 0 else None
-            if view is not None:
-                out = agents.plan(t, view)
-            else:
-                out = agents.broadcast()
+            out = agents.plan(t, view) if view is not None else agents.broadcast()
             leader = virtual_leader_broadcast(traj, agents.solver, t, plan_seq, (trials, 1))
             msgs = _concat_senders(leader, out.reshaped((trials, n)))
             bus.publish(msgs, sending)
@@ -191,7 +201,9 @@ def run_batch(
                 des = desired.reshape(trials, n, 4)[..., :3]
                 # Shape error: the formation's shape, independent of where the group is
                 # (centroid-relative), per axis.
-                e = (actual - actual.mean(axis=1, keepdims=True)) - (des - des.mean(axis=1, keepdims=True))
+                e = (actual - actual.mean(axis=1, keepdims=True)) - (
+                    des - des.mean(axis=1, keepdims=True)
+                )
                 sq_err += np.mean(e**2, axis=1)
                 err_samples += 1
         if k % command_every == 0:
@@ -200,7 +212,9 @@ def run_batch(
             gt = traj.evaluate(t)
             rec.time.append(t)
             rec.positions.append(world.state.position.reshape(trials, n, 3)[:record].copy())
-            rec.desired.append((gt[None, :] + agents.shape_point).reshape(trials, n, 4)[:record].copy())
+            rec.desired.append(
+                (gt[None, :] + agents.shape_point).reshape(trials, n, 4)[:record].copy()
+            )
             rec.reference.append(gt.copy())
         safety.update(world.state.position.reshape(trials, n, 3))
         world.step()
@@ -210,8 +224,11 @@ def run_batch(
     # Final shape error: each robot against its final slot, centroid-relative.
     final_offsets = schedule.offsets[-1]
     slot = agents.slot.reshape(trials, n)
-    goal = np.where((slot >= 0)[..., None], final_offsets[np.clip(slot, 0, None)][..., :3],
-                    agents.shape_point.reshape(trials, n, 4)[..., :3])
+    goal = np.where(
+        (slot >= 0)[..., None],
+        final_offsets[np.clip(slot, 0, None)][..., :3],
+        agents.shape_point.reshape(trials, n, 4)[..., :3],
+    )
     actual = world.state.position.reshape(trials, n, 3)
     e = (actual - actual.mean(axis=1, keepdims=True)) - (goal - goal.mean(axis=1, keepdims=True))
     final_err = np.max(np.linalg.norm(e, axis=-1), axis=1)
@@ -277,7 +294,9 @@ def summarise(results: list[TrialResult], wall_s: float) -> RunSummary:
         near_misses=sum(r.near_misses for r in results),
         min_separation_m=min((r.min_separation_m for r in results), default=math.inf),
         max_final_shape_error_m=max((r.final_shape_error_m for r in results), default=0.0),
-        rms_shape_error_m=float(np.sqrt(np.mean([r.rms_shape_error_m**2 for r in results]))) if results else 0.0,
+        rms_shape_error_m=float(np.sqrt(np.mean([r.rms_shape_error_m**2 for r in results])))
+        if results
+        else 0.0,
         max_swaps=max((r.swaps for r in results), default=0),
         converged=sum(r.converged for r in results),
         wall_s=wall_s,

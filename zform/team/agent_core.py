@@ -85,7 +85,9 @@ def _derivative_matrices(order: int, count: int) -> FloatArray:
     return out
 
 
-def evaluate_rows(coefficients: FloatArray, local_t: FloatArray, derivatives: FloatArray) -> FloatArray:
+def evaluate_rows(
+    coefficients: FloatArray, local_t: FloatArray, derivatives: FloatArray
+) -> FloatArray:
     """Evaluate per-row polynomials at per-row times.
 
     coefficients (B, A, P), local_t (B,), derivatives (D, P, P) from ``_derivative_matrices``;
@@ -206,10 +208,14 @@ class AgentBatch:
         sender_idx = sched.active(latest.t0)
         slot_j = np.where(
             (sender_idx < idx[:, None]) & (latest.slot >= 0),
-            sched.slot_maps[np.broadcast_to(idx[:, None], latest.slot.shape), np.clip(latest.slot, 0, None)],
+            sched.slot_maps[
+                np.broadcast_to(idx[:, None], latest.slot.shape), np.clip(latest.slot, 0, None)
+            ],
             latest.slot,
         )
-        goal_j = sched.goal(np.broadcast_to(idx[:, None], slot_j.shape), slot_j, hold=latest.shape_point)
+        goal_j = sched.goal(
+            np.broadcast_to(idx[:, None], slot_j.shape), slot_j, hold=latest.shape_point
+        )
         virtual = latest.role == ROLE_VIRTUAL
         goal_j = np.where(virtual[..., None], 0.0, goal_j)
         q_j = sched.advance(latest.shape_point, goal_j, latest.t0, tb[:, None])
@@ -232,7 +238,9 @@ class AgentBatch:
         in_range = usable & robot_sender & (distance <= cfg.range_m)
         mask = in_range | (usable & virtual)
         self.neighbour_count = np.sum(in_range, axis=1)
-        c = confidence_weights(mask, np.where(virtual, 0.0, distance), policy=cfg.confidence, h=cfg.range_m)
+        c = confidence_weights(
+            mask, np.where(virtual, 0.0, distance), policy=cfg.confidence, h=cfg.range_m
+        )
         # Stability at δ = 1/40 s needs enough confidence in the leader (confidence.py).
         is_leader_col = mask & (virtual | (latest.role == ROLE_LEADER))
         c = with_leader_floor(c, is_leader_col, cfg.leader_weight_floor)
@@ -301,7 +309,13 @@ class AgentBatch:
         # Every robot trades, the leader included: its slot is an offset from g(t) like any
         # other (a leader that could not trade would block the followers' paths through it).
         follower_pair = (latest.role != ROLE_VIRTUAL) & (self.role != ROLE_VIRTUAL)[:, None]
-        want = (score < 0.0) & in_range & follower_pair & (self.slot >= 0)[:, None] & (latest.slot >= 0)
+        want = (
+            (score < 0.0)
+            & in_range
+            & follower_pair
+            & (self.slot >= 0)[:, None]
+            & (latest.slot >= 0)
+        )
         may_propose = self.schedule.in_transition(np.full(self.size, t)) & self.alive
         tv = TradeView(
             valid=usable & (latest.role != ROLE_VIRTUAL),
@@ -317,7 +331,12 @@ class AgentBatch:
         )
         before = self.trade.trades
         self.trade = trade_step(
-            self.trade, self.robot_ids, t, tv, may_propose=may_propose, score=score,
+            self.trade,
+            self.robot_ids,
+            t,
+            tv,
+            may_propose=may_propose,
+            score=score,
             propose_timeout=self.config.trade_timeout_s,
         )
         self.trades_completed += self.trade.trades - before

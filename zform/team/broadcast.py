@@ -89,7 +89,9 @@ class PlanBroadcast:
         """Fancy-index every field with the same index (gathers rows)."""
         return PlanBroadcast(**{f.name: getattr(self, f.name)[index] for f in fields(self)})
 
-    def put(self, index: tuple[NDArray[np.int64], ...] | NDArray[np.int64], rows: PlanBroadcast) -> None:
+    def put(
+        self, index: tuple[NDArray[np.int64], ...] | NDArray[np.int64], rows: PlanBroadcast
+    ) -> None:
         """Write ``rows`` at ``index`` (scatter), in place."""
         for f in fields(self):
             getattr(self, f.name)[index] = getattr(rows, f.name)
@@ -102,7 +104,10 @@ class PlanBroadcast:
         """The same rows with the batch axes reshaped to ``batch``."""
         nb = len(self.batch_shape)
         return PlanBroadcast(
-            **{f.name: getattr(self, f.name).reshape(batch + getattr(self, f.name).shape[nb:]) for f in fields(self)}
+            **{
+                f.name: getattr(self, f.name).reshape(batch + getattr(self, f.name).shape[nb:])
+                for f in fields(self)
+            }
         )
 
     def copy(self) -> PlanBroadcast:

@@ -20,7 +20,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from zform.planner import FollowerSolver
 from zform.scenario import Scenario
@@ -36,7 +36,9 @@ def build_group_trajectory(scenario: Scenario) -> Trajectory:
     points = np.asarray(spec.waypoints, dtype=float)
     if spec.kind == "hover":
         return ConstantTrajectory(points[0])
-    traj = MinSnapTrajectory.from_waypoints(points, mean_speed=spec.mean_speed_mps, order=spec.order)
+    traj = MinSnapTrajectory.from_waypoints(
+        points, mean_speed=spec.mean_speed_mps, order=spec.order
+    )
     if spec.speed_factor != 1.0:
         traj = traj.time_scaled(spec.speed_factor)
     return _Delayed(traj, spec.start_s)
@@ -53,7 +55,7 @@ class _Delayed:
     def duration(self) -> float:
         return self.inner.duration + self.delay_s
 
-    def evaluate(self, t: FloatArray | float, derivative: int = 0) -> FloatArray:
+    def evaluate(self, t: ArrayLike, derivative: int = 0) -> FloatArray:
         return self.inner.evaluate(np.asarray(t, dtype=float) - self.delay_s, derivative)
 
 
@@ -89,7 +91,9 @@ class ShapeSchedule:
         offsets = np.stack([np.asarray(o, dtype=float) for o in shapes])
         starts = np.array([-np.inf] + [s.start_s for s in scenario.transitions])
         ends = np.array([-np.inf] + [s.start_s + s.duration_s for s in scenario.transitions])
-        kind = Progress.LINEAR if scenario.formation.progress == "linear" else Progress.CONSTANT_SNAP
+        kind = (
+            Progress.LINEAR if scenario.formation.progress == "linear" else Progress.CONSTANT_SNAP
+        )
         maps = np.tile(np.arange(n), (len(shapes), 1))
         if scenario.formation.assignment == "optimal":
             from zform.assignment import optimal_assignment
@@ -104,9 +108,14 @@ class ShapeSchedule:
 
     def active(self, t: FloatArray | float) -> NDArray[np.int64]:
         """Index of the shape in force at t: the latest transition that has started."""
-        return np.searchsorted(self.starts, np.asarray(t, dtype=float), side="right").astype(np.int64) - 1
+        return (
+            np.searchsorted(self.starts, np.asarray(t, dtype=float), side="right").astype(np.int64)
+            - 1
+        )
 
-    def b(self, index: NDArray[np.int64] | int, t: FloatArray | float, derivative: int = 0) -> FloatArray:
+    def b(
+        self, index: NDArray[np.int64] | int, t: FloatArray | float, derivative: int = 0
+    ) -> FloatArray:
         """b(t) of transition ``index`` (1 for the initial shape), vectorised."""
         idx = np.asarray(index)
         t = np.asarray(t, dtype=float)
@@ -128,7 +137,9 @@ class ShapeSchedule:
         idx = self.active(t)
         return (idx > 0) & (np.asarray(t) < self.ends[idx])
 
-    def goal(self, index: NDArray[np.int64], slot: NDArray[np.int64], hold: FloatArray) -> FloatArray:
+    def goal(
+        self, index: NDArray[np.int64], slot: NDArray[np.int64], hold: FloatArray
+    ) -> FloatArray:
         """Goal points offsets[index, slot] (..., 4); ``hold`` where slot < 0 (in transit)."""
         idx = np.clip(index, 0, self.offsets.shape[0] - 1)
         g = self.offsets[idx, np.clip(slot, 0, self.slots - 1)]
@@ -149,7 +160,9 @@ class ShapeSchedule:
         beta = np.where(denom > 1e-12, (b_to - b_from) / np.where(denom > 1e-12, denom, 1.0), 1.0)
         return q + beta[..., None] * (goal - q)
 
-    def horizon_profiles(self, t: FloatArray | float, solver: FollowerSolver) -> tuple[FloatArray, FloatArray]:
+    def horizon_profiles(
+        self, t: FloatArray | float, solver: FollowerSolver
+    ) -> tuple[FloatArray, FloatArray]:
         """Projected interpolation profiles over the horizon [t, t + t_h] (PAPER-NOTES §6).
 
         Returns (β1, β2), each (..., p+1) monomial coefficients in local time: β1 carries the
@@ -172,7 +185,9 @@ class ShapeSchedule:
         s2 = np.where(has_next[..., None, None], s2, 0.0)
         return solver.project(s1), solver.project(s2)
 
-    def next_goal(self, t: FloatArray | float, slot: NDArray[np.int64], goal: FloatArray) -> FloatArray:
+    def next_goal(
+        self, t: FloatArray | float, slot: NDArray[np.int64], goal: FloatArray
+    ) -> FloatArray:
         """G' = goal in the next shape (through the slot map), or ``goal`` if none / in transit."""
         idx = self.active(t)
         nxt = idx + 1

@@ -86,11 +86,15 @@ class WorldBatch:
         self.command = AttitudeCommand(
             thrust_n=np.where(ok, command.thrust_n, self.command.thrust_n),
             attitude=np.where(ok[:, None], command.attitude, self.command.attitude),
-            angular_velocity=np.where(ok[:, None], command.angular_velocity, self.command.angular_velocity),
+            angular_velocity=np.where(
+                ok[:, None], command.angular_velocity, self.command.angular_velocity
+            ),
         )
         self.last_command_time = np.where(ok, self.time, self.last_command_time)
         # A command ends a hover failsafe (the link came back); a descent is final.
-        self.failsafe = np.where(ok & (self.failsafe == FAILSAFE_HOVER), FAILSAFE_NONE, self.failsafe)
+        self.failsafe = np.where(
+            ok & (self.failsafe == FAILSAFE_HOVER), FAILSAFE_NONE, self.failsafe
+        )
 
     def _failsafe_command(self, active: BoolArray) -> AttitudeCommand:
         cfg = self.failsafe_config
@@ -147,7 +151,9 @@ class WorldBatch:
 
     def kill_motors(self, mask: BoolArray) -> None:
         """Stop the rotors of the vehicles in ``mask`` (used only by tests of free fall)."""
-        self.state = replace(self.state, rotor_speed=np.where(mask[:, None], 0.0, self.state.rotor_speed))
+        self.state = replace(
+            self.state, rotor_speed=np.where(mask[:, None], 0.0, self.state.rotor_speed)
+        )
 
 
 def _attitude_from_z_and_yaw(zb: FloatArray, yaw: FloatArray) -> FloatArray:
