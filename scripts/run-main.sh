@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The main job, from a fresh checkout: set up a virtual environment, then fly Study 1
-# (square -> line -> square) and write the report and plots into out/.
+# (square -> line -> square) with the world and four agents as separate processes on
+# localhost, and write the report and plots into out/.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 VENV="${ZFORM_VENV:-.venv}"
@@ -11,4 +12,4 @@ fi
 "$VENV/bin/python" -m pip install --quiet --upgrade pip
 "$VENV/bin/python" -m pip install --quiet -e .
 mkdir -p out
-exec "$VENV/bin/zform" sim square-to-line --trials 10 --json out/report.json --plots out "$@"
+exec "$VENV/bin/zform" up square-to-line --json out/report.json --plots out "$@"

@@ -52,36 +52,23 @@ BUILD_TIMEOUT_S = 1800.0
 COMPOSE_TIMEOUT_S = 180.0
 DOCKER_TIMEOUT_S = 60.0
 RUNNING_TIMEOUT_S = 60.0
-HEALTHY_TIMEOUT_S = 120.0
+LIVE_TIMEOUT_S = 60.0
+PROBE_TIMEOUT_S = 20.0
 WORLD_TIMEOUT_S = 600.0
 REPORT_TIMEOUT_S = 10.0
 POLL_S = 0.5
-# Fault schedule, s after all services are healthy, and how long pause/disconnect last.
-KILL_LEADER_AT_S = 5.0
-PAUSE_AT_S = 10.0
-PAUSE_FOR_S = 5.0
-DISCONNECT_AT_S = 20.0
-DISCONNECT_FOR_S = 5.0
+# Fault schedule, s after every process's liveliness token is up, and how long the pause and
+# the disconnection last. square-to-line flies ~14 s (measured): every fault must land inside.
+KILL_LEADER_AT_S = 3.0
+PAUSE_AT_S = 4.5
+PAUSE_FOR_S = 1.0  # past the lease (declared dead) but inside the failsafe hover (it rejoins)
+DISCONNECT_AT_S = 6.0
+FAILOVER_DETECT_MS = 50.0
+FAILOVER_PLAN_MS = 100.0
+LEASE_MS = 1000.0
 # Verdict expected from the world: exit status 0 = formation task met every check.
 WORLD_PASS_EXIT = 0
 MIN_FAILOVERS = 1
-
-
-def _cli_has_runtime() -> bool:
-    """True if the CLI has the ``world``, ``agent`` and ``health`` commands the services run."""
-    try:
-        import typer.main
-
-        from zform.cli.main import app
-
-        command = typer.main.get_command(app)
-        names = set(getattr(command, "commands", {}))
-    except Exception:  # any import or introspection failure means "not wired yet"
-        return False
-    return {"world", "agent", "health"} <= names
-
-
-# ----------------------------------------------------------------------------- helpers
 
 
 def run(
@@ -239,8 +226,16 @@ class ComposeProject:
         state: dict[str, Any] = inspect_container(self.container_id(service))["State"]
         return state
 
+    def is_live(self, service: str) -> bool:
+        """Run the image's health probe in ``service`` now (Docker's own runs only every 10 s)."""
+        cmd = ["docker", "exec", self.container_id(service), "/opt/zform/bin/zform-healthcheck"]
+        try:
+            return run(cmd, timeout=PROBE_TIMEOUT_S, check=False).returncode == 0
+        except subprocess.TimeoutExpired:
+            return False
+
     def wait_all(self, services: Sequence[str], *, status: str, timeout: float) -> None:
-        """Wait until every service is running (``status="running"``) or healthy.
+        """Wait until every service is ``"running"``, ``"live"`` (probe) or ``"healthy"``.
 
         Fails at once, with the logs, if a container exits meanwhile.
         """
@@ -252,6 +247,8 @@ class ComposeProject:
                 raise AssertionError(f"containers exited early {dead}:\n{self.logs()}")
             if status == "running":
                 return all(st["Running"] for st in states.values())
+            if status == "live":
+                return all(self.is_live(s) for s in services)
             return all(st.get("Health", {}).get("Status") == status for st in states.values())
 
         wait_until(ready, timeout=timeout, what=f"{list(services)} {status}")
@@ -328,17 +325,12 @@ def compose_project(zform_image: str, tmp_path: Path) -> Iterator[ComposeProject
 
 @pytest.mark.docker
 @pytest.mark.slow
-@pytest.mark.xfail(
-    not _cli_has_runtime(),
-    reason="runtime not yet wired: zform CLI lacks world/agent/health",
-    strict=False,
-)
 def test_swarm_survives_kill_pause_disconnect(compose_project: ComposeProject) -> None:
     """World + 4 agents; kill the leader, pause a follower, cut one off; no collision."""
     project = compose_project
     project.up(SERVICES)
     project.wait_all(SERVICES, status="running", timeout=RUNNING_TIMEOUT_S)
-    project.wait_all(SERVICES, status="healthy", timeout=HEALTHY_TIMEOUT_S)
+    project.wait_all(SERVICES, status="live", timeout=LIVE_TIMEOUT_S)
     t0 = time.monotonic()
 
     def at(offset_s: float) -> None:
@@ -346,10 +338,12 @@ def test_swarm_survives_kill_pause_disconnect(compose_project: ComposeProject) -
 
     at(KILL_LEADER_AT_S)
     leader = project.container_id(LEADER_SERVICE)
+    kill_wall = time.time()
     run(["docker", "kill", leader], timeout=DOCKER_TIMEOUT_S)
 
     at(PAUSE_AT_S)
     paused = project.container_id(PAUSED_SERVICE)
+    pause_wall = time.time()
     run(["docker", "pause", paused], timeout=DOCKER_TIMEOUT_S)
     at(PAUSE_AT_S + PAUSE_FOR_S)
     run(["docker", "unpause", paused], timeout=DOCKER_TIMEOUT_S)
@@ -358,20 +352,37 @@ def test_swarm_survives_kill_pause_disconnect(compose_project: ComposeProject) -
     network = project.network_id()
     cut = project.container_id(DISCONNECTED_SERVICE)
     run(["docker", "network", "disconnect", network, cut], timeout=DOCKER_TIMEOUT_S)
-    at(DISCONNECT_AT_S + DISCONNECT_FOR_S)
-    # Reconnect under its service name so the others resolve it again.
-    run(
-        ["docker", "network", "connect", "--alias", DISCONNECTED_SERVICE, network, cut],
-        timeout=DOCKER_TIMEOUT_S,
-    )
+    # Not reconnected: the cut-off robot must fail safe (hover, descend, land) on its own.
 
     verdict = project.wait_exit("world", timeout=WORLD_TIMEOUT_S)
     report_path = wait_for_file(project.out_dir / "report.json", timeout=REPORT_TIMEOUT_S)
     report = json.loads(report_path.read_text())
     logs = project.logs()
+    runtime = report["runtime"]
+    events = {e["dead_id"]: e for e in runtime["failover_events"]}
+    print(
+        "compose report:",
+        json.dumps(
+            {"summary": report["summary"], "events": events, "landed": runtime["landed"]}, indent=1
+        ),
+    )
     assert report["summary"]["collisions"] == 0, logs
-    assert report["runtime"]["failovers"] >= MIN_FAILOVERS, logs
+    assert report["partial"] is False
+    # docker kill of the leader (the host of the virtual leader): detected and re-hosted.
+    lead = events[1]
+    assert lead["was_leader"] and lead["new_leader_id"] == 2, events
+    detected_ms = (lead["detected_wall"] - kill_wall) * 1000.0
+    new_plan_ms = (lead["new_plan_wall"] - kill_wall) * 1000.0
+    print(f"leader kill: detected after {detected_ms:.0f} ms, new plan after {new_plan_ms:.0f} ms")
+    assert detected_ms <= FAILOVER_DETECT_MS and new_plan_ms <= FAILOVER_PLAN_MS, events
+    # docker pause of a follower: declared dead within the lease.
+    paused_ev = events[2]
+    assert (paused_ev["detected_wall"] - pause_wall) * 1000.0 <= LEASE_MS, events
+    # docker network disconnect: the robot fails safe and lands; the others keep flying.
+    assert 3 in events, events
+    assert 3 in runtime["landed"], runtime["landed"]
     assert project.state(LEADER_SERVICE)["ExitCode"] == 137  # SIGKILL: the fault really happened
+    assert runtime["slot_conflicts"] == 0
     assert verdict == WORLD_PASS_EXIT, logs
 
 

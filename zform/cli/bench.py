@@ -202,3 +202,68 @@ def update_benchmarks_file(path: Path, name: str, section: str) -> None:
     from zform.cli.report import write_text_atomic
 
     write_text_atomic(path, text)
+
+
+def _study1_variant(
+    *, range_m: float | None = None, transition_s: float = 4.0, gain_scale: float = 1.0,
+    assignment: str = "local", progress: str = "linear",
+) -> Any:
+    """Study 1 with one set of settings (h, transition time, gains, assignment rule)."""
+    from dataclasses import replace
+
+    from zform.scenario import load_scenario
+
+    sc = load_scenario("square-to-line")
+    shapes = list(sc.formation.shapes)
+    first = replace(shapes[1], start_s=1.0, duration_s=transition_s)
+    back_start = first.start_s + transition_s + 2.0
+    second = replace(shapes[2], start_s=back_start, duration_s=transition_s)
+    form = replace(
+        sc.formation, shapes=(shapes[0], first, second), assignment=assignment, progress=progress,
+        range_m=sc.formation.range_m if range_m is None else range_m,
+    )
+    return replace(
+        sc, formation=form, duration_s=back_start + transition_s + 3.0,
+        control=replace(sc.control, position_gain_scale=gain_scale),
+    )
+
+
+STUDY1_VARIANTS: dict[str, dict[str, Any]] = {
+    "paper (h=Δ, 4 s, gains x1)": {},
+    "h=1.5Δ": {"range_m": 1.5 * 0.98995},
+    "h=3 m": {"range_m": 3.0},
+    "transition 8 s": {"transition_s": 8.0},
+    "gains x2": {"gain_scale": 2.0},
+    "optimal (Hungarian)": {"assignment": "optimal"},
+    "h=3 m, 8 s, gains x2": {"range_m": 3.0, "transition_s": 8.0, "gain_scale": 2.0},
+    "optimal, 8 s, gains x2": {"assignment": "optimal", "transition_s": 8.0, "gain_scale": 2.0},
+}
+
+
+def bench_study1_settings(trials: int = 1000, workers: int = 2) -> dict[str, Any]:
+    """Near misses of Study 1 under each setting: rate, minimum separation distribution."""
+    import math
+
+    from zform.sim.simulator import run_trials
+
+    rows = []
+    bound = 1.0 / math.sqrt(2.0)  # Δ/√2 for the 1 m square -> 1 m line geometry (PAPER-NOTES §9)
+    for name, kw in STUDY1_VARIANTS.items():
+        sc = _study1_variant(**kw)
+        results, _, wall = run_trials(sc, trials, 0, workers=workers, record=0)
+        seps = np.array([r.min_separation_m for r in results])
+        rows.append({
+            "setting": name,
+            "trials": trials,
+            "collisions": sum(r.collisions for r in results),
+            "near_misses": sum(r.near_misses for r in results),
+            "trials_with_near_miss": sum(r.near_misses > 0 for r in results),
+            "min_sep_min_m": float(seps.min()),
+            "min_sep_p5_m": float(np.percentile(seps, 5)),
+            "min_sep_median_m": float(np.median(seps)),
+            "below_kinematic_bound": int(np.sum(seps < bound)),
+            "converged": sum(r.converged for r in results),
+            "max_swaps": max(r.swaps for r in results),
+            "wall_s": wall,
+        })
+    return {"rows": rows}

@@ -107,7 +107,7 @@ def sim(
 
 @app.command()
 def bench(
-    what: Annotated[str, typer.Argument(help="planner | physics | sim | runtime")],
+    what: Annotated[str, typer.Argument(help="planner|physics|sim|study1-settings|runtime")],
     json_path: Annotated[Path | None, typer.Option("--json", help="write results as JSON")] = None,
     trials: Annotated[int, typer.Option(help="Monte Carlo trials for 'sim'")] = 1000,
     markdown: Annotated[Path, typer.Option(help="benchmarks file to update")] = Path(
@@ -124,6 +124,7 @@ def bench(
         "planner": b.bench_planner,
         "physics": b.bench_physics,
         "sim": lambda: b.bench_sim(trials=trials),
+        "study1-settings": lambda: b.bench_study1_settings(trials=trials),
     }
     if what == "runtime":
         from zform.runtime.bench import bench_runtime
@@ -132,7 +133,7 @@ def bench(
     if what not in runners:
         console.print(
             f"[bold red]error:[/] unknown benchmark {what!r}: "
-            "expected one of planner, physics, sim, runtime"
+            "expected one of planner, physics, sim, study1-settings, runtime"
         )
         raise typer.Exit(2)
     result = runners[what]()
@@ -163,6 +164,9 @@ ScoutOpt = Annotated[
 ]
 ClockOpt = Annotated[str, typer.Option(envvar="ZFORM_CLOCK", help="realtime | lockstep")]
 SeedOpt = Annotated[int, typer.Option(envvar="ZFORM_SEED", help="seed of the initial assignment")]
+RangeOpt = Annotated[
+    float | None, typer.Option("--h", envvar="ZFORM_H", help="override the range h, m")
+]
 
 
 def _split(value: str | None) -> tuple[str, ...]:
@@ -207,6 +211,7 @@ def world(
     ] = None,
     swarm: SwarmOpt = "zform",
     seed: SeedOpt = 0,
+    h: RangeOpt = None,
     startup_timeout: Annotated[float, typer.Option(help="wait this long for all agents, s")] = 30.0,
 ) -> None:
     """The world process: physics of every vehicle, mocap at 150 Hz, safety, the report."""
@@ -214,7 +219,7 @@ def world(
     from zform.runtime.world_process import WorldProcess
 
     _check_clock(clock)
-    sc = _load(scenario)
+    sc = _load(scenario, range_m=h)
     lst = _split(listen) + ((endpoint,) if endpoint else ())
     cfg = _transport(swarm, lst, _split(connect), multicast)
     exit_on_signals()
@@ -251,6 +256,7 @@ def agent(
     clock: ClockOpt = "realtime",
     swarm: SwarmOpt = "zform",
     seed: SeedOpt = 0,
+    h: RangeOpt = None,
     stats: Annotated[
         Path | None, typer.Option(envvar="ZFORM_STATS", help="write agent counters here at exit")
     ] = None,
@@ -261,7 +267,7 @@ def agent(
     from zform.runtime.transport import exit_on_signals
 
     _check_clock(clock)
-    sc = _load(scenario)
+    sc = _load(scenario, range_m=h)
     con = _split(connect) + ((endpoint,) if endpoint else ())
     cfg = _transport(swarm, _split(listen), con, multicast)
     exit_on_signals()

@@ -301,7 +301,8 @@ class WorldProcess:
             target_step = round(t_frame / dt)
             self._apply_commands()
             while step < target_step:
-                self.safety.update(self.world.state.position[None])
+                # A vehicle stays in collision checks until it has landed.
+                self.safety.update(self.world.state.position[None], ~self.world.landed[None])
                 self.world.step()
                 step += 1
             t = step * dt
@@ -412,7 +413,8 @@ class WorldProcess:
                     np.asarray(m.shape_point), np.asarray(m.goal_point), m.t0, t
                 )
                 des[r - 1] = g[:3] + q[:3]
-        flying = np.array([(r + 1) in alive for r in range(self.n)]) & ~self.world.landed
+        # In formation: alive on Zenoh and flying on its agent's commands (not in failsafe).
+        flying = np.array([(r + 1) in alive for r in range(self.n)]) & (self.world.failsafe == 0)
         flying &= np.all(np.isfinite(des), axis=1)
         return des, flying
 
@@ -472,7 +474,7 @@ class WorldProcess:
         goal = des.copy()
         slots = []
         for r, m in plans.items():
-            if 1 <= r <= self.n and (r in alive) and m.slot >= 0:
+            if 1 <= r <= self.n and (r in alive) and m.slot >= 0 and flying[r - 1]:
                 goal[r - 1] = g[:3] + final[m.slot, :3]
                 slots.append(m.slot)
         ok = flying & np.all(np.isfinite(goal), axis=1)
