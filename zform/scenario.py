@@ -124,6 +124,20 @@ class ControlSpec:
 
 
 @dataclass(frozen=True)
+class BoundsSpec:
+    """Inequality constraints of eq. (6): the flight box and actuator limits (per axis).
+
+    When a scenario sets them, each replan is solved with piqp (``zform.planner``); an
+    infeasible one falls back to the documented safe plan (stop smoothly, then hold).
+    """
+
+    position_min: tuple[float, float, float]
+    position_max: tuple[float, float, float]
+    velocity_max: tuple[float, float, float]
+    acceleration_max: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
 class Scenario:
     """A validated scenario."""
 
@@ -141,6 +155,7 @@ class Scenario:
     mocap: MocapSpec = field(default_factory=MocapSpec)
     network: NetworkSpec = field(default_factory=NetworkSpec)
     control: ControlSpec = field(default_factory=ControlSpec)
+    bounds: BoundsSpec | None = None
     source: str | None = None
 
     @property
@@ -263,8 +278,7 @@ def scenario_from_mapping(data: dict[str, Any], source: str | None = None) -> Sc
     if network.loss >= 1.0:
         raise InvalidScenario(source, "network.loss", "a probability in [0, 1)", network.loss)
     control = _section(source, "control", data.get("control", {}), ControlSpec, nonneg=False)
-    if "bounds" in data:
-        raise InvalidScenario(source, "bounds", "absent (bounds are set per planner run)")
+    bounds = _bounds(source, data["bounds"]) if "bounds" in data else None
     last_end = max((s.start_s + s.duration_s for s in formation.shapes[1:]), default=0.0)
     if last_end > duration:
         raise InvalidScenario(
@@ -285,6 +299,7 @@ def scenario_from_mapping(data: dict[str, Any], source: str | None = None) -> Sc
         mocap=mocap,
         network=network,
         control=control,
+        bounds=bounds,
         source=source,
     )
 
@@ -440,6 +455,29 @@ def _check_shapes(source: str | None, spec: FormationSpec, robots: int) -> None:
                 fld,
                 f"slots separated by at least Δ = {spec.delta_m:.3f} m (eq. (10)): {exc}",
             ) from exc
+
+
+def _bounds(source: str | None, b: Any) -> BoundsSpec:
+    _table(source, "bounds", b)
+    names = ("position_min", "position_max", "velocity_max", "acceleration_max")
+    _no_unknown(source, "bounds", b, set(names))
+    values: dict[str, tuple[float, ...]] = {}
+    for name in names:
+        raw = _required(source, f"bounds.{name}", b)
+        if not isinstance(raw, list) or len(raw) != 3:
+            raise InvalidScenario(source, f"bounds.{name}", "a list of 3 numbers [x, y, z]", raw)
+        values[name] = tuple(
+            _float(source, f"bounds.{name}[{k}]", v, -1e4, 1e4) for k, v in enumerate(raw)
+        )
+    for k in range(3):
+        if values["position_min"][k] >= values["position_max"][k]:
+            raise InvalidScenario(
+                source, f"bounds.position_max[{k}]", "> position_min", values["position_max"][k]
+            )
+        for name in ("velocity_max", "acceleration_max"):
+            if values[name][k] <= 0.0:
+                raise InvalidScenario(source, f"bounds.{name}[{k}]", "> 0", values[name][k])
+    return BoundsSpec(**values)  # type: ignore[arg-type]
 
 
 def _planner(source: str | None, p: Any) -> PlannerSpec:

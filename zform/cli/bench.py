@@ -164,8 +164,9 @@ def markdown_section(name: str, result: dict[str, Any]) -> str:
         keys = list(rows[0])
         lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
         for r in rows:
-            lines.append("| " + " | ".join(_fmt(r[k]) for k in keys) + " |")
-        body = "\n".join(lines)
+            lines.append("| " + " | ".join(_fmt(r.get(k)) for k in keys) + " |")
+        extra = [f"- {k}: {_fmt(v)}" for k, v in result.items() if k != "rows"]
+        body = "\n".join(lines + (["", *extra] if extra else []))
     else:
         lines = ["| metric | value |", "|---|---|"]
         lines += [f"| {k} | {_fmt(v)} |" for k, v in result.items()]
@@ -205,8 +206,13 @@ def update_benchmarks_file(path: Path, name: str, section: str) -> None:
 
 
 def _study1_variant(
-    *, range_m: float | None = None, transition_s: float = 4.0, gain_scale: float = 1.0,
-    assignment: str = "local", progress: str = "linear",
+    *,
+    range_m: float | None = None,
+    transition_s: float = 4.0,
+    gain_scale: float = 1.0,
+    assignment: str = "local",
+    progress: str = "linear",
+    scale: float = 1.0,
 ) -> Any:
     """Study 1 with one set of settings (h, transition time, gains, assignment rule)."""
     from dataclasses import replace
@@ -214,16 +220,23 @@ def _study1_variant(
     from zform.scenario import load_scenario
 
     sc = load_scenario("square-to-line")
-    shapes = list(sc.formation.shapes)
+    shapes = [
+        replace(s, params={k: v * scale for k, v in s.params.items()}) for s in sc.formation.shapes
+    ]
     first = replace(shapes[1], start_s=1.0, duration_s=transition_s)
     back_start = first.start_s + transition_s + 2.0
     second = replace(shapes[2], start_s=back_start, duration_s=transition_s)
     form = replace(
-        sc.formation, shapes=(shapes[0], first, second), assignment=assignment, progress=progress,
+        sc.formation,
+        shapes=(shapes[0], first, second),
+        assignment=assignment,
+        progress=progress,
         range_m=sc.formation.range_m if range_m is None else range_m,
     )
     return replace(
-        sc, formation=form, duration_s=back_start + transition_s + 3.0,
+        sc,
+        formation=form,
+        duration_s=back_start + transition_s + 3.0,
         control=replace(sc.control, position_gain_scale=gain_scale),
     )
 
@@ -237,6 +250,23 @@ STUDY1_VARIANTS: dict[str, dict[str, Any]] = {
     "optimal (Hungarian)": {"assignment": "optimal"},
     "h=3 m, 8 s, gains x2": {"range_m": 3.0, "transition_s": 8.0, "gain_scale": 2.0},
     "optimal, 8 s, gains x2": {"assignment": "optimal", "transition_s": 8.0, "gain_scale": 2.0},
+    "optimal, 8 s, constant-snap b(t)": {
+        "assignment": "optimal",
+        "transition_s": 8.0,
+        "progress": "constant-snap",
+    },
+    "optimal, 8 s, constant-snap, shapes x1.02": {
+        "assignment": "optimal",
+        "transition_s": 8.0,
+        "progress": "constant-snap",
+        "scale": 1.02,
+    },
+    "h=3 m, 8 s, constant-snap, shapes x1.02": {
+        "range_m": 3.0,
+        "transition_s": 8.0,
+        "progress": "constant-snap",
+        "scale": 1.02,
+    },
 }
 
 
@@ -252,18 +282,20 @@ def bench_study1_settings(trials: int = 1000, workers: int = 2) -> dict[str, Any
         sc = _study1_variant(**kw)
         results, _, wall = run_trials(sc, trials, 0, workers=workers, record=0)
         seps = np.array([r.min_separation_m for r in results])
-        rows.append({
-            "setting": name,
-            "trials": trials,
-            "collisions": sum(r.collisions for r in results),
-            "near_misses": sum(r.near_misses for r in results),
-            "trials_with_near_miss": sum(r.near_misses > 0 for r in results),
-            "min_sep_min_m": float(seps.min()),
-            "min_sep_p5_m": float(np.percentile(seps, 5)),
-            "min_sep_median_m": float(np.median(seps)),
-            "below_kinematic_bound": int(np.sum(seps < bound)),
-            "converged": sum(r.converged for r in results),
-            "max_swaps": max(r.swaps for r in results),
-            "wall_s": wall,
-        })
+        rows.append(
+            {
+                "setting": name,
+                "trials": trials,
+                "collisions": sum(r.collisions for r in results),
+                "near_misses": sum(r.near_misses for r in results),
+                "trials_with_near_miss": sum(r.near_misses > 0 for r in results),
+                "min_sep_min_m": float(seps.min()),
+                "min_sep_p5_m": float(np.percentile(seps, 5)),
+                "min_sep_median_m": float(np.median(seps)),
+                "below_kinematic_bound": int(np.sum(seps < bound)),
+                "converged": sum(r.converged for r in results),
+                "max_swaps": max(r.swaps for r in results),
+                "wall_s": wall,
+            }
+        )
     return {"rows": rows}

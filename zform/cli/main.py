@@ -107,9 +107,12 @@ def sim(
 
 @app.command()
 def bench(
-    what: Annotated[str, typer.Argument(help="planner|physics|sim|study1-settings|runtime")],
+    what: Annotated[
+        str, typer.Argument(help="planner|physics|sim|study1-settings|runtime|failover")
+    ],
     json_path: Annotated[Path | None, typer.Option("--json", help="write results as JSON")] = None,
     trials: Annotated[int, typer.Option(help="Monte Carlo trials for 'sim'")] = 1000,
+    runs: Annotated[int, typer.Option(help="repeated runs for 'failover'")] = 20,
     markdown: Annotated[Path, typer.Option(help="benchmarks file to update")] = Path(
         "BENCHMARKS.md"
     ),
@@ -126,14 +129,15 @@ def bench(
         "sim": lambda: b.bench_sim(trials=trials),
         "study1-settings": lambda: b.bench_study1_settings(trials=trials),
     }
-    if what == "runtime":
-        from zform.runtime.bench import bench_runtime
+    if what in ("runtime", "failover"):
+        from zform.runtime.bench import bench_failover, bench_runtime
 
         runners["runtime"] = bench_runtime
+        runners["failover"] = lambda: bench_failover(runs=runs)
     if what not in runners:
         console.print(
             f"[bold red]error:[/] unknown benchmark {what!r}: "
-            "expected one of planner, physics, sim, study1-settings, runtime"
+            "expected one of planner, physics, sim, study1-settings, runtime, failover"
         )
         raise typer.Exit(2)
     result = runners[what]()

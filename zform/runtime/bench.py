@@ -85,3 +85,52 @@ def bench_runtime(max_robots: int = 24) -> dict[str, Any]:
     for r in rows:
         r["largest_realtime_n_under_1pct_misses"] = largest_ok
     return {"rows": rows}
+
+
+def bench_failover(runs: int = 20, kill_at_s: float = 6.0) -> dict[str, Any]:
+    """SIGKILL of the leader robot in ``leader-follow``, ``runs`` times (realtime)."""
+    from zform.runtime.launcher import Action
+
+    sc = load_scenario("leader-follow")
+    rows = []
+    for i in range(runs):
+        launcher = Launcher(
+            "leader-follow",
+            sc,
+            agents=sc.robots,
+            clock="realtime",
+            actions=[Action("kill", 0, kill_at_s)],
+            seed=i,
+        )
+        doc = launcher.run()
+        rt = doc.get("runtime", {})
+        fo = (rt.get("failovers") or [{}])[0]
+        rec = (rt.get("recovery") or [{}])[0]
+        s = doc.get("summary", {})
+        rows.append(
+            {
+                "run": i,
+                "new_leader_id": fo.get("new_leader_id"),
+                "detected_after_ms": fo.get("detected_after_ms"),
+                "new_plan_after_ms": fo.get("new_plan_after_ms"),
+                "back_within_0_1m_after_s": rec.get("back_within_0_1m_after_s"),
+                "collisions": s.get("collisions"),
+                "slot_conflicts": rt.get("slot_conflicts"),
+            }
+        )
+
+    def ok(r: dict[str, Any]) -> bool:
+        return bool(
+            r["detected_after_ms"] is not None
+            and r["detected_after_ms"] <= 50.0
+            and r["new_plan_after_ms"] is not None
+            and r["new_plan_after_ms"] <= 100.0
+            and r["collisions"] == 0
+            and r["back_within_0_1m_after_s"] is not None
+            and r["back_within_0_1m_after_s"] <= 3.0
+        )
+
+    passed = sum(ok(r) for r in rows)
+    for r in rows:
+        r["meets_all_targets"] = ok(r)
+    return {"rows": rows, "passed": passed, "runs": runs}

@@ -20,6 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from zform.control.se3 import PositionGains
+from zform.planner import PlanBounds
 from zform.scenario import Scenario
 from zform.sim.bus import MemoryBus, TrialStreams
 from zform.team.agent_core import AgentBatch, AgentConfig, virtual_leader_broadcast
@@ -87,6 +88,14 @@ def agent_config(scenario: Scenario, vehicle: VehicleParams) -> AgentConfig:
         trade_timeout_s=scenario.control.trade_timeout_s,
         vehicle=vehicle,
         gains=_scaled_gains(scenario.control.position_gain_scale),
+        bounds=None
+        if scenario.bounds is None
+        else PlanBounds(
+            position_min=np.asarray(scenario.bounds.position_min),
+            position_max=np.asarray(scenario.bounds.position_max),
+            velocity_max=np.asarray(scenario.bounds.velocity_max),
+            acceleration_max=np.asarray(scenario.bounds.acceleration_max),
+        ),
     )
 
 

@@ -26,7 +26,14 @@ from zform.assignment import IDLE, TradeState, TradeView, initial_trade_state, t
 from zform.confidence import LEADER_WEIGHT_FLOOR, confidence_weights, with_leader_floor
 from zform.control.estimator import PoseDifferentiator
 from zform.control.se3 import PositionGains, position_control
-from zform.planner import FollowerSolver, follower_solver
+from zform.errors import InfeasiblePlan
+from zform.planner import (
+    FollowerSolver,
+    PlanBounds,
+    follower_solver,
+    safe_plan,
+    solve_constrained,
+)
 from zform.polynomials import shift
 from zform.team.broadcast import (
     ROLE_FOLLOWER,
@@ -62,6 +69,7 @@ class AgentConfig:
     trade_timeout_s: float
     vehicle: VehicleParams
     gains: PositionGains = field(default_factory=PositionGains)
+    bounds: PlanBounds | None = None  # eq. (6) inequality constraints; None: closed form (A5)
     leader_weight_floor: float = LEADER_WEIGHT_FLOOR  # least c_i,leader when heard (confidence.py)
     stale_s: float = 0.5  # a neighbour plan older than this is not used (several lost messages)
 
@@ -167,6 +175,7 @@ class AgentBatch:
         self.neighbour_count = np.zeros(b, dtype=np.int64)
         self.orphan = np.zeros(b, dtype=bool)
         self.trades_completed = np.zeros(b, dtype=np.int64)
+        self.infeasible_plans = np.zeros(b, dtype=np.int64)
 
     # ------------------------------------------------------------------ mocap
     def on_pose(self, t: float, position: FloatArray, attitude: FloatArray) -> None:
@@ -281,7 +290,7 @@ class AgentBatch:
             hold[..., 0] = own[0]
             tau = np.where(self.orphan[:, None, None], hold, tau)
 
-        alpha = solver.solve(tau, d)
+        alpha = solver.solve(tau, d) if cfg.bounds is None else self._solve_bounded(tau, d)
         self.plan_coefficients = np.where(self.alive[:, None, None], alpha, self.plan_coefficients)
         self.plan_t0 = np.where(self.alive, t, self.plan_t0)
 
@@ -290,6 +299,19 @@ class AgentBatch:
 
         self.seq += 1
         return self.broadcast()
+
+    def _solve_bounded(self, tau: FloatArray, d: FloatArray) -> FloatArray:
+        """piqp per robot when bounds apply; the safe plan when the QP is infeasible."""
+        bounds = self.config.bounds
+        assert bounds is not None
+        out = np.empty_like(tau)
+        for b in range(tau.shape[0]):
+            try:
+                out[b] = solve_constrained(tau[b], d[b], bounds, self.solver)
+            except InfeasiblePlan:
+                self.infeasible_plans[b] += 1
+                out[b] = safe_plan(d[b], self.solver)
+        return out
 
     def _trade(
         self,
