@@ -27,6 +27,7 @@ services:
       ZFORM_LISTEN: ""
       ZFORM_H: "${ZFORM_H:-}"
       ZFORM_CONNECT: "${ZFORM_WORLD_CONNECT:-}"
+      ZFORM_WORLD_ROUTER: "${ZFORM_WORLD_ROUTER:-1}"
     networks:
       - zform
     volumes:
@@ -48,9 +49,11 @@ services:
       ZFORM_ROLE: "agent"
       ZFORM_ID: "1"
       ZFORM_SWARM: "${ZFORM_SWARM:-zform}"
-      ZFORM_LISTEN: "tcp/0.0.0.0:7447"
+      ZFORM_LISTEN: "${ZFORM_AGENT_LISTEN:-}"
       ZFORM_H: "${ZFORM_H:-}"
       ZFORM_CONNECT: "${ZFORM_CONNECT:-tcp/world:7447}"
+      ZFORM_MODE: "${ZFORM_AGENT_MODE:-client}"
+      ZFORM_HEALTH_CONNECT: "tcp/world:7447"
     networks:
       - zform
     depends_on:
@@ -67,9 +70,11 @@ services:
       ZFORM_ROLE: "agent"
       ZFORM_ID: "2"
       ZFORM_SWARM: "${ZFORM_SWARM:-zform}"
-      ZFORM_LISTEN: "tcp/0.0.0.0:7447"
+      ZFORM_LISTEN: "${ZFORM_AGENT_LISTEN:-}"
       ZFORM_H: "${ZFORM_H:-}"
       ZFORM_CONNECT: "${ZFORM_CONNECT:-tcp/world:7447}"
+      ZFORM_MODE: "${ZFORM_AGENT_MODE:-client}"
+      ZFORM_HEALTH_CONNECT: "tcp/world:7447"
     networks:
       - zform
     depends_on:
@@ -86,9 +91,11 @@ services:
       ZFORM_ROLE: "agent"
       ZFORM_ID: "3"
       ZFORM_SWARM: "${ZFORM_SWARM:-zform}"
-      ZFORM_LISTEN: "tcp/0.0.0.0:7447"
+      ZFORM_LISTEN: "${ZFORM_AGENT_LISTEN:-}"
       ZFORM_H: "${ZFORM_H:-}"
       ZFORM_CONNECT: "${ZFORM_CONNECT:-tcp/world:7447}"
+      ZFORM_MODE: "${ZFORM_AGENT_MODE:-client}"
+      ZFORM_HEALTH_CONNECT: "tcp/world:7447"
     networks:
       - zform
     depends_on:
@@ -105,9 +112,11 @@ services:
       ZFORM_ROLE: "agent"
       ZFORM_ID: "4"
       ZFORM_SWARM: "${ZFORM_SWARM:-zform}"
-      ZFORM_LISTEN: "tcp/0.0.0.0:7447"
+      ZFORM_LISTEN: "${ZFORM_AGENT_LISTEN:-}"
       ZFORM_H: "${ZFORM_H:-}"
       ZFORM_CONNECT: "${ZFORM_CONNECT:-tcp/world:7447}"
+      ZFORM_MODE: "${ZFORM_AGENT_MODE:-client}"
+      ZFORM_HEALTH_CONNECT: "tcp/world:7447"
     networks:
       - zform
     depends_on:

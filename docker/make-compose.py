@@ -95,6 +95,12 @@ def render(n_robots: int, first_id: int = 1) -> str:
     # image default) would fail with "address in use". Empty = unset for the CLI.
     world_env["ZFORM_LISTEN"] = ""
     world_env["ZFORM_CONNECT"] = "${ZFORM_WORLD_CONNECT:-}"
+    # Topology: the world is also the Zenoh router and the agents are its clients (a star).
+    # Measured: with the peer mesh (gossip), cutting one container off the network made two
+    # other agents lose their link to the world too; through the router a cut stays the cut
+    # robot's alone. ZFORM_WORLD_ROUTER=0 ZFORM_AGENT_MODE=peer
+    # ZFORM_AGENT_LISTEN=tcp/0.0.0.0:7447 restore the peer-to-peer mesh.
+    world_env["ZFORM_WORLD_ROUTER"] = "${ZFORM_WORLD_ROUTER:-1}"
     out += _service(
         "world",
         [
@@ -121,8 +127,12 @@ def render(n_robots: int, first_id: int = 1) -> str:
     for k in range(1, n_robots + 1):
         robot_id = first_id + k - 1
         env = _common_env("agent", robot_id)
-        # The world is the seed peer; agents also listen, so peers can connect to each other.
+        # Agents are clients of the world's router (see above); a client listens on nothing,
+        # so the health probe asks the router for this agent's token.
         env["ZFORM_CONNECT"] = f"${{ZFORM_CONNECT:-tcp/world:{ZENOH_PORT}}}"
+        env["ZFORM_MODE"] = "${ZFORM_AGENT_MODE:-client}"
+        env["ZFORM_LISTEN"] = "${ZFORM_AGENT_LISTEN:-}"
+        env["ZFORM_HEALTH_CONNECT"] = f"tcp/world:{ZENOH_PORT}"
         out.append("")
         out += _service(
             f"agent{k}",

@@ -166,6 +166,10 @@ ConnectOpt = Annotated[
 ScoutOpt = Annotated[
     bool, typer.Option(envvar="ZFORM_MULTICAST", help="also discover peers by UDP multicast")
 ]
+GossipOpt = Annotated[
+    bool,
+    typer.Option(envvar="ZFORM_GOSSIP", help="learn other peers through the seed and link to them"),
+]
 ClockOpt = Annotated[str, typer.Option(envvar="ZFORM_CLOCK", help="realtime | lockstep")]
 SeedOpt = Annotated[int, typer.Option(envvar="ZFORM_SEED", help="seed of the initial assignment")]
 RangeOpt = Annotated[
@@ -178,14 +182,25 @@ def _split(value: str | None) -> tuple[str, ...]:
 
 
 def _transport(
-    swarm: str, listen: tuple[str, ...], connect: tuple[str, ...], multicast: bool
+    swarm: str,
+    listen: tuple[str, ...],
+    connect: tuple[str, ...],
+    multicast: bool,
+    *,
+    mode: str = "peer",
+    gossip: bool = True,
 ) -> TransportConfig:
     from zform.errors import InvalidParameter
     from zform.runtime.transport import TransportConfig
 
     try:
         return TransportConfig(
-            swarm=swarm, listen=listen, connect=connect, multicast_scouting=multicast
+            swarm=swarm,
+            listen=listen,
+            connect=connect,
+            multicast_scouting=multicast,
+            mode=mode,
+            gossip=gossip,
         )
     except InvalidParameter as exc:
         console.print(f"[bold red]error:[/] {exc}")
@@ -216,6 +231,12 @@ def world(
     swarm: SwarmOpt = "zform",
     seed: SeedOpt = 0,
     h: RangeOpt = None,
+    router: Annotated[
+        bool,
+        typer.Option(
+            envvar="ZFORM_WORLD_ROUTER", help="the world also routes for the agents (star)"
+        ),
+    ] = False,
     startup_timeout: Annotated[float, typer.Option(help="wait this long for all agents, s")] = 30.0,
 ) -> None:
     """The world process: physics of every vehicle, mocap at 150 Hz, safety, the report."""
@@ -225,7 +246,7 @@ def world(
     _check_clock(clock)
     sc = _load(scenario, range_m=h)
     lst = _split(listen) + ((endpoint,) if endpoint else ())
-    cfg = _transport(swarm, lst, _split(connect), multicast)
+    cfg = _transport(swarm, lst, _split(connect), multicast, mode="router" if router else "peer")
     exit_on_signals()
     wp = WorldProcess(
         sc,
@@ -261,6 +282,11 @@ def agent(
     swarm: SwarmOpt = "zform",
     seed: SeedOpt = 0,
     h: RangeOpt = None,
+    gossip: GossipOpt = True,
+    mode: Annotated[
+        str,
+        typer.Option(envvar="ZFORM_MODE", help="peer (peer-to-peer) | client (through a router)"),
+    ] = "peer",
     stats: Annotated[
         Path | None, typer.Option(envvar="ZFORM_STATS", help="write agent counters here at exit")
     ] = None,
@@ -273,7 +299,7 @@ def agent(
     _check_clock(clock)
     sc = _load(scenario, range_m=h)
     con = _split(connect) + ((endpoint,) if endpoint else ())
-    cfg = _transport(swarm, _split(listen), con, multicast)
+    cfg = _transport(swarm, _split(listen), con, multicast, gossip=gossip, mode=mode)
     exit_on_signals()
     try:
         ap = AgentProcess(

@@ -16,6 +16,7 @@ from __future__ import annotations
 import contextlib
 import json
 import math
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -24,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from zform.errors import TransportError
 from zform.runtime import keys
 from zform.runtime.messages import (
     AckMessage,
@@ -45,6 +47,8 @@ from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.vehicle.params import load_vehicle
 
 EPS_S = 1e-6
+HAZARD_SILENCE_S = 0.15  # 6 plan periods without a plan: treat the peer as an obstacle
+SLOW_FRAME_S = 0.1  # a frame this slow is logged: it starves the vehicle of commands
 
 
 @dataclass
@@ -132,6 +136,7 @@ class AgentProcess:
         self._lock = threading.Lock()
         self._latest: dict[int, PlanMessage] = {}
         self._alive: set[int] = set()
+        self._landed: set[int] = set()
         self._done = threading.Event()
         self._is_host = False
         self._vl_seq = 0
@@ -147,8 +152,20 @@ class AgentProcess:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def start(self) -> None:
-        t = self.transport.start()
+    def start(self, *, connect_timeout_s: float = 30.0) -> None:
+        # A client needs its router up (the world, in containers); it may still be starting.
+        deadline = time.monotonic() + connect_timeout_s
+        while True:
+            try:
+                t = self.transport.start()
+                break
+            except TransportError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.5)
+                retry = Transport(self.transport.cfg)
+                retry.drops = self.drops  # one counter for the process's whole life
+                self.transport = retry
         s = self.swarm
         self._mocap = t.subscribe_ring(keys.mocap(s, self.robot_id), capacity=8)
         t.subscribe(keys.plans_all(s), self._on_plan)
@@ -183,7 +200,11 @@ class AgentProcess:
 
     def _on_status(self, key: str, payload: bytes) -> None:
         st = decode_counted(decode_world_status, payload, None, self.drops)
-        if st is not None and st.done:
+        if st is None:
+            return
+        with self._lock:
+            self._landed = set(st.landed)
+        if st.done:
             self._done.set()
 
     def _on_presence(self, key: str, present: bool) -> None:
@@ -250,17 +271,33 @@ class AgentProcess:
             self.transport.put(
                 keys.ack(self.swarm, self.robot_id), encode(AckMessage(self.robot_id, frame))
             )
-        if time.perf_counter() - received > 1.0 / rates.mocap_hz:
+        took = time.perf_counter() - received
+        if took > 1.0 / rates.mocap_hz:
             self.stats.deadline_misses += 1
+            if took > SLOW_FRAME_S:
+                print(
+                    f"agent {self.robot_id}: frame {frame} took {took * 1000:.0f} ms",
+                    file=sys.stderr,
+                    flush=True,
+                )
 
     def _plan(self, t: float) -> None:
         with self._lock:
             latest = dict(self._latest)
             alive = set(self._alive) | {self.robot_id}
+            landed = set(self._landed)
         view = build_view(
             latest, alive, self.senders, self.config.order, now=t, stale_s=self.config.stale_s
         )
-        out = self.core.plan(t, view)
+        # Dead robots whose vehicles the world still reports in the air are obstacles; a
+        # robot silent for HAZARD_SILENCE_S counts before its lease runs out (a stopped peer
+        # keeps flying its failsafe where it stopped, across the others' paths).
+        flying_dead = np.zeros((1, self.senders), dtype=bool)
+        for k, m in latest.items():
+            silent = t - m.t0 > HAZARD_SILENCE_S
+            if 0 < k < self.senders and (k not in alive or silent) and k not in landed:
+                flying_dead[0, k] = True
+        out = self.core.plan(t, view, flying_dead)
         yaw = float(yaw_of(self.core.attitude)[0])
         msg = plan_message(out, 0, self.config.horizon_s, yaw)
         self.transport.put(keys.plan(self.swarm, self.robot_id), encode(msg))

@@ -78,6 +78,8 @@ QUATERNION_NORM_TOL: Final = 1e-3
 MAX_THRUST_N: Final = 1000.0
 """Upper bound on a commanded collective thrust, N (far above any small multirotor)."""
 
+MAX_HOLD_LEVEL: Final = 8
+"""Largest safety hold level on the wire (zform.team.agent_core.MAX_HOLD_HOPS is lower)."""
 MAX_SLOT: Final = 1 << 20
 """Slot indices must be below this (and >= -1)."""
 
@@ -311,6 +313,8 @@ class PlanMessage:
     trade_epoch : handshake epoch, >= 0
     trade_give : slot offered, -1 none
     trade_take : slot requested, -1 none
+    hold : safety hold level: 0 none, 1 holding near a dead robot still in the air, k > 1
+        holding because a holding robot (level k - 1) is near (zform.team.agent_core)
     """
 
     robot_id: int
@@ -330,6 +334,7 @@ class PlanMessage:
     trade_epoch: int = 0
     trade_give: int = -1
     trade_take: int = -1
+    hold: int = 0
 
     def __post_init__(self) -> None:
         _freeze(self, "coefficients", (4, None))
@@ -465,6 +470,7 @@ def _plan_dict(m: PlanMessage) -> dict[str, Any]:
         "trade_epoch": m.trade_epoch,
         "trade_give": m.trade_give,
         "trade_take": m.trade_take,
+        "hold": m.hold,
     }
 
 
@@ -532,6 +538,7 @@ def _plan_from(d: Mapping[str, Any], key_id: int | None) -> PlanMessage:
         trade_epoch=_int(d, "trade_epoch", 0),
         trade_give=_int(d, "trade_give", -1, MAX_SLOT - 1),
         trade_take=_int(d, "trade_take", -1, MAX_SLOT - 1),
+        hold=_int(d, "hold", 0, MAX_HOLD_LEVEL) if "hold" in d else 0,
     )
 
 

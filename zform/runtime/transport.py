@@ -47,7 +47,7 @@ from zform.runtime.messages import DropCounter
 
 _log = logging.getLogger(__name__)
 
-MODES: Final = ("peer", "client")
+MODES: Final = ("peer", "client", "router")
 """Zenoh session modes a Transport may use."""
 
 MIN_LEASE_MS: Final = 100
@@ -74,7 +74,8 @@ class TransportConfig:
     Attributes
     ----------
     swarm : swarm name (``[A-Za-z0-9_-]+``); scopes every key
-    mode : ``"peer"`` (default, peer-to-peer) or ``"client"`` (through a router)
+    mode : ``"peer"`` (default, peer-to-peer), ``"client"`` (through a router) or ``"router"``
+        (routes for the peers and clients connected to it: a star that survives a cut peer)
     listen : endpoints to listen on, e.g. ``("tcp/127.0.0.1:7447",)``; empty keeps
         Zenoh's default for the mode
     connect : endpoints of seed peers or of a router

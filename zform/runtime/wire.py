@@ -43,6 +43,7 @@ def plan_message(b: PlanBroadcast, row: int, horizon: float, yaw: float = 0.0) -
         trade_epoch=int(b.trade_epoch[row]),
         trade_give=int(b.trade_give[row]),
         trade_take=int(b.trade_take[row]),
+        hold=int(b.hold[row]),
     )
 
 
@@ -82,6 +83,7 @@ def build_view(
         view.trade_epoch[0, k] = m.trade_epoch
         view.trade_give[0, k] = m.trade_give
         view.trade_take[0, k] = m.trade_take
+        view.hold[0, k] = m.hold
         valid[0, k] = True
     for k in alive:
         if 0 < k < senders:

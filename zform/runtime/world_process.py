@@ -483,6 +483,8 @@ class WorldProcess:
             gg = goal[ok]
             e = (x - x.mean(axis=0)) - (gg - gg.mean(axis=0))
             final_err = float(np.max(np.linalg.norm(e, axis=1)))
+        elif np.count_nonzero(ok) == 1:
+            final_err = 0.0  # one robot left in formation: its (centroid-relative) shape is exact
         else:
             final_err = float("nan")
         unique = len(slots) == len(set(slots))
@@ -531,6 +533,7 @@ class WorldProcess:
             "slot_conflicts": self.stats.slot_conflicts,
             "recovery": self._recovery(),
             "landed": [int(i) + 1 for i in np.nonzero(self.world.landed)[0]],
+            "failsafe": [int(i) + 1 for i in np.nonzero(self.world.failsafe != 0)[0]],
             "alive": sorted(alive),
         }
         doc = report_document(

@@ -52,6 +52,7 @@ IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
 AXES = 4  # x, y, z, yaw (eq. (1))
+MAX_HOLD_HOPS = 3  # how far a safety hold spreads from robots next to a dead one
 
 
 @dataclass(frozen=True)
@@ -70,6 +71,7 @@ class AgentConfig:
     vehicle: VehicleParams
     gains: PositionGains = field(default_factory=PositionGains)
     bounds: PlanBounds | None = None  # eq. (6) inequality constraints; None: closed form (A5)
+    hazard_radius_m: float = 1.4  # hold within this distance of a dead robot still flying (2 d_r)
     leader_weight_floor: float = LEADER_WEIGHT_FLOOR  # least c_i,leader when heard (confidence.py)
     stale_s: float = 0.5  # a neighbour plan older than this is not used (several lost messages)
 
@@ -176,6 +178,9 @@ class AgentBatch:
         self.orphan = np.zeros(b, dtype=bool)
         self.trades_completed = np.zeros(b, dtype=np.int64)
         self.infeasible_plans = np.zeros(b, dtype=np.int64)
+        self.hazard = np.zeros(b, dtype=bool)
+        self.hold_position = np.zeros((b, AXES))
+        self.hold_level = np.zeros(b, dtype=np.int64)
 
     # ------------------------------------------------------------------ mocap
     def on_pose(self, t: float, position: FloatArray, attitude: FloatArray) -> None:
@@ -187,8 +192,16 @@ class AgentBatch:
         self.attitude = attitude
 
     # ------------------------------------------------------------------ planning
-    def plan(self, t: float, view: NeighbourView) -> PlanBroadcast:
-        """One 40 Hz replan for every robot of the batch; returns the plan broadcasts."""
+    def plan(
+        self, t: float, view: NeighbourView, flying_dead: BoolArray | None = None
+    ) -> PlanBroadcast:
+        """One 40 Hz replan for every robot of the batch; returns the plan broadcasts.
+
+        ``flying_dead`` (B, K) marks senders declared dead whose vehicles are still in the
+        air (failsafe hover and descent, reported by the world). A dead robot is an
+        obstacle the formation knows nothing about: a robot within ``hazard_radius_m`` of
+        one holds its current shape point (no shape progress, no trade) until it has landed.
+        """
         cfg = self.config
         sched = self.schedule
         solver = self.solver
@@ -207,10 +220,39 @@ class AgentBatch:
             self.shape_index = np.maximum(self.shape_index, idx)
             self.trade = _with_slot(self.trade, self.slot)
 
+        # Near a dead robot still in the air: hold where the plan is now (see docstring).
+        # A holding robot no longer follows the schedule the others assume (Algorithm 2's
+        # synchronous interpolation), so robots near it hold too: level 1 near a dead robot,
+        # level k + 1 near a holding robot of level k, up to MAX_HOLD_HOPS. The cap also
+        # dissolves holds that only support each other once the dead robot has landed.
+        was = self.hazard
+        gap = np.linalg.norm(latest.position - self.estimate_position[:, None, :], axis=-1)
+        near = (gap < cfg.hazard_radius_m) & (ids[None, :] != self.robot_ids[:, None])
+        level = np.zeros(b, dtype=np.int64)
+        fresh = view.valid & view.alive & (latest.role != ROLE_VIRTUAL)
+        holding_near = near & fresh & (latest.hold > 0)
+        if np.any(holding_near):
+            relayed = np.where(holding_near, latest.hold + 1, MAX_HOLD_HOPS + 1).min(axis=1)
+            level = np.where(relayed <= MAX_HOLD_HOPS, relayed, 0)
+        if flying_dead is not None and np.any(flying_dead):
+            level = np.where(np.any(flying_dead & near, axis=1), 1, level)
+        self.hold_level = level
+        self.hazard = level > 0
+        entering = self.hazard & ~was
+        if np.any(entering):
+            # The plan lags the shape point (by 2/3 s at constant speed with κ of Sect. V):
+            # holding the shape point would carry the robot on toward the obstacle.
+            here = evaluate_rows(self.plan_coefficients, t - self.plan_t0, self._deriv[:1])[0]
+            g_now = self.trajectory.evaluate(t)
+            self.shape_point = np.where(entering[:, None], here - g_now[None, :], self.shape_point)
+            self.hold_position = np.where(entering[:, None], here, self.hold_position)
+
         # Own shape point q_i(t) by eq. (8) toward the goal of the owned slot (hold in transit).
         goal = sched.goal(idx, self.slot, hold=self.shape_point)
+        goal = np.where(self.hazard[:, None], self.shape_point, goal)
         q = sched.advance(self.shape_point, goal, self.shape_time, tb)
         goal = sched.goal(idx, self.slot, hold=q)
+        goal = np.where(self.hazard[:, None], q, goal)
         self.shape_point, self.shape_time = q, tb
 
         # Neighbours' shape points at t from their broadcast ones (eq. (8) is common knowledge).
@@ -269,7 +311,7 @@ class AgentBatch:
         shifted = shift(latest.coefficients, (t - latest.t0)[..., None])  # (B, K, 4, P)
         tau = np.einsum("bk,bkap->bap", c, shifted)
         beta1, beta2 = sched.horizon_profiles(t, solver)  # (P,), (P,)
-        goal_next = sched.next_goal(tb, self.slot, goal)
+        goal_next = np.where(self.hazard[:, None], q, sched.next_goal(tb, self.slot, goal))
         goal_next_j = sched.next_goal(np.broadcast_to(tb[:, None], slot_j.shape), slot_j, goal_j)
         goal_next_j = np.where(virtual[..., None], 0.0, goal_next_j)
         dq = q - np.einsum("bk,bka->ba", c, q_j)
@@ -284,11 +326,13 @@ class AgentBatch:
             lt = g[None] + (goal - q)[:, :, None] * beta1 + (goal_next - goal)[:, :, None] * beta2
             lt[..., 0] += q
             tau = np.where(leader[:, None, None], lt, tau)
-        # An orphan (no neighbour, no leader in range) holds where its plan is now.
-        if np.any(self.orphan):
+        # An orphan (no neighbour, no leader in range) holds where its plan is now; a robot
+        # near a dead one holds where it was when it noticed (its neighbours, still moving,
+        # must not drag it along).
+        if np.any(self.orphan) or np.any(self.hazard):
             hold = np.zeros_like(tau)
-            hold[..., 0] = own[0]
-            tau = np.where(self.orphan[:, None, None], hold, tau)
+            hold[..., 0] = np.where(self.hazard[:, None], self.hold_position, own[0])
+            tau = np.where((self.orphan | self.hazard)[:, None, None], hold, tau)
 
         alpha = solver.solve(tau, d) if cfg.bounds is None else self._solve_bounded(tau, d)
         self.plan_coefficients = np.where(self.alive[:, None, None], alpha, self.plan_coefficients)
@@ -338,7 +382,7 @@ class AgentBatch:
             & (self.slot >= 0)[:, None]
             & (latest.slot >= 0)
         )
-        may_propose = self.schedule.in_transition(np.full(self.size, t)) & self.alive
+        may_propose = self.schedule.in_transition(np.full(self.size, t)) & self.alive & ~self.hazard
         tv = TradeView(
             valid=usable & (latest.role != ROLE_VIRTUAL),
             alive=view.alive,
@@ -383,6 +427,7 @@ class AgentBatch:
             trade_epoch=np.asarray(tr.epoch, dtype=np.int64).copy(),
             trade_give=np.asarray(tr.give, dtype=np.int64).copy(),
             trade_take=np.asarray(tr.take, dtype=np.int64).copy(),
+            hold=self.hold_level.copy(),
         )
 
     # ------------------------------------------------------------------ control

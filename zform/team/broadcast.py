@@ -45,6 +45,7 @@ class PlanBroadcast:
     role : (...,) int — ROLE_VIRTUAL, ROLE_LEADER or ROLE_FOLLOWER
     trade_phase, trade_partner, trade_epoch, trade_give, trade_take : (...,) int
         handshake state (zform.assignment)
+    hold : (...,) int — safety hold level (0 none; see AgentBatch.plan)
     """
 
     robot_id: IntArray
@@ -62,6 +63,7 @@ class PlanBroadcast:
     trade_epoch: IntArray
     trade_give: IntArray
     trade_take: IntArray
+    hold: IntArray
 
     @classmethod
     def empty(cls, shape: tuple[int, ...], order: int) -> PlanBroadcast:
@@ -83,6 +85,7 @@ class PlanBroadcast:
             trade_epoch=zi.copy(),
             trade_give=np.full(shape, -1, dtype=np.int64),
             trade_take=np.full(shape, -1, dtype=np.int64),
+            hold=zi.copy(),
         )
 
     def take(self, index: tuple[NDArray[np.int64], ...] | NDArray[np.int64]) -> PlanBroadcast:
