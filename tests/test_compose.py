@@ -383,8 +383,10 @@ def test_swarm_survives_kill_pause_disconnect(compose_project: ComposeProject) -
     assert (paused_ev["detected_wall"] - pause_wall) * 1000.0 <= LEASE_MS, events
     # docker network disconnect: the robot fails safe and lands; the others keep flying.
     assert 3 in events, events
-    assert {2, 3} <= set(runtime["landed"]), runtime["landed"]
-    assert 4 in runtime["alive"] and 4 not in runtime["landed"]
+    # Robots 2 (paused past its failsafe hover) and 3 (cut off) are in their failsafe
+    # (hover, descent or landed); robot 4 was never touched and still flies on commands.
+    assert {2, 3} <= set(runtime["failsafe"]), runtime
+    assert 4 in runtime["alive"] and 4 not in runtime["failsafe"], runtime
     assert project.state(LEADER_SERVICE)["ExitCode"] == 137  # SIGKILL: the fault really happened
     assert runtime["slot_conflicts"] == 0
     # The exit status is the report's verdict. Robots near the failing ones hold until those
