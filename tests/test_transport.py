@@ -109,7 +109,7 @@ def test_build_config_sets_lease_scouting_and_endpoints() -> None:
     [
         {"swarm": "bad swarm"},
         {"swarm": ""},
-        {"swarm": "ok", "mode": "router"},
+        {"swarm": "ok", "mode": "broker"},
         {"swarm": "ok", "lease_ms": 1001},
         {"swarm": "ok", "lease_ms": 10},
         {"swarm": "ok", "lease_ms": True},

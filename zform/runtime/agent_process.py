@@ -49,6 +49,8 @@ from zform.vehicle.params import load_vehicle
 EPS_S = 1e-6
 HAZARD_SILENCE_S = 0.15  # 6 plan periods without a plan: treat the peer as an obstacle
 SLOW_FRAME_S = 0.1  # a frame this slow is logged: it starves the vehicle of commands
+PLAN_RING_PER_PEER = 8  # queued plans per possible sender between two replans (1 expected)
+GIL_SWITCH_INTERVAL_S = 0.0005  # hand the GIL over within 0.5 ms (CPython's default: 5 ms)
 
 
 @dataclass
@@ -153,6 +155,8 @@ class AgentProcess:
         self.close()
 
     def start(self, *, connect_timeout_s: float = 30.0) -> None:
+        # A Zenoh thread holding the GIL would otherwise delay a mocap frame by up to 5 ms.
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
         # A client needs its router up (the world, in containers); it may still be starting.
         deadline = time.monotonic() + connect_timeout_s
         while True:
@@ -168,7 +172,11 @@ class AgentProcess:
                 self.transport = retry
         s = self.swarm
         self._mocap = t.subscribe_ring(keys.mocap(s, self.robot_id), capacity=8)
-        t.subscribe(keys.plans_all(s), self._on_plan)
+        # Plans queue as raw bytes and are decoded by the loop at each replan: Zenoh's
+        # threads never compete with the control loop for the GIL for long.
+        self._plans = t.subscribe_ring(
+            keys.plans_all(s), capacity=PLAN_RING_PER_PEER * self.senders
+        )
         t.subscribe(keys.world_status(s), self._on_status)
         t.watch_presence(keys.presence_all(s), self._on_presence)
         t.declare_presence(keys.presence(s, "agent", self.robot_id))
@@ -282,6 +290,8 @@ class AgentProcess:
                 )
 
     def _plan(self, t: float) -> None:
+        for key, payload in self._plans.drain():
+            self._on_plan(key, payload)
         with self._lock:
             latest = dict(self._latest)
             alive = set(self._alive) | {self.robot_id}

@@ -32,8 +32,8 @@ import logging
 import signal
 import socket
 import threading
-import time
 import weakref
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from types import TracebackType
@@ -60,8 +60,8 @@ KEEP_ALIVES_PER_LEASE: Final = 4
 CALLBACK_ERROR: Final = "callback_error"
 """Drop-counter reason for an exception raised by a user callback."""
 
-POLL_INTERVAL_S: Final = 0.001
-"""Sleep between polls of a ring inbox in :meth:`Inbox.recv` (the handler has no timed recv)."""
+RING_OVERFLOW: Final = "ring_overflow"
+"""Drop-counter reason for a sample pushed out of a full ring inbox by a newer one."""
 
 DEFAULT_GET_TIMEOUT_S: Final = 1.0
 """Default time to wait for liveliness replies, s."""
@@ -181,40 +181,54 @@ def _qos_for(key: str) -> _Qos:
 
 
 class Inbox:
-    """Samples of one subscription kept in a Zenoh ring channel.
+    """Samples of one subscription in a bounded ring, oldest dropped (and counted) when full.
 
-    When the consumer is slow the oldest samples are dropped, never the link
-    stalled.
+    The Zenoh callback only appends the raw bytes (no decoding on Zenoh's threads, so they
+    hold the GIL for microseconds); the consumer blocks on a condition variable, not a
+    polling loop, and decodes in its own thread. A slow consumer loses the oldest samples,
+    never stalls the link.
     """
 
-    def __init__(self, subscriber: Any) -> None:
-        self._subscriber = subscriber
+    def __init__(self, capacity: int, drops: DropCounter, reason: str) -> None:
+        self._items: deque[tuple[str, bytes]] = deque(maxlen=capacity)
+        self._ready = threading.Condition()
+        self._drops = drops
+        self._reason = reason
+        self._subscriber: Any = None
+        self._closed = False
+
+    def _push(self, key: str, payload: bytes) -> None:
+        with self._ready:
+            if len(self._items) == self._items.maxlen:
+                self._drops.count(self._reason)
+            self._items.append((key, payload))
+            self._ready.notify()
 
     def try_recv(self) -> tuple[str, bytes] | None:
         """The oldest queued ``(key, payload)``, or None if empty (never blocks)."""
-        try:
-            sample = self._subscriber.try_recv()
-        except zenoh.ZError:
-            return None  # the subscriber was undeclared by close()
-        if sample is None:
-            return None
-        return str(sample.key_expr), sample.payload.to_bytes()
+        with self._ready:
+            return self._items.popleft() if self._items else None
+
+    def drain(self) -> list[tuple[str, bytes]]:
+        """Everything queued, oldest first (never blocks)."""
+        with self._ready:
+            items = list(self._items)
+            self._items.clear()
+            return items
 
     def recv(self, timeout_s: float) -> tuple[str, bytes] | None:
-        """Wait up to ``timeout_s`` s for a sample; None on timeout."""
-        deadline = time.monotonic() + timeout_s
-        while True:
-            item = self.try_recv()
-            if item is not None:
-                return item
-            remaining = deadline - time.monotonic()
-            if remaining <= 0.0:
-                return None
-            time.sleep(min(POLL_INTERVAL_S, remaining))
+        """Wait up to ``timeout_s`` s for a sample; None on timeout or after close."""
+        with self._ready:
+            if not self._items and not self._closed:
+                self._ready.wait(timeout_s)
+            return self._items.popleft() if self._items else None
 
     def close(self) -> None:
-        """Undeclare the subscription (idempotent)."""
+        """Undeclare the subscription and wake a waiting consumer (idempotent)."""
         _undeclare(self._subscriber)
+        with self._ready:
+            self._closed = True
+            self._ready.notify_all()
 
 
 class Handle:
@@ -446,14 +460,20 @@ class Transport:
         return Handle(entity)
 
     def subscribe_ring(self, key_expr: str, capacity: int) -> Inbox:
-        """Queue samples on ``key_expr`` in a ring of ``capacity``; the oldest drop when full."""
+        """Queue samples on ``key_expr`` in a ring of ``capacity``; the oldest drop when full
+        (counted under ``ring_overflow``)."""
         if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
             raise InvalidParameter(f"capacity must be a positive int, got {capacity!r}")
-        entity = self._declare(
-            lambda s: s.declare_subscriber(key_expr, zenoh.handlers.RingChannel(capacity)),
-            f"subscribe_ring {key_expr!r}",
+        inbox = Inbox(capacity, self.drops, RING_OVERFLOW)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                inbox._push(str(sample.key_expr), sample.payload.to_bytes())
+
+        inbox._subscriber = self._declare(
+            lambda s: s.declare_subscriber(key_expr, on_sample), f"subscribe_ring {key_expr!r}"
         )
-        return Inbox(entity)
+        return inbox
 
     # ------------------------------------------------------------------ presence
 

@@ -17,6 +17,7 @@ readable report.
 from __future__ import annotations
 
 import os
+import sys
 import threading
 import time
 from dataclasses import dataclass, field
@@ -157,9 +158,11 @@ class WorldProcess:
         self.close()
 
     def start(self) -> None:
+        sys.setswitchinterval(0.0005)  # see zform.runtime.agent_process.GIL_SWITCH_INTERVAL_S
         t = self.transport.start()
         s = self.swarm
-        t.subscribe(keys.commands_all(s), self._on_command)
+        # Commands queue as raw bytes, decoded by the physics loop before each frame.
+        self._command_inbox = t.subscribe_ring(keys.commands_all(s), capacity=8 * self.n)
         t.subscribe(keys.plans_all(s), self._on_plan)
         t.subscribe(keys.acks_all(s), self._on_ack)
         t.watch_presence(keys.presence_all(s), self._on_presence)
@@ -349,6 +352,8 @@ class WorldProcess:
             time.sleep(0.0002)
 
     def _apply_commands(self) -> None:
+        for key, payload in self._command_inbox.drain():
+            self._on_command(key, payload)
         with self._lock:
             cmds = {r: c for r, c in self._commands.items() if self._applied_seq.get(r) != c.seq}
         if not cmds:
