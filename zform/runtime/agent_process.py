@@ -63,7 +63,8 @@ class AgentStats:
     plans_sent: int = 0
     commands_sent: int = 0
     plans_received: int = 0
-    deadline_misses: int = 0
+    deadline_misses: int = 0  # commands sent later than one mocap period after their pose
+    plan_deadline_misses: int = 0  # replans that took longer than the plan period
     latencies_us: list[float] = field(default_factory=list)
     leader_since_wall: float | None = None
     host_since_wall: float | None = None
@@ -78,6 +79,8 @@ class AgentStats:
             "received": {"plan": self.plans_received, "mocap": self.frames},
             "dropped": drops,
             "deadline_misses": self.deadline_misses,
+            "plan_deadline_misses": self.plan_deadline_misses,
+            "commands": self.commands_sent,
             "latency_us": {
                 "p50": float(np.percentile(lat, 50)),
                 "p99": float(np.percentile(lat, 99)),
@@ -269,25 +272,30 @@ class AgentProcess:
             self.stats.commands_sent += 1
             latency = time.perf_counter() - received
             self.stats.latencies_us.append(latency * 1e6)
+            # Control deadline: the command answering a pose leaves before the next pose.
+            if latency > 1.0 / rates.mocap_hz:
+                self.stats.deadline_misses += 1
             self._next_command = (math.floor(t * rates.command_hz + 1e-6) + 1) / rates.command_hz
         # The replan comes after the command: the command is the latency-critical output, the
         # new plan is used from the next command on.
         if t + EPS_S >= self._next_plan:
+            started = time.perf_counter()
             self._plan(t)
+            # Planning deadline: a replan within its period δ (A2).
+            if time.perf_counter() - started > 1.0 / rates.plan_hz:
+                self.stats.plan_deadline_misses += 1
             self._next_plan = (math.floor(t * rates.plan_hz + 1e-6) + 1) / rates.plan_hz
         if self.lockstep:
             self.transport.put(
                 keys.ack(self.swarm, self.robot_id), encode(AckMessage(self.robot_id, frame))
             )
         took = time.perf_counter() - received
-        if took > 1.0 / rates.mocap_hz:
-            self.stats.deadline_misses += 1
-            if took > SLOW_FRAME_S:
-                print(
-                    f"agent {self.robot_id}: frame {frame} took {took * 1000:.0f} ms",
-                    file=sys.stderr,
-                    flush=True,
-                )
+        if took > SLOW_FRAME_S:
+            print(
+                f"agent {self.robot_id}: frame {frame} took {took * 1000:.0f} ms",
+                file=sys.stderr,
+                flush=True,
+            )
 
     def _plan(self, t: float) -> None:
         for key, payload in self._plans.drain():

@@ -50,7 +50,9 @@ def _run(scenario_arg: str, n: int) -> dict[str, Any]:
     doc = launcher.run()
     rt = doc.get("runtime", {})
     agents = rt.get("agents", [])
-    frames = sum(int(a.get("frames", 0)) for a in agents) + int(
+    # Control deadlines: each command sent within one mocap period of its pose (agents), each
+    # mocap frame published on time (world).
+    frames = sum(int(a.get("commands", 0)) for a in agents) + int(
         rt.get("world", {}).get("frames", 0)
     )
     misses = int(rt.get("deadline_misses", 0))
@@ -62,6 +64,7 @@ def _run(scenario_arg: str, n: int) -> dict[str, Any]:
         "frames": frames,
         "deadline_misses": misses,
         "miss_rate": misses / max(frames, 1),
+        "plan_deadline_misses": int(rt.get("plan_deadline_misses", 0)),
         "latency_p50_us": p50,
         "latency_p99_us": p99,
         "collisions": s.get("collisions"),

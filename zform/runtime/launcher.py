@@ -33,6 +33,13 @@ from zform.runtime.transport import Transport, TransportConfig, free_tcp_port
 from zform.scenario import Scenario
 
 GRACE_S = 3.0
+# One worker thread per Zenoh runtime pool: five or more processes share two cores here, and
+# Zenoh's default (pools sized by the core count) mostly adds context switches (measured at
+# N = 4: pose-to-command p99 3.3 -> 2.8 ms). A user's own ZENOH_RUNTIME wins.
+ZENOH_RUNTIME_SMALL = (
+    "(rx: (handover: app), acc: (handover: app), net: (handover: app), "
+    "app: (worker_threads: 1), tx: (worker_threads: 1))"
+)
 
 
 @dataclass(frozen=True)
@@ -105,12 +112,15 @@ class Launcher:
     # ------------------------------------------------------------------ processes
     def _spawn(self, name: str, args: list[str]) -> None:
         log = open(self.workdir / f"{name}.log", "wb")  # noqa: SIM115 - closed with the process
+        env = dict(os.environ)
+        env.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME_SMALL)
         proc = subprocess.Popen(
             [sys.executable, "-m", "zform", *args],
             stdout=log,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
             start_new_session=True,
+            env=env,
         )
         log.close()
         self.procs[name] = proc
@@ -306,6 +316,8 @@ class Launcher:
                 messages[section][k] = messages[section].get(k, 0) + int(v)
         runtime["messages"] = messages
         runtime["deadline_misses"] = misses
+        runtime["plan_deadline_misses"] = sum(int(a.get("plan_deadline_misses", 0)) for a in agents)
+        runtime["commands"] = sum(int(a.get("commands", 0)) for a in agents)
         runtime["agents"] = agents
         runtime["actions"] = self.kills
         if latencies:
