@@ -152,12 +152,32 @@ def bench_sim(trials: int = 1000, workers: int = 2) -> dict[str, Any]:
     }
 
 
+DESCRIPTIONS = {
+    "planner": "Replan time per robot, 4 axes. Baseline in the same run: the paper's Schur "
+    "formula evaluated naively in float64 each call (it is also ~1e-4 m wrong, PAPER-NOTES §4). "
+    "Budget: the 25 ms planning period.",
+    "physics": "One 1 kHz physics step (onboard attitude firmware, motors, rigid body) for N "
+    "vehicles in one batch; the per-vehicle cost against N = 1 in the same run.",
+    "sim": "Study 1 closed loop with full dynamics: one trial alone (real-time factor) against "
+    "the batched Monte Carlo in the same run.",
+    "study1-settings": "Study 1, 1000 trials per setting (seeds 0-999): near misses (centre "
+    "distance < d_r = 0.7 m or inside the downwash ellipsoid) and the minimum separation per "
+    "trial; the kinematic bound of this geometry is Δ/√2 = 0.7071 m (1/√2 m), only 7 mm above d_r.",
+    "runtime": "World + N agents as separate processes on loopback, realtime clock. Control "
+    "deadline: a command leaves within one mocap period (6.67 ms) of its pose; the world "
+    "publishes each frame on time. Planning deadline: a replan within 25 ms.",
+    "failover": "SIGKILL of the leader robot of `leader-follow` at t = 6 s, repeated; times from "
+    "the kill. Targets: detected <= 50 ms, new leader's plan <= 100 ms, no collision, back within "
+    "0.1 m of the shape within 3 s.",
+}
+
+
 def markdown_section(name: str, result: dict[str, Any]) -> str:
     head = (
         f"## zform bench {name}\n\n"
         f"Measured {datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')} on "
         f"{platform.machine()} / Python {platform.python_version()} / {_cpu_count()} CPUs "
-        f"with `zform bench {name}`.\n\n"
+        f"with `zform bench {name}`. {DESCRIPTIONS.get(name, '')}\n\n"
     )
     if "rows" in result:
         rows = result["rows"]
@@ -171,7 +191,7 @@ def markdown_section(name: str, result: dict[str, Any]) -> str:
         lines = ["| metric | value |", "|---|---|"]
         lines += [f"| {k} | {_fmt(v)} |" for k, v in result.items()]
         body = "\n".join(lines)
-    return head + body + "\n"
+    return head + body + "\n\n"
 
 
 def _fmt(v: object) -> str:

@@ -53,6 +53,7 @@ BoolArray = NDArray[np.bool_]
 
 AXES = 4  # x, y, z, yaw (eq. (1))
 MAX_HOLD_HOPS = 3  # how far a safety hold spreads from robots next to a dead one
+OFF_GOAL_M = 0.05  # a shape point this far from its goal still needs Algorithm 2
 
 
 @dataclass(frozen=True)
@@ -179,7 +180,6 @@ class AgentBatch:
         self.trades_completed = np.zeros(b, dtype=np.int64)
         self.infeasible_plans = np.zeros(b, dtype=np.int64)
         self.hazard = np.zeros(b, dtype=bool)
-        self.hold_position = np.zeros((b, AXES))
         self.hold_level = np.zeros(b, dtype=np.int64)
 
     # ------------------------------------------------------------------ mocap
@@ -200,7 +200,9 @@ class AgentBatch:
         ``flying_dead`` (B, K) marks senders declared dead whose vehicles are still in the
         air (failsafe hover and descent, reported by the world). A dead robot is an
         obstacle the formation knows nothing about: a robot within ``hazard_radius_m`` of
-        one holds its current shape point (no shape progress, no trade) until it has landed.
+        one freezes its shape point where its plan is (no shape progress, no trade) and keeps
+        following the group, until the dead robot has landed; holds spread to robots near a
+        holding one (up to MAX_HOLD_HOPS), as a holding robot leaves the common schedule.
         """
         cfg = self.config
         sched = self.schedule
@@ -245,7 +247,6 @@ class AgentBatch:
             here = evaluate_rows(self.plan_coefficients, t - self.plan_t0, self._deriv[:1])[0]
             g_now = self.trajectory.evaluate(t)
             self.shape_point = np.where(entering[:, None], here - g_now[None, :], self.shape_point)
-            self.hold_position = np.where(entering[:, None], here, self.hold_position)
 
         # Own shape point q_i(t) by eq. (8) toward the goal of the owned slot (hold in transit).
         goal = sched.goal(idx, self.slot, hold=self.shape_point)
@@ -326,13 +327,11 @@ class AgentBatch:
             lt = g[None] + (goal - q)[:, :, None] * beta1 + (goal_next - goal)[:, :, None] * beta2
             lt[..., 0] += q
             tau = np.where(leader[:, None, None], lt, tau)
-        # An orphan (no neighbour, no leader in range) holds where its plan is now; a robot
-        # near a dead one holds where it was when it noticed (its neighbours, still moving,
-        # must not drag it along).
-        if np.any(self.orphan) or np.any(self.hazard):
+        # An orphan (no neighbour, no leader in range) holds where its plan is now.
+        if np.any(self.orphan):
             hold = np.zeros_like(tau)
-            hold[..., 0] = np.where(self.hazard[:, None], self.hold_position, own[0])
-            tau = np.where((self.orphan | self.hazard)[:, None, None], hold, tau)
+            hold[..., 0] = own[0]
+            tau = np.where(self.orphan[:, None, None], hold, tau)
 
         alpha = solver.solve(tau, d) if cfg.bounds is None else self._solve_bounded(tau, d)
         self.plan_coefficients = np.where(self.alive[:, None, None], alpha, self.plan_coefficients)
@@ -382,7 +381,11 @@ class AgentBatch:
             & (self.slot >= 0)[:, None]
             & (latest.slot >= 0)
         )
-        may_propose = self.schedule.in_transition(np.full(self.size, t)) & self.alive & ~self.hazard
+        # Algorithm 2 runs while a transition is under way, and also while a robot is still
+        # off its goal after one (a safety hold delayed it): crossing paths need trades then too.
+        off_goal = np.linalg.norm(goal[:, :3] - q[:, :3], axis=1) > OFF_GOAL_M
+        moving = self.schedule.in_transition(np.full(self.size, t)) | off_goal
+        may_propose = moving & self.alive & ~self.hazard
         tv = TradeView(
             valid=usable & (latest.role != ROLE_VIRTUAL),
             alive=view.alive,

@@ -35,8 +35,12 @@ FAILSAFE_LANDED = 3
 @dataclass(frozen=True)
 class FailsafeConfig:
     command_timeout_s: float = 0.25
-    hover_s: float = 1.0
-    descent_mps: float = 0.5
+    # A short level-off, then a brisk descent: a dead robot must leave the formation's plane
+    # quickly (0.54 m below it about 0.8 s after its last command), since the live robots,
+    # following the group trajectory, may come its way; the robots near it hold their shape
+    # until it has landed (zform.team.agent_core), so its descent time is their delay.
+    hover_s: float = 0.2
+    descent_mps: float = 1.5
     velocity_gain: float = 2.0  # 1/s, onboard velocity hold (IMU + baro)
 
 
