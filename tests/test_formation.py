@@ -86,8 +86,8 @@ def test_builtin_scenarios_fly_safely(name: str) -> None:
 def test_study2_error_grows_with_speed_and_stays_bounded() -> None:
     sc = load_scenario("study2")
     (slow,), _ = run_batch(sc, [0])
-    fast_sc = replace(sc, trajectory=replace(sc.trajectory, speed_factor=2.0))
+    fast_sc = sc.with_overrides(speed_factor=2.0)  # path and shape schedule twice as fast
     (fast,), _ = run_batch(fast_sc, [0])
-    assert fast.rms_shape_error_m > slow.rms_shape_error_m
+    assert fast.rms_shape_error_m > 1.5 * slow.rms_shape_error_m
     assert fast.rms_shape_error_m < 0.3
     assert fast.collisions == 0 and slow.collisions == 0

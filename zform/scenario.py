@@ -183,8 +183,22 @@ class Scenario:
             _check_choice(s.source, "formation.assignment", assignment, ("local", "optimal"))
             s = replace(s, formation=replace(s.formation, assignment=assignment))
         if speed_factor is not None:
+            # The whole mission runs faster: the group trajectory and the shape schedule alike
+            # (Study 2 flies "the same leader path and shape specification" at several speeds).
             _check_positive(s.source, "trajectory.speed_factor", speed_factor)
-            s = replace(s, trajectory=replace(s.trajectory, speed_factor=float(speed_factor)))
+            k = float(speed_factor) / s.trajectory.speed_factor
+            shapes = tuple(
+                replace(st, start_s=st.start_s / k, duration_s=st.duration_s / k)
+                for st in s.formation.shapes
+            )
+            s = replace(
+                s,
+                duration_s=s.duration_s / k,
+                trajectory=replace(
+                    s.trajectory, speed_factor=float(speed_factor), start_s=s.trajectory.start_s / k
+                ),
+                formation=replace(s.formation, shapes=shapes),
+            )
         net = s.network
         if loss is not None:
             if not 0.0 <= loss < 1.0:
