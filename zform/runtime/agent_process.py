@@ -38,7 +38,7 @@ from zform.runtime.messages import (
     decode_world_status,
     encode,
 )
-from zform.runtime.transport import Transport, TransportConfig
+from zform.runtime.transport import Handle, Transport, TransportConfig
 from zform.runtime.wire import build_view, plan_message
 from zform.scenario import Scenario
 from zform.sim.simulator import agent_config, initial_slots
@@ -143,7 +143,7 @@ class AgentProcess:
         self._alive: set[int] = set()
         self._landed: set[int] = set()
         self._done = threading.Event()
-        self._is_host = False
+        self._host_token: Handle | None = None
         self._vl_seq = 0
         self._cmd_seq = 0
         self._next_plan = 0.0
@@ -325,11 +325,15 @@ class AgentProcess:
         # Virtual leader hosting: the lowest-id live agent publishes the group reference.
         if self.scenario.leader == "virtual":
             host = min(alive)
+            if host != self.robot_id and self._host_token is not None:
+                # A lower id is back: it hosts now; withdraw our claim so nobody sees two.
+                self._host_token.close()
+                self._host_token = None
             if host == self.robot_id:
-                if not self._is_host:
-                    self._is_host = True
-                    self.stats.host_since_wall = time.time()
-                    self.transport.declare_presence(
+                if self._host_token is None:
+                    if self.stats.host_since_wall is None:
+                        self.stats.host_since_wall = time.time()
+                    self._host_token = self.transport.declare_presence(
                         keys.presence(self.swarm, "leader-host", self.robot_id)
                     )
                 self._vl_seq += 1
