@@ -406,17 +406,26 @@ class WorldProcess:
         self.transport.put(keys.world_status(self.swarm), encode(msg))
 
     def _desired(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """Desired positions g(t) + q_i from the robots' latest plans, and who is flying."""
+        """Desired positions g(t) + q_i from the robots' latest plans, and who is flying.
+
+        Outside shape changes the desired point is the robot's slot (goal point), not the
+        shape point it broadcasts: a robot holding its shape near a dead one (agent_core)
+        is off its shape, and the shape error must say so.
+        """
         g = self.trajectory.evaluate(t)
         des = np.full((self.n, 3), np.nan)
         with self._lock:
             plans = dict(self._plans)
             alive = set(self._alive)
+        changing = bool(self.schedule.in_transition(t))
         for r, m in plans.items():
             if 1 <= r <= self.n:
-                q = self.schedule.advance(
-                    np.asarray(m.shape_point), np.asarray(m.goal_point), m.t0, t
-                )
+                if changing or m.slot < 0:
+                    q = self.schedule.advance(
+                        np.asarray(m.shape_point), np.asarray(m.goal_point), m.t0, t
+                    )
+                else:
+                    q = np.asarray(m.goal_point)
                 des[r - 1] = g[:3] + q[:3]
         # In formation: alive on Zenoh and flying on its agent's commands (not in failsafe).
         flying = np.array([(r + 1) in alive for r in range(self.n)]) & (self.world.failsafe == 0)
