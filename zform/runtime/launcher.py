@@ -8,6 +8,7 @@ path, so a run never leaves a process behind.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -33,6 +34,7 @@ from zform.runtime.transport import Transport, TransportConfig, free_tcp_port
 from zform.scenario import Scenario
 
 GRACE_S = 3.0
+AGENT_EXIT_S = 3.0  # agents leave by themselves this long after the world
 # One worker thread per Zenoh runtime pool: five or more processes share two cores here, and
 # Zenoh's default (pools sized by the core count) mostly adds context switches (measured at
 # N = 4: pose-to-command p99 3.3 -> 2.8 ms). A user's own ZENOH_RUNTIME wins.
@@ -108,6 +110,7 @@ class Launcher:
         self._lock = threading.Lock()
         self.drops = DropCounter()
         self.transport: Transport | None = None
+        self.started_wall = time.time()
 
     # ------------------------------------------------------------------ processes
     def _spawn(self, name: str, args: list[str]) -> None:
@@ -126,6 +129,7 @@ class Launcher:
         self.procs[name] = proc
 
     def start(self) -> None:
+        self.started_wall = time.time()
         common = ["--swarm", self.swarm, "--seed", str(self.seed)]
         self._spawn(
             "world",
@@ -192,14 +196,17 @@ class Launcher:
                 except ProcessLookupError:
                     pass
         deadline = time.monotonic() + GRACE_S
-        for p in self.procs.values():
-            try:
-                p.wait(max(0.0, deadline - time.monotonic()))
-            except subprocess.TimeoutExpired:
-                p.kill()
-                p.wait(5.0)
-        if self.transport is not None:
-            self.transport.close()
+        try:
+            for p in self.procs.values():
+                try:
+                    p.wait(max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    with contextlib.suppress(subprocess.TimeoutExpired):
+                        p.wait(5.0)
+        finally:
+            if self.transport is not None:
+                self.transport.close()
 
     # ------------------------------------------------------------------ observation
     def _on_status(self, key: str, payload: bytes) -> None:
@@ -247,8 +254,8 @@ class Launcher:
 
     # ------------------------------------------------------------------ run
     def run(self, on_tick: Any = None) -> dict[str, Any]:
-        self.start()
         try:
+            self.start()
             start = time.monotonic()
             pending = list(self.actions)
             world = self.procs["world"]
@@ -262,9 +269,20 @@ class Launcher:
                 if on_tick is not None:
                     on_tick(self)
                 time.sleep(0.005)
-            return self._report()
+            # Agents leave on the world's "done" and write their counters as they close.
+            self._wait_agents(AGENT_EXIT_S)
         finally:
             self.stop_all()
+        return self._report()
+
+    def _wait_agents(self, timeout_s: float) -> None:
+        deadline = time.monotonic() + timeout_s
+        for name, p in self.procs.items():
+            if name.startswith("agent"):
+                try:
+                    p.wait(max(0.0, deadline - time.monotonic()))
+                except subprocess.TimeoutExpired:
+                    return
 
     def _act(self, action: Action, now: float) -> None:
         rid = action.robot_id if action.robot_id > 0 else self.leader_process()
@@ -301,8 +319,8 @@ class Launcher:
         agents = []
         for i in range(1, self.agents + 1):
             p = self.workdir / f"agent{i}.json"
-            if not p.exists():
-                continue
+            if not p.exists() or p.stat().st_mtime < self.started_wall:
+                continue  # absent (killed) or left by an earlier run in this folder
             a = json.loads(p.read_text())
             agents.append(a)
             misses += int(a.get("deadline_misses", 0))

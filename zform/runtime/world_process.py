@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from zform.assignment import COMMITTED
 from zform.runtime import keys
 from zform.runtime.messages import (
     CommandMessage,
@@ -203,7 +204,7 @@ class WorldProcess:
         now = time.time()
         with self._lock:
             prev = self._plans.get(rid)
-            if prev is not None and prev.slot >= 0 and msg.slot >= 0 and prev.slot != msg.slot:
+            if prev is not None and msg.trade_phase == COMMITTED and prev.trade_phase != COMMITTED:
                 self._swaps += 1  # a proposer's commit (zform.assignment): one per trade
             self._plans[rid] = msg
             self._plan_wall[rid] = now
@@ -271,7 +272,7 @@ class WorldProcess:
         return set(self._hosts) | {min(self._ever_alive, default=-1)}
 
     def _leader_id(self) -> int | None:
-        leaders = [r for r, m in self._plans.items() if m.role == "leader"]
+        leaders = [r for r, m in self._plans.items() if m.role == "leader" and r in self._alive]
         return min(leaders) if leaders else None
 
     # ------------------------------------------------------------------ main loop
@@ -408,9 +409,9 @@ class WorldProcess:
     def _desired(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Desired positions g(t) + q_i from the robots' latest plans, and who is flying.
 
-        Outside shape changes the desired point is the robot's slot (goal point), not the
-        shape point it broadcasts: a robot holding its shape near a dead one (agent_core)
-        is off its shape, and the shape error must say so.
+        Outside shape changes the desired point is the robot's slot in the scheduled shape,
+        not the shape point it broadcasts: a robot holding its shape near a dead one
+        (agent_core) is off its shape, and the shape error must say so.
         """
         g = self.trajectory.evaluate(t)
         des = np.full((self.n, 3), np.nan)
@@ -425,7 +426,7 @@ class WorldProcess:
                         np.asarray(m.shape_point), np.asarray(m.goal_point), m.t0, t
                     )
                 else:
-                    q = np.asarray(m.goal_point)
+                    q = self.schedule.offsets[int(self.schedule.active(t)), m.slot]
                 des[r - 1] = g[:3] + q[:3]
         # In formation: alive on Zenoh and flying on its agent's commands (not in failsafe).
         flying = np.array([(r + 1) in alive for r in range(self.n)]) & (self.world.failsafe == 0)

@@ -125,9 +125,10 @@ class MemoryBus:
             candidate = self.tick - age
             arrived = self.streams.uniform("loss", shape[1:]) >= self.loss
         # A dead sender sends nothing after its last tick; nothing exists before tick 0.
-        arrived &= (candidate <= self.last_sent[:, None, :]) & (candidate >= 0)
+        sent = (candidate <= self.last_sent[:, None, :]) & (candidate >= 0)
+        arrived &= sent
         self.received += int(np.count_nonzero(arrived & ~self._self))
-        self.lost += int(np.count_nonzero(~arrived & ~self._self & (candidate >= 0)))
+        self.lost += int(np.count_nonzero(~arrived & ~self._self & sent))
         # Sequence filter: only a newer message replaces the one held.
         newer = arrived & (candidate > self.view_tick)
         if self.inbox is None or np.all(newer):

@@ -187,6 +187,7 @@ def run_batch(
     sq_err = np.zeros((trials, 3))
     err_samples = 0
     sending = np.ones((trials, n + 1), dtype=bool)
+    sending[:, 0] = scenario.leader == "virtual"  # a robot-led team has no virtual leader
     for k in range(steps + 1):
         t = k * dt
         if k >= next_mocap:

@@ -270,6 +270,8 @@ class AgentBatch:
         )
         virtual = latest.role == ROLE_VIRTUAL
         goal_j = np.where(virtual[..., None], 0.0, goal_j)
+        # A holding neighbour stays at its broadcast shape point (it froze it).
+        goal_j = np.where((latest.hold > 0)[..., None], latest.shape_point, goal_j)
         q_j = sched.advance(latest.shape_point, goal_j, latest.t0, tb[:, None])
         q_j = np.where(virtual[..., None], 0.0, q_j)
 
@@ -423,7 +425,11 @@ class AgentBatch:
             velocity=self.estimate_velocity.copy(),
             slot=self.slot.copy(),
             shape_point=self.shape_point.copy(),
-            goal_point=self.schedule.goal(self.shape_index, self.slot, hold=self.shape_point),
+            goal_point=np.where(
+                (self.hold_level > 0)[:, None],
+                self.shape_point,
+                self.schedule.goal(self.shape_index, self.slot, hold=self.shape_point),
+            ),
             role=self.role.copy(),
             trade_phase=np.asarray(tr.phase, dtype=np.int64).copy(),
             trade_partner=np.asarray(tr.partner, dtype=np.int64).copy(),
