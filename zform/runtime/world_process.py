@@ -255,10 +255,11 @@ class WorldProcess:
                 self._cmd_filter.reset(rid)
                 self._plan_filter.reset(rid)
                 return
-            self._alive.discard(rid)
+            # Who led is decided among the live robots, the dying one included.
             was_leader = self._leader_id() == rid or (
                 self.scenario.leader == "virtual" and rid in self._hosts_before()
             )
+            self._alive.discard(rid)
             self.stats.failovers.append(
                 FailoverEvent(
                     dead_id=rid,
