@@ -14,7 +14,6 @@ gating (A3) happens in the core, from the sender's broadcast state and this robo
 from __future__ import annotations
 
 import contextlib
-import json
 import math
 import sys
 import threading
@@ -347,11 +346,3 @@ class AgentProcess:
                 )
                 with self._lock:
                     self._latest[0] = plan_message(vl, 0, self.config.horizon_s)
-
-
-def stats_from_file(path: Path) -> dict[str, Any] | None:
-    try:
-        data: dict[str, Any] = json.loads(path.read_text())
-    except (OSError, ValueError):
-        return None
-    return data

@@ -8,7 +8,6 @@ is the only place that knows both layouts.
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
 from zform.runtime.messages import PlanMessage
 from zform.team.broadcast import (
@@ -91,7 +90,3 @@ def build_view(
     if 0 in latest:
         alive_v[0, 0] = (now - latest[0].t0) <= stale_s
     return NeighbourView(latest=view, valid=valid, alive=alive_v)
-
-
-def as_int_array(values: list[int]) -> NDArray[np.int64]:
-    return np.asarray(values, dtype=np.int64)

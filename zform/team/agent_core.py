@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from zform.assignment import IDLE, TradeState, TradeView, initial_trade_state, trade_step
+from zform.assignment import TradeState, TradeView, initial_trade_state, trade_step
 from zform.confidence import LEADER_WEIGHT_FLOOR, confidence_weights, with_leader_floor
 from zform.control.estimator import PoseDifferentiator
 from zform.control.se3 import PositionGains, position_control
@@ -460,10 +460,6 @@ class AgentBatch:
             self.config.vehicle,
             self.config.gains,
         )
-
-    @property
-    def idle(self) -> BoolArray:
-        return np.asarray(self.trade.phase) == IDLE
 
 
 def _with_slot(state: TradeState, slot: IntArray) -> TradeState:

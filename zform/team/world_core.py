@@ -13,7 +13,7 @@ stays in collision checks until landed.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
@@ -152,12 +152,6 @@ class WorldBatch:
     @property
     def landed(self) -> BoolArray:
         return self.failsafe == FAILSAFE_LANDED
-
-    def kill_motors(self, mask: BoolArray) -> None:
-        """Stop the rotors of the vehicles in ``mask`` (used only by tests of free fall)."""
-        self.state = replace(
-            self.state, rotor_speed=np.where(mask[:, None], 0.0, self.state.rotor_speed)
-        )
 
 
 def _attitude_from_z_and_yaw(zb: FloatArray, yaw: FloatArray) -> FloatArray:
