@@ -9,6 +9,11 @@ acknowledge the frame.
 Neighbours' plans arrive on Zenoh threads; they are validated (``messages``), filtered by
 sequence number, counted when dropped, and the latest per sender is kept under a lock. Range
 gating (A3) happens in the core, from the sender's broadcast state and this robot's own.
+
+Plan traffic is flat (every plan on ``plan/<id>``, every agent hears all N) or, with
+``scoped=True``, neighbour-scoped (:mod:`zform.team.zones`): the plan goes out under the
+robot's zone and the agent subscribes only to the zones within h + margin, updated at each
+replan as it moves; the virtual leader stays on ``plan/0``.
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ from zform.scenario import Scenario
 from zform.sim.simulator import agent_config, initial_slots
 from zform.team.agent_core import AgentBatch, virtual_leader_broadcast, yaw_of
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
+from zform.team.zones import Zone, ZoneGrid, update_zones
 from zform.vehicle.params import load_vehicle
 
 EPS_S = 1e-6
@@ -50,6 +56,8 @@ HAZARD_SILENCE_S = 0.15  # 6 plan periods without a plan: treat the peer as an o
 SLOW_FRAME_S = 0.1  # a frame this slow is logged: it starves the vehicle of commands
 PLAN_RING_PER_PEER = 8  # queued plans per possible sender between two replans (1 expected)
 GIL_SWITCH_INTERVAL_S = 0.0005  # hand the GIL over within 0.5 ms (CPython's default: 5 ms)
+# Virtual-leader sequence numbers count simulated milliseconds (frames are 6.7 ms apart).
+VL_SEQ_PER_S = 1000
 
 
 @dataclass
@@ -67,6 +75,9 @@ class AgentStats:
     latencies_us: list[float] = field(default_factory=list)
     leader_since_wall: float | None = None
     host_since_wall: float | None = None
+    zone_subscribes: int = 0  # zone subscriptions declared (neighbour-scoped traffic)
+    # CPU time at the start of the flight loop: the report counts the flight, not the imports.
+    cpu_at_run: dict[str, float] = field(default_factory=lambda: {"user": 0.0, "system": 0.0})
 
     def to_json(self, drops: dict[str, int]) -> dict[str, Any]:
         lat = np.asarray(self.latencies_us) if self.latencies_us else np.zeros(1)
@@ -88,7 +99,17 @@ class AgentStats:
             },
             "leader_since_wall": self.leader_since_wall,
             "host_since_wall": self.host_since_wall,
+            "zone_subscribes": self.zone_subscribes,
+            "cpu_s": {k: v - self.cpu_at_run[k] for k, v in _cpu_seconds().items()},
         }
+
+
+def _cpu_seconds() -> dict[str, float]:
+    """User and system CPU time of this process so far, s."""
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return {"user": ru.ru_utime, "system": ru.ru_stime}
 
 
 class AgentProcess:
@@ -103,6 +124,7 @@ class AgentProcess:
         seed: int = 0,
         lockstep: bool = False,
         stats_path: Path | None = None,
+        scoped: bool = False,
     ) -> None:
         import os
 
@@ -146,7 +168,13 @@ class AgentProcess:
         self._vl_seq = 0
         self._cmd_seq = 0
         self._next_plan = 0.0
+        self._replan_now = False
         self._next_command = 0.0
+        self.scoped = scoped
+        # Listen as far as the planner (h) and the safety holds (hazard radius) look.
+        hear = max(scenario.formation.range_m, self.config.hazard_radius_m)
+        self.zone_grid = ZoneGrid(size_m=hear, range_m=hear)
+        self._zone_subs: dict[Zone, Handle] = {}
 
     # ------------------------------------------------------------------ lifetime
     def __enter__(self) -> AgentProcess:
@@ -176,12 +204,21 @@ class AgentProcess:
         self._mocap = t.subscribe_ring(keys.mocap(s, self.robot_id), capacity=8)
         # Plans queue as raw bytes and are decoded by the loop at each replan: Zenoh's
         # threads never compete with the control loop for the GIL for long.
-        self._plans = t.subscribe_ring(
-            keys.plans_all(s), capacity=PLAN_RING_PER_PEER * self.senders
-        )
+        if self.scoped:
+            self._plans = t.ring(PLAN_RING_PER_PEER * self.senders)
+            t.subscribe_into(keys.plan(s, 0), self._plans)
+            self._update_zones()
+        else:
+            self._plans = t.subscribe_ring(
+                keys.plans_all(s), capacity=PLAN_RING_PER_PEER * self.senders
+            )
         t.subscribe(keys.world_status(s), self._on_status)
         t.watch_presence(keys.presence_all(s), self._on_presence)
         t.declare_presence(keys.presence(s, "agent", self.robot_id))
+        t.prepare_publisher(keys.plan(s, self.robot_id))
+        if self.scenario.leader == "virtual":
+            # Any agent may have to host the group reference at a moment's notice (failover).
+            t.prepare_publisher(keys.plan(s, 0))
 
     def close(self) -> None:
         if self.stats_path is not None:
@@ -232,11 +269,15 @@ class AgentProcess:
                 self._alive.discard(rid)
                 # A restarted peer starts its sequence numbers again.
                 self.plan_filter.reset(rid)
+                # Failover within one replan: replan at the next pose instead of the next 40 Hz
+                # tick, so a new leader (or virtual-leader host) speaks up to δ sooner.
+                self._replan_now = True
 
     # ------------------------------------------------------------------ main loop
     def run(self, *, max_wall_s: float | None = None) -> None:
         """Serve mocap frames until the world says the run is done (or SIGTERM)."""
         start = time.monotonic()
+        self.stats.cpu_at_run = _cpu_seconds()
         while not self._done.is_set():
             if max_wall_s is not None and time.monotonic() - start > max_wall_s:
                 break
@@ -277,7 +318,8 @@ class AgentProcess:
             self._next_command = (math.floor(t * rates.command_hz + 1e-6) + 1) / rates.command_hz
         # The replan comes after the command: the command is the latency-critical output, the
         # new plan is used from the next command on.
-        if t + EPS_S >= self._next_plan:
+        if t + EPS_S >= self._next_plan or self._replan_now:
+            self._replan_now = False
             started = time.perf_counter()
             self._plan(t)
             # Planning deadline: a replan within its period δ (A2).
@@ -296,7 +338,30 @@ class AgentProcess:
                 flush=True,
             )
 
+    def _update_zones(self) -> None:
+        """Listen to the zones around this robot's estimate; forget robots out of them."""
+        x, y = (float(v) for v in self.core.estimate_position[0, :2])
+        change = update_zones(self.zone_grid, set(self._zone_subs), x, y)
+        for zone in change.add:
+            self._zone_subs[zone] = self.transport.subscribe_into(
+                keys.zone_plans(self.swarm, zone), self._plans
+            )
+            self.stats.zone_subscribes += 1
+        for zone in change.remove:
+            self._zone_subs.pop(zone).close()
+        if change.remove:
+            with self._lock:
+                for k, m in list(self._latest.items()):
+                    p = m.position
+                    heard = self.zone_grid.zone_of(p[0], p[1]) in self._zone_subs
+                    if k != 0 and k in self._alive and not heard:
+                        # Out of hearing: its stale plan must not look like a silent hazard.
+                        # A dead robot's last plan stays: its vehicle may still be in the air.
+                        del self._latest[k]
+
     def _plan(self, t: float) -> None:
+        if self.scoped:
+            self._update_zones()
         for key, payload in self._plans.drain():
             self._on_plan(key, payload)
         with self._lock:
@@ -317,7 +382,12 @@ class AgentProcess:
         out = self.core.plan(t, view, flying_dead)
         yaw = float(yaw_of(self.core.attitude)[0])
         msg = plan_message(out, 0, self.config.horizon_s, yaw)
-        self.transport.put(keys.plan(self.swarm, self.robot_id), encode(msg))
+        if self.scoped:
+            zone = self.zone_grid.zone_of(float(msg.position[0]), float(msg.position[1]))
+            key = keys.zone_plan(self.swarm, zone, self.robot_id)
+        else:
+            key = keys.plan(self.swarm, self.robot_id)
+        self.transport.put(key, encode(msg))
         self.stats.plans_sent += 1
         if self.core.role[0] == 1 and self.stats.leader_since_wall is None:
             self.stats.leader_since_wall = time.time()
@@ -339,8 +409,9 @@ class AgentProcess:
                 vl = virtual_leader_broadcast(
                     self.trajectory, self.core.solver, t, self._vl_seq, (1,)
                 )
-                # Sequence numbers of the virtual leader must grow across hosts: use time.
-                vl.seq[0] = round(t * self.scenario.rates.plan_hz)
+                # Sequence numbers of the virtual leader must grow across hosts, and an early
+                # replan after a failover falls between plan ticks: count simulated time in ms.
+                vl.seq[0] = round(t * VL_SEQ_PER_S)
                 self.transport.put(
                     keys.plan(self.swarm, 0), encode(plan_message(vl, 0, self.config.horizon_s))
                 )

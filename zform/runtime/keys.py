@@ -6,10 +6,15 @@ non-negative decimal integer)::
     zform/<swarm>/mocap/<id>              world -> agent, pose at 150 Hz
     zform/<swarm>/cmd/<id>                agent -> world, attitude/thrust command
     zform/<swarm>/plan/<id>               agent -> agents, broadcast plan (40 Hz)
+    zform/<swarm>/zone/<ix>/<iy>/<id>     agent -> agents, the same plan, neighbour-scoped
     zform/<swarm>/trade/<id>              agent -> agents, goal-trade handshake
     zform/<swarm>/presence/<role>/<id>    liveliness token of a process
     zform/<swarm>/world/status            world -> all, simulation status
     zform/<swarm>/ack/<id>                agent -> world, lockstep clock answer
+
+Neighbour-scoped plans (:mod:`zform.team.zones`) carry the sender's zone, a column of
+space with signed integer indices ``ix``, ``iy``: an agent subscribes to the zones around it
+instead of to every plan. The virtual leader's plan stays on ``plan/0``: every robot needs it.
 
 Two teams on one network with different swarm names never see each other's
 traffic, because every key starts with ``zform/<swarm>/``. This module is pure:
@@ -41,6 +46,7 @@ _PLAN = "plan"
 _TRADE = "trade"
 _ACK = "ack"
 _PRESENCE = "presence"
+_ZONE = "zone"
 ROBOT_TOPICS = (_MOCAP, _COMMAND, _PLAN, _TRADE, _ACK)
 """Third key chunk of the topics that end in a robot id."""
 
@@ -108,6 +114,38 @@ def plan(swarm: str, robot_id: int) -> str:
 def plans_all(swarm: str) -> str:
     """Key expression matching the plans of every robot."""
     return _all_key(swarm, _PLAN)
+
+
+MAX_ZONE_INDEX = 2**31 - 1
+"""Largest magnitude of a zone index a key may carry."""
+
+_ZONE_RE = re.compile(r"0|-?[1-9][0-9]*")
+
+
+def _validate_zone(zone: tuple[int, int]) -> tuple[int, int]:
+    if not (isinstance(zone, tuple) and len(zone) == 2):
+        raise InvalidParameter(f"zone must be a pair of ints, got {zone!r}")
+    for v in zone:
+        if isinstance(v, bool) or not isinstance(v, int) or abs(v) > MAX_ZONE_INDEX:
+            raise InvalidParameter(f"zone index must be an int within ±{MAX_ZONE_INDEX}, got {v!r}")
+    return zone
+
+
+def zone_plan(swarm: str, zone: tuple[int, int], robot_id: int) -> str:
+    """Key of the plan of one robot currently in ``zone`` (neighbour-scoped traffic)."""
+    ix, iy = _validate_zone(zone)
+    return f"{PREFIX}/{validate_swarm(swarm)}/{_ZONE}/{ix}/{iy}/{_validate_id(robot_id)}"
+
+
+def zone_plans(swarm: str, zone: tuple[int, int]) -> str:
+    """Key expression matching the plans of every robot in ``zone``."""
+    ix, iy = _validate_zone(zone)
+    return f"{PREFIX}/{validate_swarm(swarm)}/{_ZONE}/{ix}/{iy}/*"
+
+
+def zone_plans_all(swarm: str) -> str:
+    """Key expression matching the neighbour-scoped plans of every zone."""
+    return f"{PREFIX}/{validate_swarm(swarm)}/{_ZONE}/*/*/*"
 
 
 def trade(swarm: str, robot_id: int) -> str:
@@ -186,9 +224,25 @@ def parse_robot_id(key: str) -> int:
         With reason ``"bad_key"`` if the key is not ``zform/<swarm>/<topic>/<id>``.
     """
     chunks = _split(key)
+    if len(chunks) == 6 and chunks[2] == _ZONE:
+        parse_zone(key)
+        return _parse_id(chunks[5], key)
     if len(chunks) != 4 or chunks[2] not in ROBOT_TOPICS:
         raise InvalidMessage("bad_key", f"not a per-robot key: {key!r}")
     return _parse_id(chunks[3], key)
+
+
+def parse_zone(key: str) -> tuple[int, int]:
+    """Zone ``(ix, iy)`` of a neighbour-scoped plan key; raises ``InvalidMessage("bad_key")``."""
+    chunks = _split(key)
+    if len(chunks) != 6 or chunks[2] != _ZONE:
+        raise InvalidMessage("bad_key", f"not a zone plan key: {key!r}")
+    zone = []
+    for chunk in chunks[3:5]:
+        if _ZONE_RE.fullmatch(chunk) is None or abs(int(chunk)) > MAX_ZONE_INDEX:
+            raise InvalidMessage("bad_key", f"zone index chunk {chunk!r} in {key!r}")
+        zone.append(int(chunk))
+    return zone[0], zone[1]
 
 
 def parse_presence(key: str) -> tuple[str, int]:

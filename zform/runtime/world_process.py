@@ -165,6 +165,7 @@ class WorldProcess:
         # Commands queue as raw bytes, decoded by the physics loop before each frame.
         self._command_inbox = t.subscribe_ring(keys.commands_all(s), capacity=8 * self.n)
         t.subscribe(keys.plans_all(s), self._on_plan)
+        t.subscribe(keys.zone_plans_all(s), self._on_plan)  # neighbour-scoped agents
         t.subscribe(keys.acks_all(s), self._on_ack)
         t.watch_presence(keys.presence_all(s), self._on_presence)
         t.declare_presence(keys.presence(s, "world", 0))
@@ -215,14 +216,21 @@ class WorldProcess:
                     and ev.was_leader
                     and self._is_new_leader_plan(rid, msg, ev)
                 ):
-                    ev.new_leader_id = rid if rid != 0 else min(self._hosts, default=None)
+                    ev.new_leader_id = rid if rid != 0 else self._new_host(ev)
                     ev.new_plan_wall = now
 
     def _is_new_leader_plan(self, rid: int, msg: PlanMessage, ev: FailoverEvent) -> bool:
         if self.scenario.leader == "robot":
             return msg.role == "leader" and rid != ev.dead_id
-        # Virtual leader: the first group-reference plan after a new host took over.
-        return rid == 0 and any(h != ev.dead_id for h in self._hosts)
+        # Virtual leader: the first group-reference plan after the dead host's presence went.
+        # The dead process cannot speak after its link closed and the new host's presence
+        # token may arrive after its first plan (separate Zenoh declarations), so the plan
+        # counts on its own; the new host's id is filled in when its token arrives.
+        return rid == 0 and ev.dead_id not in self._hosts
+
+    def _new_host(self, ev: FailoverEvent) -> int | None:
+        hosts = [h for h in self._hosts if h != ev.dead_id]
+        return min(hosts) if hosts else None
 
     def _on_ack(self, key: str, payload: bytes) -> None:
         rid = self._key_id(key)
@@ -244,6 +252,9 @@ class WorldProcess:
             if role == "leader-host":
                 if present:
                     self._hosts.add(rid)
+                    for ev in self.stats.failovers:
+                        if ev.new_plan_wall is not None and ev.new_leader_id is None:
+                            ev.new_leader_id = self._new_host(ev)
                 else:
                     self._hosts.discard(rid)
                 return
