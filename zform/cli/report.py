@@ -13,8 +13,9 @@ from __future__ import annotations
 import json
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 from rich.console import Console
 from rich.table import Table
@@ -38,14 +39,15 @@ def report_document(
     return doc
 
 
-def write_text_atomic(path: str | Path, text: str) -> None:
-    """Write ``text`` so that ``path`` always holds either the old or the new complete file."""
+def _write_atomic(path: str | Path, write: Callable[[BinaryIO], None]) -> None:
+    """Run ``write`` on a temporary file beside ``path``, fsync it, then rename it over
+    ``path``: a reader (or a crash at any instant) sees the old or the new complete file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
     try:
-        with os.fdopen(fd, "w") as fh:
-            fh.write(text)
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
             fh.flush()
             os.fsync(fh.fileno())
         os.chmod(tmp, 0o644)  # mkstemp makes 0600; a report is meant to be read by others
@@ -53,6 +55,23 @@ def write_text_atomic(path: str | Path, text: str) -> None:
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def write_text_atomic(path: str | Path, text: str) -> None:
+    """Write ``text`` so that ``path`` always holds either the old or the new complete file."""
+    data = text.encode()
+
+    def write(fh: BinaryIO) -> None:
+        fh.write(data)
+
+    _write_atomic(path, write)
+
+
+def write_npz_atomic(path: str | Path, arrays: dict[str, Any]) -> None:
+    """Write numpy arrays as a compressed ``.npz``, atomically (see :func:`write_text_atomic`)."""
+    import numpy as np
+
+    _write_atomic(path, lambda fh: np.savez_compressed(fh, **arrays))
 
 
 def write_json_atomic(path: str | Path, document: dict[str, Any]) -> None:

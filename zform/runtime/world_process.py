@@ -487,8 +487,17 @@ class WorldProcess:
             )
         return out
 
-    def _write_report(self, t: float, *, partial: bool) -> dict[str, Any]:
-        from zform.cli.report import report_document, write_json_atomic
+    def write_partial_report(self) -> dict[str, Any]:
+        """The run was cut short (SIGTERM/SIGINT): report and recordings so far, marked partial."""
+        return self._write_report(self.world.time, partial=True, recordings=True)
+
+    def _write_report(
+        self, t: float, *, partial: bool, recordings: bool | None = None
+    ) -> dict[str, Any]:
+        """Write the report (and, if ``recordings``, default: the final report, the ``.npz``
+        recordings), each atomically. The per-second partial reports skip the recordings (they
+        grow with the run); a world stopped by SIGTERM/SIGINT writes both, marked partial."""
+        from zform.cli.report import report_document, write_json_atomic, write_npz_atomic
 
         summ = self.safety.summary()
         des, flying = self._desired(t)
@@ -568,12 +577,15 @@ class WorldProcess:
         )
         if self.report_path is not None:
             write_json_atomic(self.report_path, doc)
-            if not partial and self._rec_t:
-                np.savez_compressed(
+            if (not partial if recordings is None else recordings) and self._rec_t:
+                write_npz_atomic(
                     self.report_path.with_suffix(".npz"),
-                    time=np.asarray(self._rec_t),
-                    positions=np.asarray(self._rec_pos)[:, None],
-                    desired=np.asarray(self._rec_des)[:, None],
-                    reference=np.asarray(self._rec_ref),
+                    {
+                        "time": np.asarray(self._rec_t),
+                        "positions": np.asarray(self._rec_pos)[:, None],
+                        "desired": np.asarray(self._rec_des)[:, None],
+                        "reference": np.asarray(self._rec_ref),
+                        "partial": np.asarray(partial),
+                    },
                 )
         return doc

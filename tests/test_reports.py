@@ -1,0 +1,111 @@
+"""No lost data: reports and recordings are written atomically, and a world stopped by SIGTERM
+leaves a readable partial report and recording that say they are partial."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from zform.cli.report import write_json_atomic, write_npz_atomic, write_text_atomic
+
+
+def _crash_on_replace(monkeypatch: pytest.MonkeyPatch) -> None:
+    def boom(src: str, dst: str) -> None:
+        raise OSError("disk pulled out mid-write")
+
+    monkeypatch.setattr(os, "replace", boom)
+
+
+def test_a_failed_write_leaves_the_old_file_whole_and_no_temporary(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    report = tmp_path / "report.json"
+    write_json_atomic(report, {"run": 1})
+    rec = tmp_path / "report.npz"
+    write_npz_atomic(rec, {"time": np.arange(3.0)})
+    _crash_on_replace(monkeypatch)
+    with pytest.raises(OSError):
+        write_json_atomic(report, {"run": 2})
+    with pytest.raises(OSError):
+        write_npz_atomic(rec, {"time": np.arange(5.0)})
+    with pytest.raises(OSError):
+        write_text_atomic(tmp_path / "new.txt", "x")
+    monkeypatch.undo()
+    assert json.loads(report.read_text()) == {"run": 1}
+    assert np.load(rec)["time"].shape == (3,)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report.json", "report.npz"]
+
+
+def test_written_files_are_readable_by_others(tmp_path: Path) -> None:
+    write_json_atomic(tmp_path / "r.json", {"a": 1})
+    write_npz_atomic(tmp_path / "r.npz", {"a": np.zeros(2)})
+    for name in ("r.json", "r.npz"):
+        assert (tmp_path / name).stat().st_mode & 0o777 == 0o644
+
+
+HOVER = """
+name = "hover-long"
+robots = 3
+duration_s = 30.0
+leader = "virtual"
+initial_assignment = "ordered"
+[trajectory]
+kind = "hover"
+waypoints = [[0.0, 0.0, 1.5, 0.0]]
+[formation]
+range_m = 3.0
+[[formation.shapes]]
+shape = "polygon"
+params = { radius = 1.0 }
+"""
+
+
+@pytest.mark.slow
+def test_sigterm_of_the_world_leaves_a_partial_report_and_recording(tmp_path: Path) -> None:
+    from zform.runtime.launcher import Launcher
+    from zform.scenario import load_scenario
+
+    path = tmp_path / "hover.toml"
+    path.write_text(HOVER)
+    sc = load_scenario(str(path))
+    launcher = Launcher(
+        str(path),
+        sc,
+        agents=3,
+        clock="lockstep",
+        actions=[],
+        workdir=tmp_path / "run",
+        timeout_s=120.0,
+    )
+    sent: list[float] = []
+
+    def cut_short(lch: Any) -> None:
+        if not sent and lch.live.time >= 2.5:
+            sent.append(lch.live.time)
+            lch.procs["world"].send_signal(signal.SIGTERM)
+
+    try:
+        doc = launcher.run(on_tick=cut_short)
+    finally:
+        pids = list(launcher.pids().values())
+    for pid in pids:  # nothing left behind
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+    assert sent, "the run ended before the world could be stopped"
+    assert launcher.procs["world"].returncode is not None
+    report = json.loads((tmp_path / "run" / "report.json").read_text())
+    assert report["partial"] is True
+    assert report["runtime"]["partial"] is True
+    assert doc["partial"] is True
+    # Cut at 2.5 s of a 30 s run: the report covers what flew, not the whole scenario.
+    assert sent[0] - 0.01 <= report["runtime"]["simulated_s"] < 10.0
+    rec = np.load(tmp_path / "run" / "report.npz")
+    assert bool(rec["partial"]) is True
+    assert rec["time"][-1] >= 2.0
+    assert rec["positions"].shape[-1] == 3 and np.all(np.isfinite(rec["positions"]))
