@@ -102,3 +102,45 @@ def test_floor_keeps_rows_stochastic() -> None:
     np.testing.assert_allclose(c.sum(axis=1), 1.0)
     assert np.all(c[1:, 0] >= LEADER_WEIGHT_FLOOR - 1e-12)
     assert np.all(np.diag(c)[1:] == 0.0)
+
+
+def test_follower_weight_bounds_are_the_stability_limits_for_late_plans() -> None:
+    """FOLLOWER_WEIGHT_BOUND[d]: stable (radius < 0.97) on the whole circle |λ| = bound, and
+    a few percent more is not (the table is tight, not merely safe)."""
+    from zform.confidence import FOLLOWER_WEIGHT_BOUND
+
+    angles = np.linspace(0.0, 2.0 * np.pi, 13)
+    for d in (0, 2, 4, 8):
+        b = FOLLOWER_WEIGHT_BOUND[d]
+        assert max(mode_radius(b * np.exp(1j * th), d) for th in angles) < 0.97
+        assert max(mode_radius(1.03 * b * np.exp(1j * th), d) for th in angles) > 0.97
+    assert np.all(np.diff(FOLLOWER_WEIGHT_BOUND) < 0.0)
+
+
+def test_leader_floor_grows_with_plan_age() -> None:
+    from zform.confidence import FOLLOWER_WEIGHT_BOUND, leader_floor_for_age
+
+    floors = leader_floor_for_age(np.arange(25))
+    assert floors[0] == LEADER_WEIGHT_FLOOR  # fresh plans: the fixed floor
+    assert floors[4] == 1.0 - FOLLOWER_WEIGHT_BOUND[4]
+    assert np.all(np.diff(floors) >= 0.0) and floors[-1] == 1.0 - FOLLOWER_WEIGHT_BOUND[-1]
+    rows = with_leader_floor(
+        np.array([[0.25, 0.25, 0.5], [0.25, 0.25, 0.5]]),
+        np.array([[False, False, True], [False, False, True]]),
+        np.array([0.5, 0.8]),
+    )
+    assert np.allclose(rows.sum(axis=1), 1.0)
+    assert np.allclose(rows[:, 2], [0.5, 0.8]) and np.allclose(rows[1, :2], [0.1, 0.1])
+
+
+def test_study1_survives_100_ms_of_plan_delay() -> None:
+    """With the fixed floor this cell collided in 356 of 500 trials (BENCHMARKS.md, faults):
+    the age-aware floor keeps the formation loop stable."""
+    from zform.scenario import load_scenario
+    from zform.sim.simulator import run_batch
+
+    sc = load_scenario("square-to-line").with_overrides(delay_ms=100.0)
+    results, _ = run_batch(sc, list(range(12)))
+    assert sum(r.collisions for r in results) == 0
+    assert all(r.converged for r in results)
+    assert min(r.min_separation_m for r in results) > 0.5

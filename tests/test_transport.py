@@ -121,9 +121,10 @@ def test_config_rejects_bad_values(kwargs: dict[str, object]) -> None:
         TransportConfig(**kwargs)  # type: ignore[arg-type]
 
 
-def test_authentication_is_refused_until_implemented() -> None:
-    with pytest.raises(TransportError):
-        build_config(TransportConfig(swarm="s", user="u", password="p"))
+def test_credentials_on_a_listening_peer_are_refused() -> None:
+    # A logged-in session must be a client that listens on nothing (zform.runtime.security).
+    with pytest.raises(InvalidParameter):
+        TransportConfig(swarm="s", user="u", password="p")
 
 
 def test_put_before_start_raises_and_after_close_is_dropped() -> None:

@@ -153,3 +153,13 @@ def test_scoped_team_hears_fewer_plans_and_flies_the_same(tmp_path: Path) -> Non
     for rid in (1, 6):
         assert received[True][rid] < 0.75 * received[False][rid], received
     assert all(received[True][r] <= received[False][r] for r in received[True]), received
+
+
+def test_injected_faults_hit_zone_plans_like_flat_plans() -> None:
+    from zform.runtime.messages import DropCounter
+    from zform.runtime.transport import FaultConfig, FaultInjector
+
+    inj = FaultInjector(FaultConfig(loss=0.5, seed=1), DropCounter())
+    assert inj.affects(keys.zone_plan("team", (2, -1), 3))
+    assert inj.affects(keys.plan("team", 3))
+    assert not inj.affects(keys.mocap("team", 3))

@@ -178,8 +178,36 @@ the leader put |λ| near 1 - 1/(n+1), which diverges: Theorem 3.1 holds only for
 """
 
 
+FOLLOWER_WEIGHT_BOUND = (
+    0.795, 0.643, 0.525, 0.431, 0.355, 0.293, 0.242, 0.201, 0.166, 0.138, 0.114,
+    0.095, 0.079, 0.066, 0.055, 0.046, 0.038, 0.032, 0.026, 0.022, 0.018,
+)  # fmt: skip
+"""Largest total confidence a follower may put on other followers when their plans are
+``d`` plan periods older than the usual one (index d = 0..20), for the default planner
+(p = 10, l = 3, κ = (1, 2/3, 1/9), t_h = 1 s, δ = 1/40 s).
+
+Why: with neighbours' plans d periods late, the mode update of eq. (7) gains d delay states
+(tests/test_consensus_stability.py builds it); the entries are the largest |λ| for which
+every mode of the follower block stays at spectral radius < 0.97, found by bisection. Late
+plans (lossy or slow links, a stalled CPU) must weigh less, or the formation loop itself
+diverges: Study 1 at 100 ms delay collided with the fixed floor of 0.5 (BENCHMARKS.md,
+faults). Recomputed in the tests.
+"""
+
+
+def leader_floor_for_age(
+    extra_periods: ArrayLike, base: float = LEADER_WEIGHT_FLOOR
+) -> NDArray[np.float64]:
+    """Least leader confidence when the followers' plans are ``extra_periods`` late (>= 0).
+
+    ``max(base, 1 - FOLLOWER_WEIGHT_BOUND[d])``, with the last entry beyond the table.
+    """
+    d = np.clip(np.asarray(extra_periods, dtype=np.int64), 0, len(FOLLOWER_WEIGHT_BOUND) - 1)
+    return np.maximum(base, 1.0 - np.asarray(FOLLOWER_WEIGHT_BOUND)[d])
+
+
 def with_leader_floor(
-    weights: ArrayLike, leader_mask: ArrayLike, floor: float = LEADER_WEIGHT_FLOOR
+    weights: ArrayLike, leader_mask: ArrayLike, floor: ArrayLike = LEADER_WEIGHT_FLOOR
 ) -> NDArray[np.float64]:
     """Raise the weight of a heard leader to at least ``floor``, rescaling the others.
 
@@ -187,15 +215,17 @@ def with_leader_floor(
     ----------
     weights : (..., K) row-stochastic weights (rows may be all zero)
     leader_mask : (..., K) bool, True at the leader's column where it is heard
-    floor : in [0, 1]
+    floor : in [0, 1], a scalar or one per row (shape ``weights.shape[:-1]``)
 
     Returns
     -------
     (..., K) weights, still summing to 1 per non-empty row.
     """
-    if not 0.0 <= floor <= 1.0:
+    f = np.asarray(floor, dtype=np.float64)
+    if not np.all((f >= 0.0) & (f <= 1.0)):
         raise InvalidParameter(f"floor must be in [0, 1], got {floor!r}")
     w = np.asarray(weights, dtype=np.float64)
+    floor = f[..., None] if f.ndim else f
     lead = np.asarray(leader_mask, dtype=bool)
     c_lead = np.sum(np.where(lead, w, 0.0), axis=-1, keepdims=True)
     heard = np.any(lead, axis=-1, keepdims=True)

@@ -282,6 +282,7 @@ def scenario_from_mapping(data: dict[str, Any], source: str | None = None) -> Sc
         vehicle_file = _str(source, "vehicle.file", vehicle_file)
         if source and not source.startswith("<") and not Path(vehicle_file).is_absolute():
             vehicle_file = str(Path(source).parent / vehicle_file)
+        _check_vehicle_file(source, vehicle_file)
 
     trajectory = _trajectory(source, data.get("trajectory", {}))
     formation = _formation(source, data.get("formation"), robots)
@@ -319,6 +320,23 @@ def scenario_from_mapping(data: dict[str, Any], source: str | None = None) -> Sc
 
 
 # --------------------------------------------------------------------------- sections
+
+
+def _check_vehicle_file(source: str | None, vehicle_file: str) -> None:
+    """Load the vehicle file a scenario names, so that a broken one is reported when the
+    scenario is loaded (one error, exit code 2 in the CLI) rather than later in a world,
+    an agent or a simulator worker process."""
+    from zform.vehicle.params import load_vehicle
+
+    if not Path(vehicle_file).is_file():
+        raise InvalidScenario(source, "vehicle.file", "an existing vehicle TOML file", vehicle_file)
+    try:
+        load_vehicle(vehicle_file)
+    except InvalidScenario as exc:
+        where = source if source is not None else "the scenario"
+        raise InvalidScenario(
+            exc.path, exc.field, f"{exc.allowed}, in the vehicle file {where} names", exc.got
+        ) from exc
 
 
 def _trajectory(source: str | None, t: Any) -> TrajectorySpec:

@@ -9,10 +9,12 @@ Monte Carlo against one trial. Results are printed, optionally written as JSON, 
 
 from __future__ import annotations
 
+import importlib
 import platform
 import statistics
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -152,7 +154,53 @@ def bench_sim(trials: int = 1000, workers: int = 2) -> dict[str, Any]:
     }
 
 
+@dataclass(frozen=True)
+class BenchOptions:
+    """Options of ``zform bench`` that some benchmarks use."""
+
+    trials: int = 1000
+    runs: int = 20
+
+
+def _lazy(module: str, function: str) -> Callable[[BenchOptions], dict[str, Any]]:
+    """A runner importing ``module.function`` only when that benchmark runs (keeps the CLI fast
+    and optional dependencies optional); the function receives the :class:`BenchOptions`."""
+
+    def run(opts: BenchOptions) -> dict[str, Any]:
+        fn = getattr(importlib.import_module(module), function)
+        result: dict[str, Any] = fn(opts)
+        return result
+
+    return run
+
+
+RUNNERS: dict[str, Callable[[BenchOptions], dict[str, Any]]] = {
+    "planner": lambda o: bench_planner(),
+    "physics": lambda o: bench_physics(),
+    "sim": lambda o: bench_sim(trials=o.trials),
+    "study1-settings": lambda o: bench_study1_settings(trials=o.trials),
+    "runtime": _lazy("zform.runtime.bench", "bench_runtime_cli"),
+    "failover": _lazy("zform.runtime.bench", "bench_failover_cli"),
+    "scoped": _lazy("zform.runtime.bench", "bench_scoped"),
+    "rotorpy": lambda o: bench_rotorpy(),
+    "faults": _lazy("zform.sim.bench", "bench_faults"),
+    "fuzz": _lazy("zform.runtime.fuzz", "bench_fuzz_cli"),
+}
+"""Every ``zform bench NAME``: one entry per benchmark (add yours here)."""
+
+
 DESCRIPTIONS = {
+    "fuzz": "Hostile input (`zform fuzz square-to-line --messages 100000`): world + 4 agents as "
+    "processes, lockstep clock, while a separate Zenoh session publishes 100 000 malformed "
+    "messages at their keys (random bytes, truncated or nested msgpack, wrong types, NaN/inf, "
+    "wrong shapes, oversized arrays, unknown versions, sender ids that do not match the key, bad "
+    "keys, commands for unknown robots, replays of captured messages). Per receiver: the fuzz "
+    "messages it received (a plan reaches the world and 3 agents, a status every agent) and the "
+    "drops its own counters report; `match` is reason-by-reason equality.",
+    "scoped": "Plan traffic per agent, flat (every plan to every agent) against neighbour-scoped "
+    "(plans keyed by zone, agents subscribed to the zones within max(h, hazard radius) + 0.25 m): "
+    "ring scenario, lockstep clock, one run per N and design. CPU is the agent's user + system "
+    "time during the flight (imports excluded) per simulated second.",
     "planner": "Replan time per robot, 4 axes. Baseline in the same run: the paper's Schur "
     "formula evaluated naively in float64 each call (it is also ~1e-4 m wrong, PAPER-NOTES §4). "
     "Budget: the 25 ms planning period.",
@@ -169,6 +217,26 @@ DESCRIPTIONS = {
     "failover": "SIGKILL of the leader robot of `leader-follow` at t = 6 s, repeated; times from "
     "the kill. Targets: detected <= 50 ms, new leader's plan <= 100 ms, no collision, back within "
     "0.1 m of the shape within 3 s.",
+    "rotorpy": "zform's physics against RotorPy 3.0.0 (zform.vehicle.rotorpy_check): the same "
+    "Hummingbird parameters (RotorPy's dictionary built from zform's) and the same commands "
+    "(zform's 50 Hz SE(3) controller and 1 kHz attitude firmware; RotorPy gets the firmware's "
+    "rotor speeds as cmd_motor_speeds, held over its solve_ivp RK45 step). Drag off in both, then "
+    "the flight "
+    "with each model's drag. Tolerance: 3 ticks of time shift at the run's peak speed and rate "
+    "(zform's semi-implicit Euler is first order). Cost per simulated second side by side, 1 ms "
+    "ticks: RotorPy steps one vehicle at a time, zform N vehicles in one batch.",
+    "faults": "Study 1 (`square-to-line`) in the in-process simulator with injected plan-message "
+    "loss and one-way delay (quantised to the 25 ms plan period, no jitter); 500 trials per "
+    "cell unless `--trials` is given, seeds 0..trials-1 in every cell. The trade handshake is "
+    "checked at every plan step from the global state: perm_violations counts plan steps "
+    "where the slots held or in transit were not a permutation (two robots holding or heading "
+    "for one slot), owner_conflicts steps where two robots owned one slot; aborts/reclaims "
+    "are proposals given up and acceptors taking their own slot back (max per trial); "
+    "stuck_max counts handshakes longer than 1 s, unfinished_max robots still inside one at "
+    "the end, longest_handshake_s the longest time a robot spent inside one. The collisions "
+    "at 100 ms are not the handshake's: the formation loop itself loses stability during "
+    "transitions between 75 and 100 ms of delay (also with the Hungarian assignment and no "
+    "trade at all; hovering stays stable).",
 }
 
 
@@ -319,3 +387,117 @@ def bench_study1_settings(trials: int = 1000, workers: int = 2) -> dict[str, Any
             }
         )
     return {"rows": rows}
+
+
+def bench_rotorpy() -> dict[str, Any]:
+    """zform against RotorPy: same Hummingbird, same commands (zform.vehicle.rotorpy_check).
+
+    Agreement per segment (drag off in both; then the flight with each model's drag), and the
+    physics cost per simulated second measured side by side: zform at N = 1 ... 64 in one batch,
+    RotorPy at N = 1, 2, 4 stepped one vehicle after the other (its numpy ``Multirotor``; the
+    torch ``BatchedMultirotor`` needs RotorPy's ``batched`` extra, not installed). 1 ms ticks.
+    RotorPy is timed at two command levels: ``cmd_motor_speeds`` (plant only, less work than
+    zform's step, which also runs the attitude firmware and mixer) and ``cmd_ctatt`` (its own
+    attitude loop and mixer inside the step: the like-for-like workload).
+    """
+    import math
+
+    from zform.vehicle import rotorpy_check as rc
+    from zform.vehicle.params import load_vehicle
+    from zform.vehicle.quadrotor import AttitudeCommand, hover_state, step
+
+    params = load_vehicle()
+    free = rc.drag_free(params)
+    rows = []
+    for label, p, aero in (("off", free, False), ("on", params, True)):
+        vehicle = rc.make_rotorpy_vehicle(p, aero=aero)
+        segments = rc.cross_check_segments(p)
+        for segment in segments if not aero else segments[-1:]:
+            zform_run, rotorpy_run = rc.run_segment(segment, p, vehicle)
+            agreement = rc.compare_runs(rotorpy_run, zform_run)
+            if aero:
+                tol_p, tol_a = rc.DRAG_POSITION_TOLERANCE_M, rc.DRAG_ATTITUDE_TOLERANCE_RAD
+            else:
+                tol_p, tol_a = rc.tolerance_for(agreement)
+            rows.append(
+                {
+                    "segment": segment.name,
+                    "drag": label,
+                    "simulated_s": segment.duration_s,
+                    **rc.as_mapping(agreement),
+                    "tol_position_m": tol_p,
+                    "tol_attitude_deg": math.degrees(tol_a),
+                    "within": agreement.position_max_m <= tol_p
+                    and agreement.attitude_max_rad <= tol_a,
+                }
+            )
+
+    # cost per simulated second, 1 ms ticks, from a hover with a command off hover (a 0.1 rad
+    # roll and 5 % extra thrust) so that the rotors and the body move
+    dt, ticks = 1e-3, 200
+    per_sim_s = 1.0 / (ticks * dt)
+    tilt = np.array([math.cos(0.05), math.sin(0.05), 0.0, 0.0])  # [w, x, y, z]
+
+    def zform_cost(n: int) -> float:
+        state = hover_state(np.tile([0.0, 0.0, 1.0], (n, 1)), free)
+        command = AttitudeCommand(
+            thrust_n=np.full(n, 1.05 * free.weight_n),
+            attitude=np.tile(tilt, (n, 1)),
+            angular_velocity=np.zeros((n, 3), order="F"),
+        )
+        t0 = time.perf_counter()
+        for _ in range(ticks):
+            state = step(state, command, free, dt)
+        return (time.perf_counter() - t0) * per_sim_s
+
+    controls: dict[str, dict[str, Any]] = {
+        "cmd_motor_speeds": {
+            "cmd_motor_speeds": np.array([1.02, 0.99, 1.02, 0.99]) * free.hover_rotor_speed_rad_s
+        },
+        "cmd_ctatt": {"cmd_thrust": 1.05 * free.weight_n, "cmd_q": np.roll(tilt, -1)},
+    }
+
+    def rotorpy_cost(n: int, abstraction: str = "cmd_motor_speeds") -> float:
+        vehicles = [
+            rc.make_rotorpy_vehicle(free, control_abstraction=abstraction) for _ in range(n)
+        ]
+        states = [
+            {
+                "x": np.array([0.0, 0.0, 1.0]),
+                "v": np.zeros(3),
+                "q": np.array([0.0, 0.0, 0.0, 1.0]),
+                "w": np.zeros(3),
+                "wind": np.zeros(3),
+                "rotor_speeds": np.full(4, free.hover_rotor_speed_rad_s),
+            }
+            for _ in range(n)
+        ]
+        control = controls[abstraction]
+        t0 = time.perf_counter()
+        for _ in range(ticks):
+            for i, vehicle in enumerate(vehicles):
+                states[i] = vehicle.step(states[i], control, dt)
+        return (time.perf_counter() - t0) * per_sim_s
+
+    # N = 1 side by side: the three alternate, 7 rounds, medians of the per-round ratios
+    rounds = [(zform_cost(1), rotorpy_cost(1), rotorpy_cost(1, "cmd_ctatt")) for _ in range(7)]
+    med = statistics.median
+    result: dict[str, Any] = {"rows": rows}
+    result["zform_s_per_simulated_s_N1"] = med(z for z, _, _ in rounds)
+    result["rotorpy_s_per_simulated_s_N1"] = med(r for _, r, _ in rounds)
+    result["rotorpy_ctatt_s_per_simulated_s_N1"] = med(c for _, _, c in rounds)
+    result["step_time_ratio_N1_rotorpy_over_zform"] = med(r / z for z, r, _ in rounds)
+    result["step_time_ratio_N1_rotorpy_ctatt_over_zform"] = med(c / z for z, _, c in rounds)
+    rotorpy_n = {1: result["rotorpy_s_per_simulated_s_N1"]}
+    for n in (2, 4):
+        pairs = [(zform_cost(n), rotorpy_cost(n)) for _ in range(3)]
+        rotorpy_n[n] = med(r for _, r in pairs)
+        result[f"rotorpy_s_per_simulated_s_N{n}"] = rotorpy_n[n]
+        result[f"speedup_over_rotorpy_N{n}"] = med(r / z for z, r in pairs)
+    result["rotorpy_N4_over_4x_N1"] = rotorpy_n[4] / (4.0 * rotorpy_n[1])
+    for n in (1, 4, 16, 64):
+        result[f"zform_s_per_simulated_s_N{n}_batch"] = med(zform_cost(n) for _ in range(5))
+    for n in (16, 64):  # RotorPy at N: N x its N = 1 cost (linear, rotorpy_N4_over_4x_N1)
+        cost = result[f"zform_s_per_simulated_s_N{n}_batch"]
+        result[f"speedup_over_rotorpy_N{n}"] = n * rotorpy_n[1] / cost
+    return result

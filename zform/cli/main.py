@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -17,7 +18,7 @@ from rich.console import Console
 from zform.errors import InvalidScenario, ZformError
 
 if TYPE_CHECKING:
-    from zform.runtime.transport import TransportConfig
+    from zform.runtime.transport import FaultConfig, TransportConfig
     from zform.scenario import Scenario
 
 app = typer.Typer(
@@ -108,7 +109,7 @@ def sim(
 @app.command()
 def bench(
     what: Annotated[
-        str, typer.Argument(help="planner|physics|sim|study1-settings|runtime|failover")
+        str, typer.Argument(help="benchmark name (see zform.cli.bench.RUNNERS): planner, sim, ...")
     ],
     json_path: Annotated[Path | None, typer.Option("--json", help="write results as JSON")] = None,
     trials: Annotated[int, typer.Option(help="Monte Carlo trials for 'sim'")] = 1000,
@@ -123,24 +124,13 @@ def bench(
     from zform.cli import bench as b
     from zform.cli.report import write_json_atomic
 
-    runners = {
-        "planner": b.bench_planner,
-        "physics": b.bench_physics,
-        "sim": lambda: b.bench_sim(trials=trials),
-        "study1-settings": lambda: b.bench_study1_settings(trials=trials),
-    }
-    if what in ("runtime", "failover"):
-        from zform.runtime.bench import bench_failover, bench_runtime
-
-        runners["runtime"] = bench_runtime
-        runners["failover"] = lambda: bench_failover(runs=runs)
-    if what not in runners:
+    if what not in b.RUNNERS:
         console.print(
             f"[bold red]error:[/] unknown benchmark {what!r}: "
-            "expected one of planner, physics, sim, study1-settings, runtime, failover"
+            f"expected one of {', '.join(b.RUNNERS)}"
         )
         raise typer.Exit(2)
-    result = runners[what]()
+    result = b.RUNNERS[what](b.BenchOptions(trials=trials, runs=runs))
     typer.echo(_json.dumps(result, indent=2))
     if json_path is not None:
         write_json_atomic(json_path, result)
@@ -172,6 +162,13 @@ GossipOpt = Annotated[
 ]
 ClockOpt = Annotated[str, typer.Option(envvar="ZFORM_CLOCK", help="realtime | lockstep")]
 SeedOpt = Annotated[int, typer.Option(envvar="ZFORM_SEED", help="seed of the initial assignment")]
+ScopedOpt = Annotated[
+    bool,
+    typer.Option(
+        envvar="ZFORM_SCOPED",
+        help="neighbour-scoped plans: publish under the robot's zone, hear only zones within h",
+    ),
+]
 RangeOpt = Annotated[
     float | None, typer.Option("--h", envvar="ZFORM_H", help="override the range h, m")
 ]
@@ -179,6 +176,42 @@ RangeOpt = Annotated[
 
 def _split(value: str | None) -> tuple[str, ...]:
     return tuple(v.strip() for v in value.split(",") if v.strip()) if value else ()
+
+
+# Injected faults (zform.runtime.transport.FaultConfig): the runtime twins of `zform sim`'s
+# --loss/--delay/--jitter, applied on receive to the --fault-topics (default: plans).
+LossOpt = Annotated[
+    float,
+    typer.Option(envvar="ZFORM_LOSS", help="injected loss probability of received plans, [0, 1)"),
+]
+DelayOpt = Annotated[
+    float, typer.Option(envvar="ZFORM_DELAY_MS", help="injected delay of received plans, ms")
+]
+JitterOpt = Annotated[
+    float,
+    typer.Option(envvar="ZFORM_JITTER_MS", help="extra injected delay U(0, jitter), ms"),
+]
+FaultTopicsOpt = Annotated[
+    str,
+    typer.Option(
+        envvar="ZFORM_FAULT_TOPICS",
+        help="topics the faults hit (comma-separated: plan, cmd, mocap, ack, world, trade)",
+    ),
+]
+
+
+def _faults(loss: float, delay: float, jitter: float, topics: str, seed: int) -> FaultConfig:
+    """A validated FaultConfig (exit 2 on a bad value)."""
+    from zform.errors import InvalidParameter
+    from zform.runtime.transport import FaultConfig
+
+    try:
+        return FaultConfig(
+            loss=loss, delay_ms=delay, jitter_ms=jitter, seed=seed, topics=_split(topics)
+        )
+    except InvalidParameter as exc:
+        console.print(f"[bold red]error:[/] {exc}")
+        raise typer.Exit(2) from exc
 
 
 def _transport(
@@ -202,6 +235,57 @@ def _transport(
             mode=mode,
             gossip=gossip,
         )
+    except InvalidParameter as exc:
+        console.print(f"[bold red]error:[/] {exc}")
+        raise typer.Exit(2) from exc
+
+
+# Secure profile (zform.runtime.security): one principal's credentials file, written by
+# `zform secure init`. It puts the process in the authenticated star: the world becomes the
+# router that verifies every user and enforces the team's ACL, every other process a client.
+CredentialsOpt = Annotated[
+    Path | None,
+    typer.Option(
+        envvar="ZFORM_CREDENTIALS",
+        help="this process's credentials file from `zform secure init` (secure profile)",
+    ),
+]
+
+
+def _secure(
+    cfg: TransportConfig, credentials: Path | None, *, role: str, robot_id: int = 0
+) -> TransportConfig:
+    """``cfg`` joined to the authenticated team of ``credentials`` (exit 2 on a mismatch).
+
+    ``role`` is the process's own: ``world``, ``agent`` (with ``robot_id``) or ``probe`` (the
+    health check, which logs in as whichever principal's file it is given, as a client).
+    """
+    if credentials is None:
+        return cfg
+    from zform.errors import InvalidParameter
+    from zform.runtime import security
+
+    try:
+        creds = security.load_credentials(credentials)
+        if creds.swarm != cfg.swarm:
+            raise InvalidParameter(
+                f"credentials {credentials} are for swarm {creds.swarm!r}, not {cfg.swarm!r} "
+                f"(pass --swarm {creds.swarm})"
+            )
+        if role != "probe" and (creds.role != role or creds.robot_id != robot_id):
+            raise InvalidParameter(
+                f"credentials {credentials} belong to {creds.principal!r}, not to this {role}"
+                + (f" (id {robot_id})" if role == "agent" else "")
+            )
+        settings = security.transport_settings(creds)
+        if role == "probe":
+            settings = {"user": creds.user, "password": creds.password, "mode": "client"}
+        if settings["mode"] == "client" and cfg.listen:
+            raise InvalidParameter(
+                f"a secure {role} is a client and listens on nothing; drop --listen "
+                f"{','.join(cfg.listen)} (or unset ZFORM_LISTEN)"
+            )
+        return replace(cfg, **settings)
     except InvalidParameter as exc:
         console.print(f"[bold red]error:[/] {exc}")
         raise typer.Exit(2) from exc
@@ -238,6 +322,11 @@ def world(
         ),
     ] = False,
     startup_timeout: Annotated[float, typer.Option(help="wait this long for all agents, s")] = 30.0,
+    credentials: CredentialsOpt = None,
+    loss: LossOpt = 0.0,
+    delay: DelayOpt = 0.0,
+    jitter: JitterOpt = 0.0,
+    fault_topics: FaultTopicsOpt = "plan",
 ) -> None:
     """The world process: physics of every vehicle, mocap at 150 Hz, safety, the report."""
     from zform.runtime.transport import exit_on_signals
@@ -247,6 +336,10 @@ def world(
     sc = _load(scenario, range_m=h)
     lst = _split(listen) + ((endpoint,) if endpoint else ())
     cfg = _transport(swarm, lst, _split(connect), multicast, mode="router" if router else "peer")
+    cfg = _secure(cfg, credentials, role="world")
+    # The world is robot id 0 for the fault seed; faulting its plan view only blinds the
+    # referee (swap and slot-conflict counts), so `zform up` never passes faults to it.
+    cfg = replace(cfg, faults=_faults(loss, delay, jitter, fault_topics, seed))
     exit_on_signals()
     wp = WorldProcess(
         sc,
@@ -260,7 +353,7 @@ def world(
         try:
             doc = wp.run()
         except SystemExit:
-            wp._write_report(wp.world.time, partial=True)
+            wp.write_partial_report()
             raise
     s = doc["summary"]
     typer.echo(json.dumps({"summary": s}, indent=2))
@@ -290,6 +383,12 @@ def agent(
     stats: Annotated[
         Path | None, typer.Option(envvar="ZFORM_STATS", help="write agent counters here at exit")
     ] = None,
+    credentials: CredentialsOpt = None,
+    loss: LossOpt = 0.0,
+    delay: DelayOpt = 0.0,
+    jitter: JitterOpt = 0.0,
+    fault_topics: FaultTopicsOpt = "plan",
+    scoped: ScopedOpt = False,
 ) -> None:
     """One robot: estimation, planning at 40 Hz, trades, SE(3) control, over Zenoh."""
     from zform.errors import InvalidParameter
@@ -300,6 +399,9 @@ def agent(
     sc = _load(scenario, range_m=h)
     con = _split(connect) + ((endpoint,) if endpoint else ())
     cfg = _transport(swarm, _split(listen), con, multicast, gossip=gossip, mode=mode)
+    cfg = _secure(cfg, credentials, role="agent", robot_id=robot_id)
+    # Each robot its own fault stream: seed + robot id.
+    cfg = replace(cfg, faults=_faults(loss, delay, jitter, fault_topics, seed + robot_id))
     exit_on_signals()
     try:
         ap = AgentProcess(
@@ -309,6 +411,7 @@ def agent(
             seed=seed,
             lockstep=clock == "lockstep",
             stats_path=stats,
+            scoped=scoped,
         )
     except InvalidParameter as exc:
         console.print(f"[bold red]error:[/] {exc}")
@@ -340,6 +443,18 @@ def up(
     plots: Annotated[Path | None, typer.Option(help="write plots into this folder")] = None,
     workdir: Annotated[Path | None, typer.Option(help="logs and per-process files")] = None,
     quiet: Annotated[bool, typer.Option(help="no live status table")] = False,
+    credentials: Annotated[
+        Path | None,
+        typer.Option(
+            help="secure profile: the team folder from `zform secure init`; each process gets "
+            "its own credentials file (world = router + ACL, agents = clients)"
+        ),
+    ] = None,
+    loss: LossOpt = 0.0,
+    delay: DelayOpt = 0.0,
+    jitter: JitterOpt = 0.0,
+    fault_topics: FaultTopicsOpt = "plan",
+    scoped: ScopedOpt = False,
 ) -> None:
     """Start the world and N agents as separate processes on loopback and fly the scenario."""
     from zform.cli.report import write_json_atomic
@@ -362,6 +477,16 @@ def up(
         raise typer.Exit(2) from exc
     if kill_leader_at is not None:
         actions.append(Action("kill", 0, kill_leader_at))
+    if credentials is not None:
+        from zform.runtime.security import load_team
+
+        try:
+            team = load_team(credentials)
+            if team.agents < n:
+                raise InvalidParameter(f"{credentials} holds credentials for {team.agents} robots")
+        except InvalidParameter as exc:
+            console.print(f"[bold red]error:[/] {exc}")
+            raise typer.Exit(2) from exc
     launcher = Launcher(
         scenario,
         sc,
@@ -370,6 +495,9 @@ def up(
         actions=actions,
         seed=seed,
         workdir=workdir,
+        faults=_faults(loss, delay, jitter, fault_topics, seed),
+        credentials=credentials,
+        scoped=scoped,
     )
     console.print(
         f"zform up: world + {n} agents, swarm {launcher.swarm}, seed peer {launcher.endpoint}, "
@@ -403,16 +531,116 @@ def health(
     endpoint: EndpointOpt = None,
     connect: ConnectOpt = None,
     timeout: Annotated[float, typer.Option(help="seconds to wait for the answer")] = 2.0,
+    credentials: CredentialsOpt = None,
 ) -> None:
     """Exit 0 if the process ROLE/ID of the swarm is alive on Zenoh (for HEALTHCHECK)."""
     from zform.runtime import keys
     from zform.runtime.transport import Transport
 
     con = _split(connect) + ((endpoint,) if endpoint else ())
-    cfg = _transport(swarm, (), con, False)
+    cfg = _secure(_transport(swarm, (), con, False), credentials, role="probe")
     with Transport(cfg) as t:
         found = t.get_presence(keys.presence(swarm, role, robot_id), timeout_s=timeout)
     if not found:
+        raise typer.Exit(1)
+
+
+secure_app = typer.Typer(
+    no_args_is_help=True,
+    help="Secure profile: Zenoh user/password authentication and access control for a team.",
+)
+app.add_typer(secure_app, name="secure")
+
+
+@secure_app.command("init")
+def secure_init(
+    folder: Annotated[Path, typer.Argument(help="folder to write the team's files into")],
+    swarm: Annotated[str, typer.Option(help="swarm name the ACL is written for")] = "zform",
+    agents: Annotated[int, typer.Option(min=1, max=1000, help="number of robots, ids 1..N")] = 4,
+    force: Annotated[bool, typer.Option(help="overwrite existing files")] = False,
+) -> None:
+    """Write a team's credentials: one file per principal, the dictionary and the ACL.
+
+    \b
+    Files in FOLDER (secrets mode 0600, passwords from Python's `secrets`):
+      world.json, robot-1.json .. robot-N.json, monitor.json
+          one per principal: {"format": "zform-credentials/1", "swarm",
+          "principal", "role" (world|agent|monitor), "robot_id", "user",
+          "password"}; world.json also names "dictionary_file" and
+          "acl_file" (paths relative to its folder)
+      users.txt  the user/password dictionary, "user:password" lines
+      acl.json   Zenoh's access_control section, default deny
+      team.json  public manifest {"format": "zform-team/1", "swarm",
+                 "agents", "principals"}
+
+    \b
+    Give each process only its own file:
+      zform world ... --credentials FOLDER/world.json
+      zform agent ... --id I --credentials FOLDER/robot-I.json
+    (or ZFORM_CREDENTIALS), or let `zform up --credentials FOLDER` do it.
+    The world becomes the Zenoh router that verifies every user and
+    enforces the ACL (only it needs users.txt and acl.json); the agents
+    are clients. Robot I may publish only its own command, ack, trade and
+    plan keys (and plan/0, the virtual leader's), may hold only its own
+    presence tokens, and receives only its own mocap.
+    """
+    from zform.errors import InvalidParameter
+    from zform.runtime.security import init_team
+
+    try:
+        team = init_team(folder, swarm=swarm, agents=agents, force=force)
+    except InvalidParameter as exc:
+        console.print(f"[bold red]error:[/] {exc}")
+        raise typer.Exit(2) from exc
+    typer.echo(f"team {team.swarm!r}: world + {team.agents} robots + monitor in {team.folder}")
+
+
+@app.command()
+def fuzz(
+    scenario: Annotated[str, typer.Argument(help="built-in name or TOML path")],
+    messages: Annotated[
+        int, typer.Option(min=1, max=10_000_000, help="malformed messages to send")
+    ] = 100_000,
+    seed: Annotated[int, typer.Option(help="seed of the fuzzer and of the initial assignment")] = 0,
+    json_path: Annotated[
+        Path | None, typer.Option("--json", help="write the JSON result here")
+    ] = None,
+    workdir: Annotated[Path | None, typer.Option(help="logs and per-process files")] = None,
+) -> None:
+    """Fly the scenario (world + agents as processes, lockstep) under malformed messages;
+    exit 0 only with no crash, every message counted by reason, and no collision."""
+    from rich.table import Table
+
+    from zform.cli.report import write_json_atomic
+    from zform.runtime.fuzz import run_fuzz
+
+    sc = _load(scenario)
+    console.print(f"zform fuzz: {sc.name}, {messages} malformed messages, lockstep clock")
+    result = run_fuzz(scenario, messages=messages, seed=seed, workdir=workdir)
+    if json_path is not None:
+        write_json_atomic(json_path, result)
+    table = Table(title=f"zform fuzz — {result['messages_sent']} messages sent")
+    for col in ("receiver", "exit", "fuzz received", "drops counted", "match", "by reason"):
+        table.add_column(col)
+    for r in result["rows"]:
+        table.add_row(
+            r["receiver"],
+            str(r["exit_code"]),
+            str(r["fuzz_received"]),
+            str(r["drops_counted"]),
+            "yes" if r["match"] else "NO",
+            ", ".join(f"{k} {v}" for k, v in r["counted_by_reason"].items()),
+        )
+    out = Console()
+    out.print(table)
+    out.print(
+        f"crashes {result['crashes']}  collisions {result['collisions']}  "
+        f"converged {result['converged']}  lockstep timeouts {result['lockstep_timeouts']}  "
+        f"wall {result['wall_s']:.1f} s  verdict {'PASS' if result['ok'] else 'FAIL'}"
+    )
+    if result["fuzzer_error"]:
+        console.print(f"[bold red]fuzzer error:[/] {result['fuzzer_error']}")
+    if not result["ok"]:
         raise typer.Exit(1)
 
 

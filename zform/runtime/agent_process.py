@@ -221,13 +221,17 @@ class AgentProcess:
             t.prepare_publisher(keys.plan(s, 0))
 
     def close(self) -> None:
+        # Transport first: samples still held by the fault injector are counted as it closes,
+        # so the counters written next are the final ones.
+        self.transport.close()
         if self.stats_path is not None:
             from zform.cli.report import write_json_atomic
 
+            doc = self.stats.to_json(self.drops.snapshot())
+            doc["faults"] = self.transport.fault_stats()
             # Best effort at exit: a full disk must not turn a clean stop into a crash.
             with contextlib.suppress(OSError):
-                write_json_atomic(self.stats_path, self.stats.to_json(self.drops.snapshot()))
-        self.transport.close()
+                write_json_atomic(self.stats_path, doc)
 
     # ------------------------------------------------------------------ callbacks (zenoh threads)
     def _on_plan(self, key: str, payload: bytes) -> None:

@@ -12,6 +12,7 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from zform.cli.bench import BenchOptions
 from zform.runtime.launcher import Launcher
 from zform.scenario import load_scenario
 
@@ -137,3 +138,64 @@ def bench_failover(runs: int = 20, kill_at_s: float = 6.0) -> dict[str, Any]:
     for r in rows:
         r["meets_all_targets"] = ok(r)
     return {"rows": rows, "passed": passed, "runs": runs}
+
+
+def bench_runtime_cli(opts: BenchOptions) -> dict[str, Any]:
+    """``zform bench runtime``."""
+    return bench_runtime()
+
+
+def bench_failover_cli(opts: BenchOptions) -> dict[str, Any]:
+    """``zform bench failover``: ``--runs`` repeated leader kills."""
+    return bench_failover(runs=opts.runs)
+
+
+SCOPED_SIZES = (4, 8, 16, 32)
+
+
+def _traffic(path: str, n: int, scoped: bool, duration_s: float) -> dict[str, Any]:
+    sc = load_scenario(path)
+    doc = Launcher(path, sc, agents=n, clock="lockstep", actions=[], scoped=scoped).run()
+    rt = doc.get("runtime", {})
+    agents = rt.get("agents", [])
+    sim_s = float(rt.get("simulated_s") or duration_s)
+    plans = [int(a["received"]["plan"]) for a in agents]
+    cpu = [float(a["cpu_s"]["user"]) + float(a["cpu_s"]["system"]) for a in agents]
+    s = doc.get("summary", {})
+    return {
+        "robots": n,
+        "design": "scoped" if scoped else "flat",
+        "agents_reporting": len(agents),
+        "plans_received_per_agent_per_s": sum(plans) / max(len(plans), 1) / sim_s,
+        "max_plans_received_per_agent_per_s": max(plans, default=0) / sim_s,
+        "cpu_ms_per_agent_per_simulated_s": 1000.0 * sum(cpu) / max(len(cpu), 1) / sim_s,
+        "collisions": s.get("collisions"),
+        "converged": s.get("converged"),
+    }
+
+
+def bench_scoped(opts: BenchOptions, duration_s: float = 8.0) -> dict[str, Any]:
+    """``zform bench scoped``: flat against neighbour-scoped plan traffic, N = 4..32.
+
+    One lockstep run per (N, design) of the ring scenario (the lockstep clock lets 32 agents
+    fly on two cores: each frame waits for every answer, so the figures are per simulated
+    second and no deadline pressure distorts them).
+    """
+    rows: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in SCOPED_SIZES:
+            path = Path(tmp) / f"ring-{n}.toml"
+            path.write_text(ring_scenario(n, duration_s=duration_s))
+            flat = _traffic(str(path), n, False, duration_s)
+            scoped = _traffic(str(path), n, True, duration_s)
+            ratio_msgs = flat["plans_received_per_agent_per_s"] / max(
+                scoped["plans_received_per_agent_per_s"], 1e-9
+            )
+            ratio_cpu = flat["cpu_ms_per_agent_per_simulated_s"] / max(
+                scoped["cpu_ms_per_agent_per_simulated_s"], 1e-9
+            )
+            for r in (flat, scoped):
+                r["flat_over_scoped_messages"] = ratio_msgs
+                r["flat_over_scoped_cpu"] = ratio_cpu
+            rows += [flat, scoped]
+    return {"rows": rows}

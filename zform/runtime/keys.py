@@ -47,6 +47,10 @@ _TRADE = "trade"
 _ACK = "ack"
 _PRESENCE = "presence"
 _ZONE = "zone"
+PLAN_TOPIC = _PLAN
+"""Topic chunk of the flat plan keys."""
+ZONE_TOPIC = _ZONE
+"""Topic chunk of the neighbour-scoped plan keys."""
 ROBOT_TOPICS = (_MOCAP, _COMMAND, _PLAN, _TRADE, _ACK)
 """Third key chunk of the topics that end in a robot id."""
 

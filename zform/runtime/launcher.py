@@ -30,7 +30,14 @@ from zform.runtime.messages import (
     decode_plan,
     decode_world_status,
 )
-from zform.runtime.transport import Transport, TransportConfig, free_tcp_port
+from zform.runtime.security import MONITOR, load_credentials, load_team, transport_settings
+from zform.runtime.transport import (
+    NO_FAULTS,
+    FaultConfig,
+    Transport,
+    TransportConfig,
+    free_tcp_port,
+)
 from zform.scenario import Scenario
 
 GRACE_S = 3.0
@@ -42,6 +49,9 @@ ZENOH_RUNTIME_SMALL = (
     "(rx: (handover: app), acc: (handover: app), net: (handover: app), "
     "app: (worker_threads: 1), tx: (worker_threads: 1))"
 )
+# The launcher alone decides the faults of its children (agents only, by argv): a ZFORM_LOSS
+# in the user's environment must not reach the world, the referee, through inheritance.
+FAULT_ENV_VARS = ("ZFORM_LOSS", "ZFORM_DELAY_MS", "ZFORM_JITTER_MS", "ZFORM_FAULT_TOPICS")
 
 
 @dataclass(frozen=True)
@@ -88,14 +98,28 @@ class Launcher:
         seed: int = 0,
         swarm: str | None = None,
         timeout_s: float | None = None,
+        faults: FaultConfig = NO_FAULTS,
+        credentials: Path | None = None,
+        scoped: bool = False,
     ) -> None:
         self.scenario_arg = scenario_arg
+        self.scoped = scoped  # neighbour-scoped plan traffic (zform.team.zones)
+        # Injected on the agents' receive side only: the world observes plans as the referee
+        # (swaps, slot conflicts) and must see them all. The seed here is the base; each
+        # agent draws from seed + robot id (its CLI adds the id).
+        self.faults = faults
         self.scenario = scenario
         self.agents = agents
         self.clock = clock
         self.actions = sorted(actions, key=lambda a: a.at_s)
         self.seed = seed
-        self.swarm = swarm or f"up-{uuid.uuid4().hex[:8]}"
+        # Secure profile: the team folder of `zform secure init` (its ACL names the swarm).
+        self.team = load_team(credentials) if credentials is not None else None
+        if self.team is not None and swarm is not None and swarm != self.team.swarm:
+            raise InvalidParameter(f"swarm {swarm!r}: the credentials are for {self.team.swarm!r}")
+        if self.team is not None and agents > self.team.agents:
+            raise InvalidParameter(f"{agents} agents: the credentials hold {self.team.agents}")
+        self.swarm = self.team.swarm if self.team else swarm or f"up-{uuid.uuid4().hex[:8]}"
         self.workdir = Path(workdir or tempfile.mkdtemp(prefix="zform-up-"))
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.port = free_tcp_port()
@@ -117,6 +141,10 @@ class Launcher:
         log = open(self.workdir / f"{name}.log", "wb")  # noqa: SIM115 - closed with the process
         env = dict(os.environ)
         env.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME_SMALL)
+        for var in FAULT_ENV_VARS:
+            env.pop(var, None)
+        # Each child gets its own credentials by argv, never a file inherited from the shell.
+        env.pop("ZFORM_CREDENTIALS", None)
         proc = subprocess.Popen(
             [sys.executable, "-m", "zform", *args],
             stdout=log,
@@ -143,10 +171,10 @@ class Launcher:
                 "--report",
                 str(self.workdir / "report.json"),
                 *common,
+                *self._credential_args("world"),
             ],
         )
         for i in range(1, self.agents + 1):
-            listen = f"tcp/127.0.0.1:{free_tcp_port()}"
             self._spawn(
                 f"agent{i}",
                 [
@@ -156,16 +184,18 @@ class Launcher:
                     str(i),
                     "--endpoint",
                     self.endpoint,
-                    "--listen",
-                    listen,
+                    *self._listen_args(),
                     "--clock",
                     self.clock,
                     "--stats",
                     str(self.workdir / f"agent{i}.json"),
                     *common,
+                    *self._fault_args(),
+                    *self._credential_args(f"robot-{i}"),
+                    *(["--scoped"] if self.scoped else []),
                 ],
             )
-        cfg = TransportConfig(swarm=self.swarm, connect=(self.endpoint,))
+        cfg = TransportConfig(swarm=self.swarm, connect=(self.endpoint,), **self._monitor())
         self.transport = Transport(cfg)
         # The world may not listen yet: retry the session for a few seconds.
         deadline = time.monotonic() + 10.0
@@ -181,7 +211,36 @@ class Launcher:
         t = self.transport
         t.subscribe(keys.world_status(self.swarm), self._on_status)
         t.subscribe(keys.plans_all(self.swarm), self._on_plan)
+        t.subscribe(keys.zone_plans_all(self.swarm), self._on_plan)
         t.watch_presence(keys.presence_all(self.swarm), self._on_presence)
+
+    def _listen_args(self) -> list[str]:
+        # A secure agent is a client of the world's router and listens on nothing.
+        return [] if self.team else ["--listen", f"tcp/127.0.0.1:{free_tcp_port()}"]
+
+    def _credential_args(self, principal: str) -> list[str]:
+        return ["--credentials", str(self.team.path_of(principal))] if self.team else []
+
+    def _monitor(self) -> dict[str, Any]:
+        """The launcher's own session: the team's read-only monitor in the secure profile."""
+        if self.team is None:
+            return {}
+        return transport_settings(load_credentials(self.team.path_of(MONITOR)))
+
+    def _fault_args(self) -> list[str]:
+        f = self.faults
+        if not f.active:
+            return []
+        return [
+            "--loss",
+            repr(f.loss),
+            "--delay",
+            repr(f.delay_ms),
+            "--jitter",
+            repr(f.jitter_ms),
+            "--fault-topics",
+            ",".join(f.topics),
+        ]
 
     def pids(self) -> dict[str, int]:
         return {name: p.pid for name, p in self.procs.items()}
@@ -338,6 +397,7 @@ class Launcher:
         runtime["commands"] = sum(int(a.get("commands", 0)) for a in agents)
         runtime["agents"] = agents
         runtime["actions"] = self.kills
+        runtime["faults"] = self._faults_report(agents, messages["dropped"])
         if latencies:
             runtime["latency_us"] = {
                 "p50_max": max(x.get("p50", 0.0) for x in latencies),
@@ -346,6 +406,27 @@ class Launcher:
         runtime["failovers"] = self._failovers(runtime.get("failover_events", []))
         doc["runtime"] = runtime
         return doc
+
+    def _faults_report(
+        self, agents: list[dict[str, Any]], dropped: dict[str, int]
+    ) -> dict[str, Any]:
+        """What was injected: the configuration and the agents' counts (killed agents wrote
+        no counters, so their share is missing)."""
+        from zform.runtime.transport import INJECTED_LOSS
+
+        out: dict[str, Any] = {
+            **self.faults.to_json(),
+            "active": self.faults.active,
+            "applied_to": "agents (receive side)",
+            "seed_per_agent": "seed + robot id",
+            "injected_loss": int(dropped.get(INJECTED_LOSS, 0)),
+            "agents_reporting": len(agents),
+        }
+        # Delayed-sample counts come from the agents' own fault stats when they report them.
+        per_agent = [a["faults"] for a in agents if isinstance(a.get("faults"), dict)]
+        if per_agent:
+            out["delayed"] = sum(int(f.get("delayed", 0)) for f in per_agent)
+        return out
 
     def _failovers(self, events: list[dict[str, Any]]) -> list[dict[str, Any]]:
         out = []

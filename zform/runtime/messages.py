@@ -36,9 +36,10 @@ This module is pure (no Zenoh, no clock).
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Container, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Final, TypeVar
 
@@ -47,6 +48,8 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from zform.errors import InvalidMessage
+
+_log = logging.getLogger(__name__)
 
 VERSION: Final = 1
 """Schema version written to and required in field ``"v"``."""
@@ -67,6 +70,16 @@ REASONS: Final = (
 
 REPLAYED: Final = "replayed"
 """Drop reason counted by :class:`SequenceFilter`."""
+
+BAD_KEY: Final = "bad_key"
+"""Drop reason of a message whose key does not parse (``keys.parse_robot_id`` failed)."""
+
+UNKNOWN_ROBOT: Final = "unknown_robot"
+"""Drop reason of a message whose key names a robot that is not in the team."""
+
+DECODER_ERROR: Final = "decoder_error"
+"""Drop reason of a payload on which a decoder raised something other than InvalidMessage
+(a bug in this module; counted so that hostile input never stops a receiving loop)."""
 
 MIN_ORDER: Final = 1
 MAX_ORDER: Final = 16
@@ -765,10 +778,30 @@ def decode_counted(
     payload: bytes,
     key_id: int | None,
     counter: DropCounter,
+    *,
+    known: Container[int] | None = None,
 ) -> _M | None:
-    """Run ``decoder``; on InvalidMessage count its reason and return None."""
+    """Run ``decoder``; on InvalidMessage count its reason and return None.
+
+    Parameters
+    ----------
+    known : robot ids the receiver expects on this key (e.g. ``range(0, N + 1)`` for plans);
+        a ``key_id`` outside it is counted as :data:`UNKNOWN_ROBOT` without decoding, so
+        that valid messages from robots that do not exist cannot grow a receiver's tables.
+
+    Every payload ends either decoded or counted: an exception other than InvalidMessage
+    (which would be a bug here, never a property of the input) is counted as
+    :data:`DECODER_ERROR` and logged, because a receiving loop must survive any input.
+    """
+    if known is not None and key_id is not None and key_id not in known:
+        counter.count(UNKNOWN_ROBOT)
+        return None
     try:
         return decoder(payload, key_id)
     except InvalidMessage as exc:
         counter.count(exc.reason)
+        return None
+    except Exception:  # see the docstring: counted and logged, never silent
+        counter.count(DECODER_ERROR)
+        _log.exception("decoder %s raised on a %d-byte payload", decoder.__name__, len(payload))
         return None

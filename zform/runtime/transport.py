@@ -14,6 +14,15 @@ lease expires. :class:`TransportConfig` sets ``transport/link/tx/lease`` to
 :data:`KEEP_ALIVES_PER_LEASE` (a keep-alive every ``lease_ms / 4``), so a silent
 peer is declared dead within about one lease.
 
+Injected faults
+---------------
+A :class:`FaultConfig` in :class:`TransportConfig` makes the transport drop or delay received
+samples, the runtime counterpart of the in-process simulator's bus faults
+(``zform sim --loss/--delay/--jitter``). It acts on receive, in this process only, on the
+topics it names (default: plans, which also carry the trade handshake). A dropped sample is
+counted under ``"injected_loss"`` in :attr:`Transport.drops`; a delayed one is handed on by
+one scheduler thread (:class:`FaultInjector`), which closes with the transport.
+
 Interpreter exit
 ----------------
 Zenoh serves callbacks from non-daemon threads that end only when the session
@@ -27,15 +36,21 @@ Transport is therefore closed from a pre-join hook
 from __future__ import annotations
 
 import atexit
+import heapq
+import itertools
 import json
 import logging
+import math
+import os
+import random
 import signal
 import socket
 import threading
+import time
 import weakref
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any, Final
 
@@ -66,6 +81,106 @@ RING_OVERFLOW: Final = "ring_overflow"
 DEFAULT_GET_TIMEOUT_S: Final = 1.0
 """Default time to wait for liveliness replies, s."""
 
+INJECTED_LOSS: Final = "injected_loss"
+"""Drop-counter reason for a sample dropped on purpose by :class:`FaultConfig` ``loss``."""
+
+INJECTED_PENDING_AT_CLOSE: Final = "injected_pending_at_close"
+"""Drop-counter reason for a delayed sample still waiting when the transport closed."""
+
+FAULT_TOPICS_DEFAULT: Final = ("plan",)
+"""Topics faults apply to by default: the inter-robot plan broadcasts, which also carry the
+trade handshake (Algorithm 2's two-sided protocol rides in every plan message). These are the
+messages the in-process simulator's bus faults, so runtime and simulator results compare.
+Mocap, commands, lockstep acks and world status model the testbed's own wired links; faulting
+them tests the failsafe (a command timeout), not the formation protocol."""
+
+FAULT_TOPICS_ALLOWED: Final = ("mocap", "cmd", "plan", "trade", "ack", "world")
+"""Topics a :class:`FaultConfig` may name (third chunk of the key, :func:`keys.topic_of`)."""
+
+MAX_FAULT_DELAY_MS: Final = 10_000.0
+"""Largest injected delay + jitter, ms: beyond it a sample is as good as lost."""
+
+SCHEDULER_JOIN_S: Final = 1.0
+"""How long :meth:`FaultInjector.close` waits for the scheduler thread, s."""
+
+
+@dataclass(frozen=True)
+class FaultConfig:
+    """Faults injected on receive (see the module docstring).
+
+    Attributes
+    ----------
+    loss : probability in [0, 1) that a sample on an affected topic is dropped
+    delay_ms : fixed extra delay before delivery, ms, >= 0
+    jitter_ms : extra uniform delay, ms, >= 0: a sample is delivered after
+        ``delay_ms + U(0, jitter_ms)`` ms (the simulator's bus uses ``delay ± jitter``
+        quantised to the plan period instead). With jitter, samples may arrive out of order;
+        the receivers' sequence filters then drop the older one (counted ``"replayed"``).
+    seed : seed of this process's random stream (the CLI uses ``--seed`` + robot id)
+    topics : topics affected, a subset of :data:`FAULT_TOPICS_ALLOWED`
+
+    Delays are wall-clock time: under the lockstep clock, simulated time may run slower or
+    faster than the wall, so a delay then stands for a different simulated delay.
+    """
+
+    loss: float = 0.0
+    delay_ms: float = 0.0
+    jitter_ms: float = 0.0
+    seed: int = 0
+    topics: tuple[str, ...] = FAULT_TOPICS_DEFAULT
+
+    def __post_init__(self) -> None:
+        for name in ("loss", "delay_ms", "jitter_ms"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int | float):
+                raise InvalidParameter(f"faults {name} must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise InvalidParameter(f"faults {name} must be finite, got {value!r}")
+            object.__setattr__(self, name, float(value))
+        if not 0.0 <= self.loss < 1.0:
+            raise InvalidParameter(f"faults loss must be in [0, 1), got {self.loss}")
+        if self.delay_ms < 0.0 or self.jitter_ms < 0.0:
+            raise InvalidParameter(
+                f"faults delay_ms and jitter_ms must be >= 0, got {self.delay_ms}, {self.jitter_ms}"
+            )
+        if self.delay_ms + self.jitter_ms > MAX_FAULT_DELAY_MS:
+            raise InvalidParameter(
+                f"faults delay_ms + jitter_ms must be <= {MAX_FAULT_DELAY_MS:g}, "
+                f"got {self.delay_ms + self.jitter_ms:g}"
+            )
+        if isinstance(self.seed, bool) or not isinstance(self.seed, int):
+            raise InvalidParameter(f"faults seed must be an int, got {self.seed!r}")
+        if isinstance(self.topics, str):
+            raise InvalidParameter(
+                f"faults topics must be a sequence of names, got {self.topics!r}"
+            )
+        topics = tuple(self.topics)
+        unknown = [t for t in topics if t not in FAULT_TOPICS_ALLOWED]
+        if unknown or not topics:
+            raise InvalidParameter(
+                f"faults topics must be a non-empty subset of {FAULT_TOPICS_ALLOWED}, got {topics}"
+            )
+        object.__setattr__(self, "topics", tuple(dict.fromkeys(topics)))
+
+    @property
+    def active(self) -> bool:
+        """True if any sample may be dropped or delayed."""
+        return self.loss > 0.0 or self.delay_ms > 0.0 or self.jitter_ms > 0.0
+
+    def to_json(self) -> dict[str, Any]:
+        """The configuration as a JSON-able dict (for run reports)."""
+        return {
+            "loss": self.loss,
+            "delay_ms": self.delay_ms,
+            "jitter_ms": self.jitter_ms,
+            "seed": self.seed,
+            "topics": list(self.topics),
+        }
+
+
+NO_FAULTS: Final = FaultConfig()
+"""The default: nothing dropped, nothing delayed."""
+
 
 @dataclass(frozen=True)
 class TransportConfig:
@@ -83,7 +198,13 @@ class TransportConfig:
     gossip : let peers tell each other about peers over existing links (TCP only;
         needed for a full mesh when peers only know one seed)
     lease_ms : transport lease, ms, in [100, 1000]
-    user, password : reserved for authentication; not implemented yet, must be None
+    user, password : Zenoh user/password authentication (``transport/auth/usrpwd``): the
+        name and password this session presents; both or neither
+    dictionary_file : path of the ``user:password`` dictionary this session verifies
+        openers against (the world's router in the secure profile)
+    acl_file : path of a JSON file holding Zenoh's ``access_control`` section (default deny,
+        rules by user name); needs ``dictionary_file``, since the ACL keys on verified names
+    faults : faults injected on receive (:class:`FaultConfig`); none by default
     """
 
     swarm: str
@@ -94,10 +215,16 @@ class TransportConfig:
     gossip: bool = True
     lease_ms: int = 500
     user: str | None = None
-    password: str | None = None
+    password: str | None = field(default=None, repr=False)  # kept out of logs and tracebacks
+    dictionary_file: str | None = None
+    acl_file: str | None = None
+    faults: FaultConfig = field(default=NO_FAULTS)
 
     def __post_init__(self) -> None:
         keys.validate_swarm(self.swarm)
+        _check_auth(self)
+        if not isinstance(self.faults, FaultConfig):
+            raise InvalidParameter(f"faults must be a FaultConfig, got {self.faults!r}")
         if self.mode not in MODES:
             raise InvalidParameter(f"mode must be one of {MODES}, got {self.mode!r}")
         object.__setattr__(self, "listen", tuple(self.listen))
@@ -113,16 +240,76 @@ class TransportConfig:
             )
 
 
+def _check_auth(cfg: TransportConfig) -> None:
+    """Reject authentication settings that would leave a hole (see :mod:`zform.runtime.security`).
+
+    A verifier (``dictionary_file``) must be the router: only the side that accepts a
+    connection checks credentials, so the star keeps every password but the router's own out
+    of the robots' hands. A session that authenticates but verifies nobody must be a client
+    that listens on nothing: a listening peer without the dictionary would accept
+    unauthenticated sessions and route their data to the team.
+    """
+    for name in ("user", "password", "dictionary_file", "acl_file"):
+        value = getattr(cfg, name)
+        if value is not None and (not isinstance(value, str) or not value):
+            raise InvalidParameter(f"{name} must be a non-empty str or None, got {value!r}")
+    if (cfg.user is None) != (cfg.password is None):
+        raise InvalidParameter("user and password must be given together")
+    if cfg.password is not None and (":" in cfg.password or "\n" in cfg.password):
+        raise InvalidParameter("password must not contain ':' or a newline (dictionary format)")
+    if cfg.acl_file is not None and cfg.dictionary_file is None:
+        raise InvalidParameter("acl_file needs dictionary_file: the ACL keys on verified users")
+    if cfg.dictionary_file is not None:
+        if cfg.user is None:
+            raise InvalidParameter("dictionary_file needs user/password (the router's own)")
+        if cfg.mode != "router":
+            raise InvalidParameter(f"a verifier (dictionary_file) must be a router, not {cfg.mode}")
+    elif cfg.user is not None and (cfg.mode != "client" or cfg.listen):
+        raise InvalidParameter(
+            "an authenticated session without the dictionary must be a client that listens "
+            f"on nothing (got mode {cfg.mode!r}, listen {tuple(cfg.listen)!r})"
+        )
+
+
+def _insert_auth(config: zenoh.Config, cfg: TransportConfig) -> None:
+    if cfg.user is None:
+        return
+    usrpwd: dict[str, str] = {"user": cfg.user, "password": cfg.password or ""}
+    if cfg.dictionary_file is not None:
+        usrpwd["dictionary_file"] = cfg.dictionary_file
+    try:
+        config.insert_json5("transport/auth/usrpwd", json.dumps(usrpwd))
+    except zenoh.ZError as exc:
+        # WHY: never echo the password into a log or a traceback.
+        raise TransportError(f"zenoh config transport/auth/usrpwd for {cfg.user!r}") from exc
+    if cfg.acl_file is None:
+        return
+    try:
+        with open(cfg.acl_file) as f:
+            acl = json.load(f)
+    except (OSError, json.JSONDecodeError) as exc:
+        raise TransportError(f"access control file {cfg.acl_file}: {exc}") from exc
+    if not isinstance(acl, dict) or acl.get("enabled") is not True:
+        raise TransportError(f"access control file {cfg.acl_file}: 'enabled' must be true")
+    try:
+        config.insert_json5("access_control", json.dumps(acl))
+    except zenoh.ZError as exc:
+        raise TransportError(f"zenoh config access_control from {cfg.acl_file}: {exc}") from exc
+
+
 def build_config(cfg: TransportConfig) -> zenoh.Config:
     """The one place a Zenoh config is built from a :class:`TransportConfig`.
+
+    With ``user``/``password`` the session authenticates (``transport/auth/usrpwd``); with
+    ``dictionary_file`` it also verifies the sessions that connect to it, and ``acl_file``
+    turns on Zenoh's access control.
 
     Raises
     ------
     TransportError
-        If authentication is requested (not implemented yet) or Zenoh rejects a value.
+        If the ACL file cannot be read or Zenoh rejects a value (the dictionary file is read
+        by Zenoh when the session opens).
     """
-    if cfg.user is not None or cfg.password is not None:
-        raise TransportError("user/password authentication is not implemented yet")
     config = zenoh.Config()
     entries: list[tuple[str, Any]] = [
         ("mode", cfg.mode),
@@ -139,6 +326,7 @@ def build_config(cfg: TransportConfig) -> zenoh.Config:
             config.insert_json5(key, json.dumps(value))
         except zenoh.ZError as exc:
             raise TransportError(f"zenoh config {key} = {value!r}: {exc}") from exc
+    _insert_auth(config, cfg)
     return config
 
 
@@ -231,6 +419,23 @@ class Inbox:
             self._ready.notify_all()
 
 
+def _direct_callbacks() -> bool:
+    return os.environ.get("ZFORM_ZENOH_DIRECT", "0") == "1"
+
+
+def _data_handler(on_sample: Callable[[zenoh.Sample], None]) -> Any:
+    """Zenoh handler of a data subscription.
+
+    zenoh-python runs a Python callback on a Python thread of its own by default (one thread
+    per subscription, a thread switch and a GIL hand-over per sample). Our data callbacks only
+    append bytes to a ring or set a flag and never call Zenoh, so they may instead run on
+    Zenoh's receive thread (``indirect=False``, ``ZFORM_ZENOH_DIRECT=1``): one hand-over fewer
+    per sample, but Zenoh's receive thread then waits for the GIL. The default stays
+    zenoh-python's own until measurements say otherwise (BENCHMARKS.md, runtime).
+    """
+    return zenoh.handlers.Callback(on_sample, indirect=not _direct_callbacks())
+
+
 class Handle:
     """Something declared on the session (subscriber, token); :meth:`close` undeclares it."""
 
@@ -248,6 +453,132 @@ def _undeclare(entity: Any) -> None:
     except zenoh.ZError as exc:
         # Undeclaring twice or after the session closed: nothing left to release.
         _log.debug("undeclare: %s", exc)
+
+
+Deliver = Callable[[str, bytes], None]
+
+
+class FaultInjector:
+    """Drops or delays samples as a :class:`FaultConfig` says; one per :class:`Transport`.
+
+    :meth:`submit` runs on Zenoh's threads: it draws from the seeded stream, counts a loss,
+    hands an undelayed sample on at once, or queues a delayed one in a heap ordered by due
+    time (ties by arrival, so a fixed delay keeps the order). One scheduler thread, started
+    on the first delayed sample, sleeps on a condition until the earliest due time and
+    delivers. It is a daemon thread and :meth:`close` stops it, so neither a forgotten close
+    nor a pending sample can hold the interpreter at exit; samples still queued at close are
+    counted under ``"injected_pending_at_close"``.
+    """
+
+    def __init__(self, faults: FaultConfig, drops: DropCounter) -> None:
+        self.faults = faults
+        self.drops = drops  # Transport.drops re-points it when the counter is swapped
+        self._topics = frozenset(faults.topics)
+        self._rng = random.Random(faults.seed)
+        self._cv = threading.Condition()
+        self._heap: list[tuple[float, int, str, bytes, Deliver]] = []
+        self._order = itertools.count()
+        self._thread: threading.Thread | None = None
+        self._closed = False
+        self.lost = 0
+        self.delayed = 0
+        self.delivered_delayed = 0
+        self.passed = 0
+
+    def affects(self, key: str) -> bool:
+        """Whether samples on ``key`` are subject to the faults."""
+        if not self.faults.active:
+            return False
+        try:
+            topic = keys.topic_of(key)
+        except InvalidMessage:
+            return False
+        # A neighbour-scoped plan (zone/<ix>/<iy>/<id>) is a plan like any other.
+        return (keys.PLAN_TOPIC if topic == keys.ZONE_TOPIC else topic) in self._topics
+
+    def submit(self, key: str, payload: bytes, deliver: Deliver) -> None:
+        """Drop, delay or deliver one received sample (call for affected keys only)."""
+        f = self.faults
+        with self._cv:
+            if self._closed:
+                return
+            # Two draws per sample whatever the outcome, so the loss pattern does not depend
+            # on the delay settings.
+            lose = self._rng.random() < f.loss
+            wait_ms = f.delay_ms + f.jitter_ms * self._rng.random()
+            if lose:
+                self.lost += 1
+            elif wait_ms <= 0.0:
+                self.passed += 1
+            else:
+                self.delayed += 1
+                due = time.monotonic() + wait_ms / 1000.0
+                heapq.heappush(self._heap, (due, next(self._order), key, payload, deliver))
+                if self._thread is None:
+                    self._thread = threading.Thread(
+                        target=self._serve, name="zform-fault-scheduler", daemon=True
+                    )
+                    self._thread.start()
+                self._cv.notify()
+                return
+        if lose:
+            self.drops.count(INJECTED_LOSS)
+        else:
+            deliver(key, payload)
+
+    def _serve(self) -> None:
+        while True:
+            with self._cv:
+                while not self._closed:
+                    if self._heap:
+                        wait = self._heap[0][0] - time.monotonic()
+                        if wait <= 0.0:
+                            break
+                        self._cv.wait(wait)
+                    else:
+                        self._cv.wait()
+                if self._closed:
+                    return
+                _, _, key, payload, deliver = heapq.heappop(self._heap)
+                self.delivered_delayed += 1
+            # Outside the lock: a slow consumer never blocks new submissions.
+            deliver(key, payload)
+
+    @property
+    def pending(self) -> int:
+        """Delayed samples not yet delivered."""
+        with self._cv:
+            return len(self._heap)
+
+    def stats(self) -> dict[str, Any]:
+        """The configuration and what was done, for run reports."""
+        with self._cv:
+            return {
+                **self.faults.to_json(),
+                "injected_loss": self.lost,
+                "delayed": self.delayed,
+                "delivered_delayed": self.delivered_delayed,
+                "undelayed": self.passed,
+                "pending": len(self._heap),
+            }
+
+    def close(self) -> None:
+        """Stop the scheduler, discard (and count) what is still queued (idempotent).
+
+        Returns within :data:`SCHEDULER_JOIN_S` even if a delivery callback is stuck.
+        """
+        with self._cv:
+            if self._closed:
+                return
+            self._closed = True
+            pending = len(self._heap)
+            self._heap.clear()
+            self._cv.notify_all()
+            thread = self._thread
+        for _ in range(pending):
+            self.drops.count(INJECTED_PENDING_AT_CLOSE)
+        if thread is not None and thread is not threading.current_thread():
+            thread.join(SCHEDULER_JOIN_S)
 
 
 # Started transports, closed before the interpreter joins Zenoh's threads.
@@ -306,12 +637,25 @@ class Transport:
 
     def __init__(self, cfg: TransportConfig) -> None:
         self.cfg = cfg
-        self.drops = DropCounter()
+        self.faults = FaultInjector(cfg.faults, DropCounter())
+        self.drops = self.faults.drops
         self._session: zenoh.Session | None = None
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._entities: list[Any] = []
         self._lock = threading.RLock()
         self._closed = False
+
+    @property
+    def drops(self) -> DropCounter:
+        """Counts of dropped samples by reason (injected losses included)."""
+        return self._drops
+
+    @drops.setter
+    def drops(self, counter: DropCounter) -> None:
+        # A process that retries with a fresh Transport hands its counter over: the fault
+        # injector must count into that one too.
+        self._drops = counter
+        self.faults.drops = counter
 
     # ------------------------------------------------------------------ lifetime
 
@@ -376,6 +720,8 @@ class Transport:
             self._publishers.clear()
         for entity in reversed(entities):
             _undeclare(entity)
+        # After the subscribers are gone nothing new is submitted; queued samples are counted.
+        self.faults.close()
         if session is not None:
             try:
                 session.close()
@@ -403,9 +749,29 @@ class Transport:
         TransportError
             If the transport was never started, or Zenoh fails.
         """
-        with self._lock:
+        publisher = self._publisher(key)
+        if publisher is None:
+            return False
+        try:
+            publisher.put(payload)
+        except zenoh.ZError as exc:
             if self._closed:
                 return False
+            raise TransportError(f"put {key!r}: {exc}") from exc
+        return True
+
+    def prepare_publisher(self, key: str) -> None:
+        """Declare (and cache) the publisher of ``key`` now rather than on its first put.
+
+        For keys a process may start publishing on in a hurry (a new virtual-leader host): the
+        declaration and its propagation then happen before the first sample matters.
+        """
+        self._publisher(key)
+
+    def _publisher(self, key: str) -> Any:
+        with self._lock:
+            if self._closed:
+                return None
             session = self._require()
             publisher = self._publishers.get(key)
             if publisher is None:
@@ -420,13 +786,7 @@ class Transport:
                 except zenoh.ZError as exc:
                     raise TransportError(f"declare publisher {key!r}: {exc}") from exc
                 self._publishers[key] = publisher
-        try:
-            publisher.put(payload)
-        except zenoh.ZError as exc:
-            if self._closed:
-                return False
-            raise TransportError(f"put {key!r}: {exc}") from exc
-        return True
+            return publisher
 
     def _guard(self, callback: Callable[..., None], *args: Any) -> None:
         try:
@@ -436,6 +796,17 @@ class Transport:
             # lost or kill the thread; count it and keep receiving.
             self.drops.count(CALLBACK_ERROR)
             _log.exception("transport callback failed")
+
+    def _receive(self, key: str, payload: bytes, deliver: Deliver) -> None:
+        # Every data sample passes here, so injected faults hit callbacks and rings alike.
+        if self.faults.affects(key):
+            self.faults.submit(key, payload, deliver)
+        else:
+            deliver(key, payload)
+
+    def fault_stats(self) -> dict[str, Any]:
+        """Injected faults of this transport: the configuration and the counts so far."""
+        return self.faults.stats()
 
     def _declare(self, make: Callable[[zenoh.Session], Any], what: str) -> Any:
         with self._lock:
@@ -450,12 +821,16 @@ class Transport:
     def subscribe(self, key_expr: str, callback: Callable[[str, bytes], None]) -> Handle:
         """Call ``callback(key, payload)`` for every sample on ``key_expr`` (on a Zenoh thread)."""
 
+        def deliver(key: str, payload: bytes) -> None:
+            self._guard(callback, key, payload)
+
         def on_sample(sample: zenoh.Sample) -> None:
             if sample.kind == zenoh.SampleKind.PUT:
-                self._guard(callback, str(sample.key_expr), sample.payload.to_bytes())
+                self._receive(str(sample.key_expr), sample.payload.to_bytes(), deliver)
 
         entity = self._declare(
-            lambda s: s.declare_subscriber(key_expr, on_sample), f"subscribe {key_expr!r}"
+            lambda s: s.declare_subscriber(key_expr, _data_handler(on_sample)),
+            f"subscribe {key_expr!r}",
         )
         return Handle(entity)
 
@@ -468,12 +843,33 @@ class Transport:
 
         def on_sample(sample: zenoh.Sample) -> None:
             if sample.kind == zenoh.SampleKind.PUT:
-                inbox._push(str(sample.key_expr), sample.payload.to_bytes())
+                self._receive(str(sample.key_expr), sample.payload.to_bytes(), inbox._push)
 
         inbox._subscriber = self._declare(
-            lambda s: s.declare_subscriber(key_expr, on_sample), f"subscribe_ring {key_expr!r}"
+            lambda s: s.declare_subscriber(key_expr, _data_handler(on_sample)),
+            f"subscribe_ring {key_expr!r}",
         )
         return inbox
+
+    def ring(self, capacity: int) -> Inbox:
+        """An empty ring inbox fed by :meth:`subscribe_into` (several key expressions, one
+        consumer: the zones of neighbour-scoped plans)."""
+        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
+            raise InvalidParameter(f"capacity must be a positive int, got {capacity!r}")
+        return Inbox(capacity, self.drops, RING_OVERFLOW)
+
+    def subscribe_into(self, key_expr: str, inbox: Inbox) -> Handle:
+        """Queue samples on ``key_expr`` into ``inbox``; close the handle to unsubscribe."""
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._receive(str(sample.key_expr), sample.payload.to_bytes(), inbox._push)
+
+        entity = self._declare(
+            lambda s: s.declare_subscriber(key_expr, _data_handler(on_sample)),
+            f"subscribe_into {key_expr!r}",
+        )
+        return Handle(entity)
 
     # ------------------------------------------------------------------ presence
 

@@ -23,6 +23,7 @@ from zform.control.se3 import PositionGains
 from zform.planner import PlanBounds
 from zform.scenario import Scenario
 from zform.sim.bus import MemoryBus, TrialStreams
+from zform.sim.handshake import HandshakeMonitor
 from zform.team.agent_core import AgentBatch, AgentConfig, virtual_leader_broadcast
 from zform.team.broadcast import PlanBroadcast
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
@@ -49,6 +50,15 @@ class TrialResult:
     rms_shape_error_axis_m: list[float]
     swaps: int
     converged: bool
+    # The trade handshake, checked at every plan step (zform.sim.handshake); the runtime
+    # world does not measure these and leaves the defaults.
+    permutation_violations: int = 0  # plan steps where held/in-transit slots were no permutation
+    owner_conflicts: int = 0  # plan steps where two robots owned one slot
+    aborted_handshakes: int = 0  # proposals given up without a commit
+    reclaimed_slots: int = 0  # acceptors that took their own slot back
+    stuck_handshakes: int = 0  # handshakes longer than STUCK_HANDSHAKE_S
+    unfinished_handshakes: int = 0  # robots inside a handshake at the end
+    longest_handshake_s: float = 0.0
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -86,6 +96,7 @@ def agent_config(scenario: Scenario, vehicle: VehicleParams) -> AgentConfig:
         confidence=scenario.formation.confidence,
         leader_mode=scenario.leader,
         trade_timeout_s=scenario.control.trade_timeout_s,
+        plan_period_s=1.0 / scenario.rates.plan_hz,
         vehicle=vehicle,
         gains=_scaled_gains(scenario.control.position_gain_scale),
         bounds=None
@@ -188,6 +199,7 @@ def run_batch(
     err_samples = 0
     sending = np.ones((trials, n + 1), dtype=bool)
     sending[:, 0] = scenario.leader == "virtual"  # a robot-led team has no virtual leader
+    handshakes = HandshakeMonitor(trials, n)
     for k in range(steps + 1):
         t = k * dt
         if k >= next_mocap:
@@ -199,7 +211,12 @@ def run_batch(
             agents.on_pose(t, pos, att)
         if k % plan_every == 0:
             view = bus.deliver() if k > 0 else None
-            out = agents.plan(t, view) if view is not None else agents.broadcast()
+            if view is None:
+                out = agents.broadcast()
+            else:
+                before = agents.trade
+                out = agents.plan(t, view)
+                handshakes.update(t, before, agents.trade)
             leader = virtual_leader_broadcast(traj, agents.solver, t, plan_seq, (trials, 1))
             msgs = _concat_senders(leader, out.reshaped((trials, n)))
             bus.publish(msgs, sending)
@@ -247,6 +264,7 @@ def run_batch(
     rms = np.sqrt(np.sum(sq_err, axis=1) / max(err_samples, 1))
     summary = safety.summary()
     swaps = agents.trades_completed.reshape(trials, n).sum(axis=1) // 2
+    hs = handshakes.counts()
     results = [
         TrialResult(
             seed=int(seeds[i]),
@@ -258,6 +276,13 @@ def run_batch(
             rms_shape_error_axis_m=[float(x) for x in rms_axis[i]],
             swaps=int(swaps[i]),
             converged=bool(final_err[i] < CONVERGED_TOLERANCE_M and permutation_ok[i]),
+            permutation_violations=int(hs.permutation_violations[i]),
+            owner_conflicts=int(hs.owner_conflicts[i]),
+            aborted_handshakes=int(hs.aborted[i]),
+            reclaimed_slots=int(hs.reclaimed[i]),
+            stuck_handshakes=int(hs.stuck[i]),
+            unfinished_handshakes=int(hs.unfinished[i]),
+            longest_handshake_s=float(hs.longest_s[i]),
         )
         for i in range(trials)
     ]

@@ -23,7 +23,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from zform.assignment import TradeState, TradeView, initial_trade_state, trade_step
-from zform.confidence import LEADER_WEIGHT_FLOOR, confidence_weights, with_leader_floor
+from zform.confidence import (
+    LEADER_WEIGHT_FLOOR,
+    confidence_weights,
+    leader_floor_for_age,
+    with_leader_floor,
+)
 from zform.control.estimator import PoseDifferentiator
 from zform.control.se3 import PositionGains, position_control
 from zform.errors import InfeasiblePlan
@@ -54,6 +59,8 @@ BoolArray = NDArray[np.bool_]
 AXES = 4  # x, y, z, yaw (eq. (1))
 MAX_HOLD_HOPS = 3  # how far a safety hold spreads from robots next to a dead one
 OFF_GOAL_M = 0.05  # a shape point this far from its goal still needs Algorithm 2
+# A plan up to this many periods older than one δ counts as on time (transport latency).
+LATE_TOLERANCE_PERIODS = 0.2
 
 
 @dataclass(frozen=True)
@@ -75,6 +82,7 @@ class AgentConfig:
     hazard_radius_m: float = 1.4  # hold within this distance of a dead robot still flying (2 d_r)
     leader_weight_floor: float = LEADER_WEIGHT_FLOOR  # least c_i,leader when heard (confidence.py)
     stale_s: float = 0.5  # a neighbour plan older than this is not used (several lost messages)
+    plan_period_s: float = 1.0 / 40.0  # δ: replan period, s (A2)
 
     @property
     def solver(self) -> FollowerSolver:
@@ -295,9 +303,15 @@ class AgentBatch:
         c = confidence_weights(
             mask, np.where(virtual, 0.0, distance), policy=cfg.confidence, h=cfg.range_m
         )
-        # Stability at δ = 1/40 s needs enough confidence in the leader (confidence.py).
+        # Stability at δ = 1/40 s needs enough confidence in the leader (confidence.py), the
+        # more so the older the followers' plans are: late plans weigh less (the weight goes
+        # to the leader, whose reference every robot shares).
         is_leader_col = mask & (virtual | (latest.role == ROLE_LEADER))
-        c = with_leader_floor(c, is_leader_col, cfg.leader_weight_floor)
+        follower_col = in_range & ~is_leader_col
+        late = (t - latest.t0) / cfg.plan_period_s - 1.0 - LATE_TOLERANCE_PERIODS
+        extra = np.ceil(np.max(np.where(follower_col, late, 0.0), axis=1, initial=0.0))
+        floor = leader_floor_for_age(extra, cfg.leader_weight_floor)
+        c = with_leader_floor(c, is_leader_col, floor)
         self.orphan = ~np.any(mask, axis=1) & ~leader
 
         # Continuity values d (eq. (6) constraints): derivatives 0..l-1 at t_c.

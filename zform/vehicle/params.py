@@ -190,7 +190,7 @@ class VehicleParams:
         known = {f.name: f for f in fields(cls)}
         for key in data:
             if key not in known:
-                raise fail(str(key), "a known field: " + ", ".join(sorted(known)), "unknown key")
+                raise fail(str(key), "one of the known fields (" + ", ".join(sorted(known)) + ")")
 
         values: dict[str, Any] = {}
         for name, spec in _FIELD_SPECS.items():
@@ -203,7 +203,7 @@ class VehicleParams:
                 values[name] = known[name].default
                 continue
             else:
-                raise fail(name, spec.describe(), "missing")
+                raise fail(name, f"a value (the field is required): {spec.describe()}")
             values[name] = spec.parse(raw, lambda allowed, got, n=name: fail(n, allowed, got))
 
         params = cls(**values)
