@@ -273,12 +273,7 @@ def test_good_scenario_with_a_good_vehicle_file_loads(tmp_path: Path) -> None:
     assert load_vehicle(sc.vehicle_file).mass_kg == 0.6
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="zform/cli/main.py prints the error as rich markup: a value like '[/]' in the file "
-    "raises MarkupError (exit 1). Fix: print rich.markup.escape(str(exc)) in _load.",
-)
-@pytest.mark.parametrize("command", ["sim"])
+@pytest.mark.parametrize("command", ["sim", "world"])
 def test_markup_in_a_bad_value_is_printed_verbatim(tmp_path: Path, command: str) -> None:
     scenario = tmp_path / "scenario.toml"
     scenario.write_text(GOOD_SCENARIO.replace("robots = 4", 'robots = "[/]"'))

@@ -149,7 +149,7 @@ def test_decode_counted_counts_a_decoder_bug_instead_of_raising() -> None:
 
 def test_receivers_model_the_subscriptions() -> None:
     agents = [f"agent{i}" for i in range(1, ROBOTS + 1)]
-    assert f.receivers(keys.plan(SWARM, 3), SWARM, ROBOTS) == ["world", *agents[:2], agents[3]]
+    assert f.receivers(keys.plan(SWARM, 3), SWARM, ROBOTS) == ["world", *agents]
     assert f.receivers(keys.plan(SWARM, 0), SWARM, ROBOTS) == ["world", *agents]
     assert f.receivers(f"zform/{SWARM}/plan/abc", SWARM, ROBOTS) == ["world", *agents]
     assert f.receivers(keys.mocap(SWARM, 2), SWARM, ROBOTS) == ["agent2"]
@@ -165,9 +165,9 @@ def test_accounting_counts_a_plan_once_per_receiver() -> None:
     acc.add(f.FuzzMessage(keys.world_status(SWARM), b"", "truncated", "not_msgpack"), SWARM, 4)
     assert acc.sent == 2
     assert acc.expected["world"] == Counter(not_msgpack=1)
-    assert acc.expected["agent2"] == Counter(not_msgpack=1)  # the status only
+    # Agent 2 drops the plan on its own key before decoding it: a forgery.
+    assert acc.expected["agent2"] == Counter(not_msgpack=1, own_key=1)
     assert acc.expected["agent1"] == Counter(not_msgpack=2)
-    assert acc.uncounted_own_key == Counter(agent2=1)
 
 
 # ----------------------------------------------------------------------------- live

@@ -38,6 +38,10 @@ class InvalidScenario(ZformError, ValueError):
         detail = f" (got {got!r})" if got is not None else ""
         super().__init__(f"{where}: field '{field}': expected {allowed}{detail}")
 
+    def __reduce__(self) -> tuple[type[InvalidScenario], tuple[object, ...]]:
+        # Raised in a simulator worker process, it must cross the process pool intact.
+        return (type(self), (self.path, self.field, self.allowed, self.got))
+
 
 class InvalidMessage(ZformError, ValueError):
     """A received message failed validation; ``reason`` is the counter it is dropped under."""

@@ -14,6 +14,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from zform.errors import InvalidScenario, ZformError
 
@@ -29,13 +30,19 @@ app = typer.Typer(
 console = Console(stderr=True)
 
 
+def _error(exc: BaseException | str) -> None:
+    """Print one error line; the message is user data (file names, values) and is printed
+    verbatim, never read as rich markup."""
+    console.print("[bold red]error:[/]", escape(str(exc)))
+
+
 def _load(scenario: str, **overrides: Any) -> Scenario:
     from zform.scenario import load_scenario
 
     try:
         return load_scenario(scenario).with_overrides(**overrides)
     except InvalidScenario as exc:
-        console.print(f"[bold red]error:[/] {exc}")
+        _error(exc)
         raise typer.Exit(2) from exc
 
 
@@ -90,7 +97,7 @@ def sim(
                 on_progress=lambda done, total: bar.update(task, completed=done),
             )
     except ZformError as exc:
-        console.print(f"[bold red]error:[/] {exc}")
+        _error(exc)
         raise typer.Exit(2) from exc
     summary = summarise(results, wall)
     name = sc.name
@@ -210,7 +217,7 @@ def _faults(loss: float, delay: float, jitter: float, topics: str, seed: int) ->
             loss=loss, delay_ms=delay, jitter_ms=jitter, seed=seed, topics=_split(topics)
         )
     except InvalidParameter as exc:
-        console.print(f"[bold red]error:[/] {exc}")
+        _error(exc)
         raise typer.Exit(2) from exc
 
 
@@ -236,7 +243,7 @@ def _transport(
             gossip=gossip,
         )
     except InvalidParameter as exc:
-        console.print(f"[bold red]error:[/] {exc}")
+        _error(exc)
         raise typer.Exit(2) from exc
 
 
@@ -287,7 +294,7 @@ def _secure(
             )
         return replace(cfg, **settings)
     except InvalidParameter as exc:
-        console.print(f"[bold red]error:[/] {exc}")
+        _error(exc)
         raise typer.Exit(2) from exc
 
 
@@ -414,7 +421,7 @@ def agent(
             scoped=scoped,
         )
     except InvalidParameter as exc:
-        console.print(f"[bold red]error:[/] {exc}")
+        _error(exc)
         raise typer.Exit(2) from exc
     with ap:
         ap.run()
@@ -473,7 +480,7 @@ def up(
             Action.parse("stop", s) for s in stop or []
         ]
     except InvalidParameter as exc:
-        console.print(f"[bold red]error:[/] {exc}")
+        _error(exc)
         raise typer.Exit(2) from exc
     if kill_leader_at is not None:
         actions.append(Action("kill", 0, kill_leader_at))
@@ -485,7 +492,7 @@ def up(
             if team.agents < n:
                 raise InvalidParameter(f"{credentials} holds credentials for {team.agents} robots")
         except InvalidParameter as exc:
-            console.print(f"[bold red]error:[/] {exc}")
+            _error(exc)
             raise typer.Exit(2) from exc
     launcher = Launcher(
         scenario,
@@ -590,7 +597,7 @@ def secure_init(
     try:
         team = init_team(folder, swarm=swarm, agents=agents, force=force)
     except InvalidParameter as exc:
-        console.print(f"[bold red]error:[/] {exc}")
+        _error(exc)
         raise typer.Exit(2) from exc
     typer.echo(f"team {team.swarm!r}: world + {team.agents} robots + monitor in {team.folder}")
 
@@ -639,7 +646,7 @@ def fuzz(
         f"wall {result['wall_s']:.1f} s  verdict {'PASS' if result['ok'] else 'FAIL'}"
     )
     if result["fuzzer_error"]:
-        console.print(f"[bold red]fuzzer error:[/] {result['fuzzer_error']}")
+        console.print("[bold red]fuzzer error:[/]", escape(str(result["fuzzer_error"])))
     if not result["ok"]:
         raise typer.Exit(1)
 

@@ -32,6 +32,7 @@ import numpy as np
 from zform.errors import TransportError
 from zform.runtime import keys
 from zform.runtime.messages import (
+    OWN_KEY,
     AckMessage,
     CommandMessage,
     PlanMessage,
@@ -175,6 +176,7 @@ class AgentProcess:
         hear = max(scenario.formation.range_m, self.config.hazard_radius_m)
         self.zone_grid = ZoneGrid(size_m=hear, range_m=hear)
         self._zone_subs: dict[Zone, Handle] = {}
+        self._known = range(0, self.senders)  # plan senders of this team (0: virtual leader)
 
     # ------------------------------------------------------------------ lifetime
     def __enter__(self) -> AgentProcess:
@@ -206,11 +208,11 @@ class AgentProcess:
         # threads never compete with the control loop for the GIL for long.
         if self.scoped:
             self._plans = t.ring(PLAN_RING_PER_PEER * self.senders)
-            t.subscribe_into(keys.plan(s, 0), self._plans)
+            t.subscribe_into(keys.plan(s, 0), self._plans, remote_only=True)
             self._update_zones()
         else:
             self._plans = t.subscribe_ring(
-                keys.plans_all(s), capacity=PLAN_RING_PER_PEER * self.senders
+                keys.plans_all(s), capacity=PLAN_RING_PER_PEER * self.senders, remote_only=True
             )
         t.subscribe(keys.world_status(s), self._on_status)
         t.watch_presence(keys.presence_all(s), self._on_presence)
@@ -241,8 +243,10 @@ class AgentProcess:
             self.drops.count("bad_key")
             return
         if sender == self.robot_id:
+            # Our own puts never come back (remote-only subscriptions): this is a forgery.
+            self.drops.count(OWN_KEY)
             return
-        msg = decode_counted(decode_plan, payload, sender, self.drops)
+        msg = decode_counted(decode_plan, payload, sender, self.drops, known=self._known)
         if msg is None or not self.plan_filter.accept(sender, msg.seq):
             return
         with self._lock:
@@ -348,7 +352,7 @@ class AgentProcess:
         change = update_zones(self.zone_grid, set(self._zone_subs), x, y)
         for zone in change.add:
             self._zone_subs[zone] = self.transport.subscribe_into(
-                keys.zone_plans(self.swarm, zone), self._plans
+                keys.zone_plans(self.swarm, zone), self._plans, remote_only=True
             )
             self.stats.zone_subscribes += 1
         for zone in change.remove:
@@ -416,8 +420,10 @@ class AgentProcess:
                 # Sequence numbers of the virtual leader must grow across hosts, and an early
                 # replan after a failover falls between plan ticks: count simulated time in ms.
                 vl.seq[0] = round(t * VL_SEQ_PER_S)
-                self.transport.put(
-                    keys.plan(self.swarm, 0), encode(plan_message(vl, 0, self.config.horizon_s))
-                )
+                vl_msg = plan_message(vl, 0, self.config.horizon_s)
+                # Our own puts do not come back: move the filter on ourselves, or a replayed old
+                # group reference would pass it and replace ours.
+                self.plan_filter.accept(0, vl_msg.seq)
+                self.transport.put(keys.plan(self.swarm, 0), encode(vl_msg))
                 with self._lock:
-                    self._latest[0] = plan_message(vl, 0, self.config.horizon_s)
+                    self._latest[0] = vl_msg

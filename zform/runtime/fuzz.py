@@ -19,10 +19,10 @@ Two halves:
 Accounting
 ----------
 A message published once reaches every process subscribed to a matching key expression: a
-plan at ``plan/3`` is decoded by the world and by agents 1, 2 and 4 (agent 3 ignores
-messages on its own plan key without decoding or counting them: its own plans come back to
-it there); a status reaches every agent; ``mocap/i`` only agent ``i``; commands and acks
-only the world. :func:`receivers` is that model; the harness adds every message to the
+plan at ``plan/3`` is decoded by the world and by agents 1, 2 and 4, and agent 3 counts it
+as ``own_key`` (a message on its own key that it did not send); a status reaches every
+agent; ``mocap/i`` only agent ``i``; commands and acks only the world. :func:`receivers` is
+that model; the harness adds every message to the
 expected drop count of each receiver under the message's reason, and at the end compares it,
 reason by reason, with the drop counters the world writes to its report
 (``runtime.world.dropped``) and each agent to its stats file (``dropped``). The baseline of a
@@ -587,7 +587,8 @@ def receivers(key: str, swarm: str, robots: int) -> list[str]:
 
     Mirrors the subscriptions of :mod:`zform.runtime.world_process` (``cmd/*``, ``plan/*``,
     ``ack/*``) and :mod:`zform.runtime.agent_process` (``mocap/<id>``, ``plan/*``,
-    ``world/status``); an agent skips, uncounted, plans on its own key (its own echo).
+    ``world/status``); an agent counts a plan on its own key that it did not send as
+    ``own_key`` whatever the payload (see :func:`expected_reason`).
     """
     agents = [f"agent{i}" for i in range(1, robots + 1)]
     if key == keys.world_status(swarm):
@@ -600,10 +601,22 @@ def receivers(key: str, swarm: str, robots: int) -> list[str]:
     if topic in ("cmd", "ack"):
         return ["world"]
     if topic == "plan":
-        return ["world", *(a for i, a in enumerate(agents, 1) if i != rid)]
+        return ["world", *agents]
     if topic == "mocap":
         return [f"agent{rid}"] if rid is not None and 1 <= rid <= robots else []
     return []
+
+
+def expected_reason(msg: FuzzMessage, receiver: str, topic: str) -> str:
+    """The reason ``receiver`` counts ``msg`` under: its own, except a plan on an agent's own
+    key, which that agent drops as :data:`zform.runtime.messages.OWN_KEY` before decoding."""
+    if topic == "plan" and receiver.startswith("agent"):
+        try:
+            if keys.parse_robot_id(msg.key) == int(receiver.removeprefix("agent")):
+                return m.OWN_KEY
+        except InvalidMessage:
+            pass
+    return msg.reason
 
 
 def _water_fill(caps: dict[str, int], budget: float) -> dict[str, float]:
@@ -647,7 +660,6 @@ class Accounting:
     sent_by_topic: Counter[str] = field(default_factory=Counter)
     expected: dict[str, Counter[str]] = field(default_factory=dict)
     expected_by_topic: dict[str, Counter[str]] = field(default_factory=dict)
-    uncounted_own_key: Counter[str] = field(default_factory=Counter)
 
     def add(self, msg: FuzzMessage, swarm: str, robots: int) -> None:
         topic = _topic(msg.key)
@@ -656,12 +668,8 @@ class Accounting:
         self.sent_by_topic[topic] += 1
         who = _receivers(msg.key, swarm, robots)
         for r in who:
-            self.expected.setdefault(r, Counter())[msg.reason] += 1
+            self.expected.setdefault(r, Counter())[expected_reason(msg, r, topic)] += 1
             self.expected_by_topic.setdefault(r, Counter())[topic] += 1
-        if topic == "plan":
-            for i in range(1, robots + 1):
-                if f"agent{i}" not in who:
-                    self.uncounted_own_key[f"agent{i}"] += 1
 
 
 class _Capture:
@@ -907,7 +915,8 @@ class Fuzzer:
             # that drop under congestion first, the blocking ones after them.
             burst.sort(key=lambda msg: _topic(msg.key) in BLOCKING_TOPICS)
             for msg in burst:
-                transport.put(msg.key, msg.payload)
+                # Blocking: under load our own session must not drop what it has counted as sent.
+                transport.put(msg.key, msg.payload, block=True)
                 self.accounting.add(msg, self.swarm, self.robots)
             self.frames_fuzzed += 1
             self.last_fuzzed_frame = frame
@@ -1005,7 +1014,6 @@ def run_fuzz(
                 "exit_code": launcher.procs[name].returncode if name in launcher.procs else None,
                 "fuzz_received": sum(want.values()),
                 "drops_counted": sum(got.values()),
-                "uncounted_own_key_plans": acc.uncounted_own_key.get(name, 0),
                 "match": match,
                 "fuzz_received_by_topic": dict(sorted(acc.expected_by_topic.get(name, {}).items())),
                 "expected_by_reason": dict(sorted(want.items())),

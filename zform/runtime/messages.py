@@ -77,6 +77,9 @@ BAD_KEY: Final = "bad_key"
 UNKNOWN_ROBOT: Final = "unknown_robot"
 """Drop reason of a message whose key names a robot that is not in the team."""
 
+OWN_KEY: Final = "own_key"
+"""Drop reason of a message on a receiver's own key that the receiver did not send (spoofing)."""
+
 DECODER_ERROR: Final = "decoder_error"
 """Drop reason of a payload on which a decoder raised something other than InvalidMessage
 (a bug in this module; counted so that hostile input never stops a receiving loop)."""

@@ -433,7 +433,13 @@ def _data_handler(on_sample: Callable[[zenoh.Sample], None]) -> Any:
     per sample, but Zenoh's receive thread then waits for the GIL. The default stays
     zenoh-python's own until measurements say otherwise (BENCHMARKS.md, runtime).
     """
-    return zenoh.handlers.Callback(on_sample, indirect=not _direct_callbacks())
+    if _direct_callbacks():
+        return zenoh.handlers.Callback(on_sample, indirect=False)
+    return on_sample
+
+
+def _origin(remote_only: bool) -> zenoh.Locality:
+    return zenoh.Locality.REMOTE if remote_only else zenoh.Locality.ANY
 
 
 class Handle:
@@ -640,7 +646,7 @@ class Transport:
         self.faults = FaultInjector(cfg.faults, DropCounter())
         self.drops = self.faults.drops
         self._session: zenoh.Session | None = None
-        self._publishers: dict[str, zenoh.Publisher] = {}
+        self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}
         self._entities: list[Any] = []
         self._lock = threading.RLock()
         self._closed = False
@@ -737,9 +743,11 @@ class Transport:
 
     # ------------------------------------------------------------------ data
 
-    def put(self, key: str, payload: bytes) -> bool:
+    def put(self, key: str, payload: bytes, *, block: bool = False) -> bool:
         """Publish ``payload`` on ``key`` with the QoS of its topic.
 
+        ``block=True`` waits for room in a congested link instead of dropping (for a sender
+        that must account for every message it sends, such as the fuzz harness).
         Publishers are declared on first use and cached. Returns False (and
         sends nothing) once the transport is closed, so a loop racing with a
         signal-handler ``close`` does not crash.
@@ -749,7 +757,7 @@ class Transport:
         TransportError
             If the transport was never started, or Zenoh fails.
         """
-        publisher = self._publisher(key)
+        publisher = self._publisher(key, block=block)
         if publisher is None:
             return False
         try:
@@ -768,24 +776,26 @@ class Transport:
         """
         self._publisher(key)
 
-    def _publisher(self, key: str) -> Any:
+    def _publisher(self, key: str, *, block: bool = False) -> Any:
         with self._lock:
             if self._closed:
                 return None
             session = self._require()
-            publisher = self._publishers.get(key)
+            publisher = self._publishers.get((key, block))
             if publisher is None:
                 qos = _qos_for(key)
                 try:
                     publisher = session.declare_publisher(
                         key,
-                        congestion_control=qos.congestion,
+                        congestion_control=zenoh.CongestionControl.BLOCK
+                        if block
+                        else qos.congestion,
                         priority=qos.priority,
                         express=qos.express,
                     )
                 except zenoh.ZError as exc:
                     raise TransportError(f"declare publisher {key!r}: {exc}") from exc
-                self._publishers[key] = publisher
+                self._publishers[(key, block)] = publisher
             return publisher
 
     def _guard(self, callback: Callable[..., None], *args: Any) -> None:
@@ -834,9 +844,9 @@ class Transport:
         )
         return Handle(entity)
 
-    def subscribe_ring(self, key_expr: str, capacity: int) -> Inbox:
+    def subscribe_ring(self, key_expr: str, capacity: int, *, remote_only: bool = False) -> Inbox:
         """Queue samples on ``key_expr`` in a ring of ``capacity``; the oldest drop when full
-        (counted under ``ring_overflow``)."""
+        (counted under ``ring_overflow``). ``remote_only``: not this session's own puts."""
         if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
             raise InvalidParameter(f"capacity must be a positive int, got {capacity!r}")
         inbox = Inbox(capacity, self.drops, RING_OVERFLOW)
@@ -846,7 +856,9 @@ class Transport:
                 self._receive(str(sample.key_expr), sample.payload.to_bytes(), inbox._push)
 
         inbox._subscriber = self._declare(
-            lambda s: s.declare_subscriber(key_expr, _data_handler(on_sample)),
+            lambda s: s.declare_subscriber(
+                key_expr, _data_handler(on_sample), allowed_origin=_origin(remote_only)
+            ),
             f"subscribe_ring {key_expr!r}",
         )
         return inbox
@@ -858,15 +870,18 @@ class Transport:
             raise InvalidParameter(f"capacity must be a positive int, got {capacity!r}")
         return Inbox(capacity, self.drops, RING_OVERFLOW)
 
-    def subscribe_into(self, key_expr: str, inbox: Inbox) -> Handle:
-        """Queue samples on ``key_expr`` into ``inbox``; close the handle to unsubscribe."""
+    def subscribe_into(self, key_expr: str, inbox: Inbox, *, remote_only: bool = False) -> Handle:
+        """Queue samples on ``key_expr`` into ``inbox``; close the handle to unsubscribe.
+        ``remote_only``: not this session's own puts."""
 
         def on_sample(sample: zenoh.Sample) -> None:
             if sample.kind == zenoh.SampleKind.PUT:
                 self._receive(str(sample.key_expr), sample.payload.to_bytes(), inbox._push)
 
         entity = self._declare(
-            lambda s: s.declare_subscriber(key_expr, _data_handler(on_sample)),
+            lambda s: s.declare_subscriber(
+                key_expr, _data_handler(on_sample), allowed_origin=_origin(remote_only)
+            ),
             f"subscribe_into {key_expr!r}",
         )
         return Handle(entity)

@@ -140,6 +140,7 @@ class WorldProcess:
         self._swaps = 0
         self._cmd_filter = SequenceFilter(self.drops)
         self._plan_filter = SequenceFilter(self.drops)
+        self._ack_filter = SequenceFilter(self.drops)  # a replayed or old ack is counted
         self._sq_err = np.zeros(3)
         self._err_samples = 0
         self._err_series: list[tuple[float, float, float]] = []  # (sim t, wall, max error m)
@@ -199,7 +200,7 @@ class WorldProcess:
         rid = self._key_id(key)
         if rid is None:
             return
-        msg = decode_counted(decode_plan, payload, rid, self.drops)
+        msg = decode_counted(decode_plan, payload, rid, self.drops, known=range(0, self.n + 1))
         if msg is None or not self._plan_filter.accept(rid, msg.seq):
             return
         now = time.time()
@@ -236,8 +237,8 @@ class WorldProcess:
         rid = self._key_id(key)
         if rid is None:
             return
-        msg = decode_counted(decode_ack, payload, rid, self.drops)
-        if msg is not None:
+        msg = decode_counted(decode_ack, payload, rid, self.drops, known=range(1, self.n + 1))
+        if msg is not None and self._ack_filter.accept(rid, msg.frame):
             with self._lock:
                 self._acks[rid] = max(self._acks.get(rid, -1), msg.frame)
 
@@ -265,6 +266,7 @@ class WorldProcess:
                 self._ever_alive.add(rid)
                 self._cmd_filter.reset(rid)
                 self._plan_filter.reset(rid)
+                self._ack_filter.reset(rid)
                 return
             # Who led is decided among the live robots, the dying one included.
             was_leader = self._leader_id() == rid or (

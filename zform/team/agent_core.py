@@ -61,6 +61,8 @@ MAX_HOLD_HOPS = 3  # how far a safety hold spreads from robots next to a dead on
 OFF_GOAL_M = 0.05  # a shape point this far from its goal still needs Algorithm 2
 # A plan up to this many periods older than one δ counts as on time (transport latency).
 LATE_TOLERANCE_PERIODS = 0.2
+# The held lateness drops by one plan period per 20 replans (0.5 s) once plans are on time.
+LATENESS_RELEASE_PER_PLAN = 0.05
 
 
 @dataclass(frozen=True)
@@ -188,6 +190,7 @@ class AgentBatch:
         self.trades_completed = np.zeros(b, dtype=np.int64)
         self.infeasible_plans = np.zeros(b, dtype=np.int64)
         self.hazard = np.zeros(b, dtype=bool)
+        self.lateness = np.zeros(b)  # held plan age of the followers heard, in extra periods
         self.hold_level = np.zeros(b, dtype=np.int64)
 
     # ------------------------------------------------------------------ mocap
@@ -309,8 +312,11 @@ class AgentBatch:
         is_leader_col = mask & (virtual | (latest.role == ROLE_LEADER))
         follower_col = in_range & ~is_leader_col
         late = (t - latest.t0) / cfg.plan_period_s - 1.0 - LATE_TOLERANCE_PERIODS
-        extra = np.ceil(np.max(np.where(follower_col, late, 0.0), axis=1, initial=0.0))
-        floor = leader_floor_for_age(extra, cfg.leader_weight_floor)
+        now_late = np.ceil(np.max(np.where(follower_col, late, 0.0), axis=1, initial=0.0))
+        # Held, and released slowly: with losses the age jumps from tick to tick, and weights
+        # switching at that rate destabilise the loop the floor is meant to keep stable.
+        self.lateness = np.maximum(now_late, self.lateness - LATENESS_RELEASE_PER_PLAN)
+        floor = leader_floor_for_age(np.ceil(self.lateness), cfg.leader_weight_floor)
         c = with_leader_floor(c, is_leader_col, floor)
         self.orphan = ~np.any(mask, axis=1) & ~leader
 
