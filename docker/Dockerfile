@@ -76,7 +76,8 @@ ENV PATH=/opt/zform/bin:$PATH \
     PYTHONDONTWRITEBYTECODE=1 \
     MPLBACKEND=Agg \
     MPLCONFIGDIR=/tmp/matplotlib \
-    ZFORM_LISTEN=tcp/0.0.0.0:7447
+    ZFORM_LISTEN=tcp/0.0.0.0:7447 \
+    ZFORM_HEALTH_FILE=/tmp/zform-health
 
 USER zform
 WORKDIR /home/zform
@@ -85,9 +86,10 @@ VOLUME ["/out"]
 # Zenoh: every process listens here so peers (and the health check) can reach it.
 EXPOSE 7447/tcp
 
-# Healthy iff this container's own process has its liveliness token up on Zenoh
-# (`zform health --role R --id I`, role/id from ZFORM_ROLE / ZFORM_ID). See healthcheck.sh.
-HEALTHCHECK --interval=10s --timeout=8s --start-period=15s --retries=3 \
+# Healthy iff this container's process is healthy on Zenoh, from the heartbeat file it writes
+# (a shell test, no Python start per interval); ZFORM_HEALTH_PROBE=1 asks Zenoh from outside
+# (`zform health`). See healthcheck.sh.
+HEALTHCHECK --interval=5s --timeout=4s --start-period=15s --retries=3 \
     CMD ["/opt/zform/bin/zform-healthcheck"]
 
 ENTRYPOINT ["zform"]

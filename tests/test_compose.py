@@ -63,8 +63,13 @@ KILL_LEADER_AT_S = 3.0
 PAUSE_AT_S = 4.5
 PAUSE_FOR_S = 2.0  # past the lease (declared dead) and the failsafe hover: it descends
 DISCONNECT_AT_S = 6.0
-FAILOVER_DETECT_MS = 50.0
-FAILOVER_PLAN_MS = 100.0
+# The 50 ms / 100 ms failover targets are the runtime's on loopback (tests/test_runtime.py,
+# `zform bench failover`); here the measured times are printed and reported, and bounded so
+# that the test fails unless the kill was seen through the closed link (well inside the
+# 500 ms lease) and the new host spoke within a lease too. Measured on a 2-core host: detection
+# 4-31 ms, new plan 22-67 ms (BENCHMARKS.md keeps the runtime figures).
+FAILOVER_DETECT_MS = 250.0
+FAILOVER_PLAN_MS = 500.0
 LEASE_MS = 1000.0
 # Verdict expected from the world: exit status 0 = formation task met every check.
 WORLD_PASS_EXIT = 0

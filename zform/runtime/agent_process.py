@@ -31,6 +31,7 @@ import numpy as np
 
 from zform.errors import TransportError
 from zform.runtime import keys
+from zform.runtime.health import Heartbeat
 from zform.runtime.messages import (
     OWN_KEY,
     AckMessage,
@@ -105,6 +106,11 @@ class AgentStats:
         }
 
 
+def _log_event(text: str) -> None:
+    """One line on stderr with the wall clock (container logs and `zform up` logs keep it)."""
+    print(f"{text} (wall {time.time():.3f})", file=sys.stderr, flush=True)
+
+
 def _cpu_seconds() -> dict[str, float]:
     """User and system CPU time of this process so far, s."""
     import resource
@@ -176,6 +182,8 @@ class AgentProcess:
         hear = max(scenario.formation.range_m, self.config.hazard_radius_m)
         self.zone_grid = ZoneGrid(size_m=hear, range_m=hear)
         self._zone_subs: dict[Zone, Handle] = {}
+        self._heartbeat = Heartbeat.from_env()
+        self._world_seen = False  # the world's presence token reaches us: the router routes
         self._known = range(0, self.senders)  # plan senders of this team (0: virtual leader)
 
     # ------------------------------------------------------------------ lifetime
@@ -223,6 +231,7 @@ class AgentProcess:
             t.prepare_publisher(keys.plan(s, 0))
 
     def close(self) -> None:
+        self._heartbeat.clear()
         # Transport first: samples still held by the fault injector are counted as it closes,
         # so the counters written next are the final ones.
         self.transport.close()
@@ -268,6 +277,9 @@ class AgentProcess:
         except Exception:
             self.drops.count("bad_key")
             return
+        if role == "world":
+            self._world_seen = present
+            return
         if role != "agent":
             return
         with self._lock:
@@ -280,6 +292,7 @@ class AgentProcess:
                 # Failover within one replan: replan at the next pose instead of the next 40 Hz
                 # tick, so a new leader (or virtual-leader host) speaks up to δ sooner.
                 self._replan_now = True
+                _log_event(f"agent {self.robot_id}: peer {rid} gone")
 
     # ------------------------------------------------------------------ main loop
     def run(self, *, max_wall_s: float | None = None) -> None:
@@ -289,6 +302,7 @@ class AgentProcess:
         while not self._done.is_set():
             if max_wall_s is not None and time.monotonic() - start > max_wall_s:
                 break
+            self._heartbeat.beat(self._world_seen)
             item = self._mocap.recv(0.2)
             if item is None:
                 continue
@@ -367,14 +381,49 @@ class AgentProcess:
                         # A dead robot's last plan stays: its vehicle may still be in the air.
                         del self._latest[k]
 
+    def _host_group_reference(self, t: float, alive: set[int]) -> None:
+        """Virtual leader hosting: the lowest-id live agent publishes the group reference.
+
+        Before this robot's own replan, so that a new host's first reference leaves as soon as
+        it knows it hosts, and its own plan uses the fresh reference.
+        """
+        host = min(alive)
+        if host != self.robot_id and self._host_token is not None:
+            # A lower id is back: it hosts now; withdraw our claim so nobody sees two.
+            self._host_token.close()
+            self._host_token = None
+        if host == self.robot_id:
+            if self._host_token is None:
+                if self.stats.host_since_wall is None:
+                    self.stats.host_since_wall = time.time()
+                _log_event(f"agent {self.robot_id}: hosting the group reference at t={t:.3f} s")
+                self._host_token = self.transport.declare_presence(
+                    keys.presence(self.swarm, "leader-host", self.robot_id)
+                )
+            self._vl_seq += 1
+            vl = virtual_leader_broadcast(self.trajectory, self.core.solver, t, self._vl_seq, (1,))
+            # Sequence numbers of the virtual leader must grow across hosts, and an early
+            # replan after a failover falls between plan ticks: count simulated time in ms.
+            vl.seq[0] = round(t * VL_SEQ_PER_S)
+            vl_msg = plan_message(vl, 0, self.config.horizon_s)
+            # Our own puts do not come back: move the filter on ourselves, or a replayed old
+            # group reference would pass it and replace ours.
+            self.plan_filter.accept(0, vl_msg.seq)
+            self.transport.put(keys.plan(self.swarm, 0), encode(vl_msg))
+            with self._lock:
+                self._latest[0] = vl_msg
+
     def _plan(self, t: float) -> None:
         if self.scoped:
             self._update_zones()
         for key, payload in self._plans.drain():
             self._on_plan(key, payload)
         with self._lock:
-            latest = dict(self._latest)
             alive = set(self._alive) | {self.robot_id}
+        if self.scenario.leader == "virtual":
+            self._host_group_reference(t, alive)
+        with self._lock:
+            latest = dict(self._latest)
             landed = set(self._landed)
         view = build_view(
             latest, alive, self.senders, self.config.order, now=t, stale_s=self.config.stale_s
@@ -399,31 +448,3 @@ class AgentProcess:
         self.stats.plans_sent += 1
         if self.core.role[0] == 1 and self.stats.leader_since_wall is None:
             self.stats.leader_since_wall = time.time()
-        # Virtual leader hosting: the lowest-id live agent publishes the group reference.
-        if self.scenario.leader == "virtual":
-            host = min(alive)
-            if host != self.robot_id and self._host_token is not None:
-                # A lower id is back: it hosts now; withdraw our claim so nobody sees two.
-                self._host_token.close()
-                self._host_token = None
-            if host == self.robot_id:
-                if self._host_token is None:
-                    if self.stats.host_since_wall is None:
-                        self.stats.host_since_wall = time.time()
-                    self._host_token = self.transport.declare_presence(
-                        keys.presence(self.swarm, "leader-host", self.robot_id)
-                    )
-                self._vl_seq += 1
-                vl = virtual_leader_broadcast(
-                    self.trajectory, self.core.solver, t, self._vl_seq, (1,)
-                )
-                # Sequence numbers of the virtual leader must grow across hosts, and an early
-                # replan after a failover falls between plan ticks: count simulated time in ms.
-                vl.seq[0] = round(t * VL_SEQ_PER_S)
-                vl_msg = plan_message(vl, 0, self.config.horizon_s)
-                # Our own puts do not come back: move the filter on ourselves, or a replayed old
-                # group reference would pass it and replace ours.
-                self.plan_filter.accept(0, vl_msg.seq)
-                self.transport.put(keys.plan(self.swarm, 0), encode(vl_msg))
-                with self._lock:
-                    self._latest[0] = vl_msg

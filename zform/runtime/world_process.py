@@ -28,6 +28,7 @@ import numpy as np
 
 from zform.assignment import COMMITTED
 from zform.runtime import keys
+from zform.runtime.health import Heartbeat
 from zform.runtime.messages import (
     CommandMessage,
     MocapMessage,
@@ -135,6 +136,7 @@ class WorldProcess:
         self._plan_wall: dict[int, float] = {}
         self._acks: dict[int, int] = {}
         self._alive: set[int] = set()
+        self._heartbeat = Heartbeat.from_env()
         self._ever_alive: set[int] = set()
         self._hosts: set[int] = set()
         self._swaps = 0
@@ -172,6 +174,7 @@ class WorldProcess:
         t.declare_presence(keys.presence(s, "world", 0))
 
     def close(self) -> None:
+        self._heartbeat.clear()
         self.transport.close()
 
     # ------------------------------------------------------------------ callbacks
@@ -293,6 +296,7 @@ class WorldProcess:
     def wait_for_agents(self) -> None:
         deadline = time.monotonic() + self.startup_timeout_s
         while time.monotonic() < deadline:
+            self._heartbeat.beat()
             with self._lock:
                 if len(self._alive) >= self.n:
                     return
@@ -325,6 +329,7 @@ class WorldProcess:
                 step += 1
             t = step * dt
             self._publish_mocap(t, frame)
+            self._heartbeat.beat()
             if t >= next_metrics:
                 self._metrics(t)
                 next_metrics += 1.0 / METRICS_HZ
