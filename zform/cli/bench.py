@@ -213,7 +213,9 @@ DESCRIPTIONS = {
     "trial; the kinematic bound of this geometry is Δ/√2 = 0.7071 m (1/√2 m), only 7 mm above d_r.",
     "runtime": "World + N agents as separate processes on loopback, realtime clock. Control "
     "deadline: a command leaves within one mocap period (6.67 ms) of its pose; the world "
-    "publishes each frame on time. Planning deadline: a replan within 25 ms.",
+    "publishes each frame on time. Planning deadline: a replan within 25 ms. Baseline in the "
+    "same run: N = 4 with zenoh-python's callback threads (default) and with callbacks on "
+    "Zenoh's own threads (`ZFORM_ZENOH_DIRECT=1`), alternating; the scale sweep uses the default.",
     "failover": "SIGKILL of the leader robot of `leader-follow` at t = 6 s, repeated; times from "
     "the kill. Targets: detected <= 50 ms, new leader's plan <= 100 ms, no collision, back within "
     "0.1 m of the shape within 3 s.",
@@ -233,10 +235,15 @@ DESCRIPTIONS = {
     "for one slot), owner_conflicts steps where two robots owned one slot; aborts/reclaims "
     "are proposals given up and acceptors taking their own slot back (max per trial); "
     "stuck_max counts handshakes longer than 1 s, unfinished_max robots still inside one at "
-    "the end, longest_handshake_s the longest time a robot spent inside one. The collisions "
-    "at 100 ms are not the handshake's: the formation loop itself loses stability during "
-    "transitions between 75 and 100 ms of delay (also with the Hungarian assignment and no "
-    "trade at all; hovering stays stable).",
+    "the end, longest_handshake_s the longest time a robot spent inside one. With a fixed "
+    "leader floor of 0.5 the 100 ms cells collided in 356/149/320 of 500 trials: the formation "
+    "loop itself lost stability (also with the Hungarian rule, no trade at all). The floor now "
+    "grows with the age of the followers' plans (zform.confidence.FOLLOWER_WEIGHT_BOUND), which "
+    "clears 100 ms without loss. What remains at 100 ms with loss is the handshake's latency: "
+    "a trade needs four one-way trips (>= 0.5 s at 100 ms, more with retries after a loss) while "
+    "the two robots keep closing in along the transition; with 4x slower transitions 0.3/100 ms "
+    "had no collision in 100 trials. The handshake guarantees the permutation at every instant "
+    "(perm_violations 0 in every cell), not the separation.",
 }
 
 

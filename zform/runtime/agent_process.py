@@ -54,6 +54,7 @@ from zform.team.zones import Zone, ZoneGrid, update_zones
 from zform.vehicle.params import load_vehicle
 
 EPS_S = 1e-6
+SCOPED_FORGET_S = 1.5  # a live robot unheard this long has left our zones (lease: 0.5 s)
 HAZARD_SILENCE_S = 0.15  # 6 plan periods without a plan: treat the peer as an obstacle
 SLOW_FRAME_S = 0.1  # a frame this slow is logged: it starves the vehicle of commands
 PLAN_RING_PER_PEER = 8  # queued plans per possible sender between two replans (1 expected)
@@ -423,6 +424,13 @@ class AgentProcess:
         if self.scenario.leader == "virtual":
             self._host_group_reference(t, alive)
         with self._lock:
+            if self.scoped:
+                # Out of hearing, a live robot goes silent: its last plan, kept, would look like
+                # a stopped robot once we come near where it was. A stopped robot is declared
+                # dead within the lease, long before this, and a dead robot's plan is kept.
+                for k in [k for k, m in self._latest.items() if k != 0 and k in alive]:
+                    if t - self._latest[k].t0 > SCOPED_FORGET_S:
+                        del self._latest[k]
             latest = dict(self._latest)
             landed = set(self._landed)
         view = build_view(

@@ -7,8 +7,11 @@ deadline-miss rate passes 1 %. Each row is one real run of world + N agent proce
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +20,7 @@ from zform.runtime.launcher import Launcher
 from zform.scenario import load_scenario
 
 MISS_LIMIT = 0.01
+DIRECT_ENV = "ZFORM_ZENOH_DIRECT"  # zform.runtime.transport: callbacks on Zenoh's threads
 
 
 def ring_scenario(n: int, duration_s: float = 12.0) -> str:
@@ -73,14 +77,38 @@ def _run(scenario_arg: str, n: int) -> dict[str, Any]:
     }
 
 
-def bench_runtime(max_robots: int = 24) -> dict[str, Any]:
-    rows = [_run("square-to-line", 4) | {"scenario": "square-to-line"}]
-    largest_ok = 4 if rows[0]["miss_rate"] < MISS_LIMIT else 0
+@contextlib.contextmanager
+def _callbacks(direct: bool) -> Iterator[None]:
+    """Children of the launcher inherit the environment: Zenoh callback threading for a run."""
+    old = os.environ.get(DIRECT_ENV)
+    os.environ[DIRECT_ENV] = "1" if direct else "0"
+    try:
+        yield
+    finally:
+        if old is None:
+            os.environ.pop(DIRECT_ENV, None)
+        else:
+            os.environ[DIRECT_ENV] = old
+
+
+def bench_runtime(max_robots: int = 24, pairs: int = 2) -> dict[str, Any]:
+    """N = 4 (Study 1) with zenoh-python's callback threads (the default) against callbacks on
+    Zenoh's own threads (``ZFORM_ZENOH_DIRECT=1``), ``pairs`` alternating runs each: the
+    baseline in the same run. Then the scale sweep with the default."""
+    rows = []
+    for _ in range(pairs):
+        for direct in (False, True):
+            with _callbacks(direct):
+                row = _run("square-to-line", 4)
+            rows.append(row | {"scenario": "square-to-line", "callbacks": _label(direct)})
+    default = [r for r in rows if r["callbacks"] == _label(False)]
+    largest_ok = 4 if max(r["miss_rate"] for r in default) < MISS_LIMIT else 0
     with tempfile.TemporaryDirectory() as tmp:
         for n in range(8, max_robots + 1, 4):
             path = Path(tmp) / f"ring-{n}.toml"
             path.write_text(ring_scenario(n))
-            row = _run(str(path), n) | {"scenario": f"ring-{n}"}
+            with _callbacks(False):
+                row = _run(str(path), n) | {"scenario": f"ring-{n}", "callbacks": _label(False)}
             rows.append(row)
             if row["miss_rate"] < MISS_LIMIT:
                 largest_ok = n
@@ -89,6 +117,10 @@ def bench_runtime(max_robots: int = 24) -> dict[str, Any]:
     for r in rows:
         r["largest_realtime_n_under_1pct_misses"] = largest_ok
     return {"rows": rows}
+
+
+def _label(direct: bool) -> str:
+    return "zenoh threads" if direct else "python threads (default)"
 
 
 def bench_failover(runs: int = 20, kill_at_s: float = 6.0) -> dict[str, Any]:
@@ -155,7 +187,11 @@ SCOPED_SIZES = (4, 8, 16, 32)
 
 def _traffic(path: str, n: int, scoped: bool, duration_s: float) -> dict[str, Any]:
     sc = load_scenario(path)
-    doc = Launcher(path, sc, agents=n, clock="lockstep", actions=[], scoped=scoped).run()
+    # Lockstep with 33 processes on two cores runs well below real time: bound it generously.
+    timeout = 120.0 + 20.0 * n * duration_s / 8.0
+    doc = Launcher(
+        path, sc, agents=n, clock="lockstep", actions=[], scoped=scoped, timeout_s=timeout
+    ).run()
     rt = doc.get("runtime", {})
     agents = rt.get("agents", [])
     sim_s = float(rt.get("simulated_s") or duration_s)
