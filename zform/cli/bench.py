@@ -214,8 +214,9 @@ DESCRIPTIONS = {
     "runtime": "World + N agents as separate processes on loopback, realtime clock. Control "
     "deadline: a command leaves within one mocap period (6.67 ms) of its pose; the world "
     "publishes each frame on time. Planning deadline: a replan within 25 ms. Baseline in the "
-    "same run: N = 4 with zenoh-python's callback threads (default) and with callbacks on "
-    "Zenoh's own threads (`ZFORM_ZENOH_DIRECT=1`), alternating; the scale sweep uses the default.",
+    "same run: N = 4 with the defaults (zenoh-python's callback threads) and with the data "
+    "callbacks on Zenoh's own threads (`ZFORM_ZENOH_DIRECT=1`), alternating; the scale sweep "
+    "uses the defaults.",
     "failover": "SIGKILL of the leader robot of `leader-follow` at t = 6 s, repeated; times from "
     "the kill. Targets: detected <= 50 ms, new leader's plan <= 100 ms, no collision, back within "
     "0.1 m of the shape within 3 s.",

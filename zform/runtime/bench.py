@@ -17,10 +17,10 @@ from typing import Any
 
 from zform.cli.bench import BenchOptions
 from zform.runtime.launcher import Launcher
+from zform.runtime.transport import DIRECT_ENV
 from zform.scenario import load_scenario
 
 MISS_LIMIT = 0.01
-DIRECT_ENV = "ZFORM_ZENOH_DIRECT"  # zform.runtime.transport: callbacks on Zenoh's threads
 
 
 def ring_scenario(n: int, duration_s: float = 12.0) -> str:
@@ -79,22 +79,23 @@ def _run(scenario_arg: str, n: int) -> dict[str, Any]:
 
 @contextlib.contextmanager
 def _callbacks(direct: bool) -> Iterator[None]:
-    """Children of the launcher inherit the environment: Zenoh callback threading for a run."""
-    old = os.environ.get(DIRECT_ENV)
-    os.environ[DIRECT_ENV] = "1" if direct else "0"
+    """Children of the launcher inherit the environment: ``direct`` runs every process with
+    its data callbacks on Zenoh's threads (``ZFORM_ZENOH_DIRECT=1``), otherwise the defaults."""
+    old = os.environ.pop(DIRECT_ENV, None)
+    if direct:
+        os.environ[DIRECT_ENV] = "1"
     try:
         yield
     finally:
-        if old is None:
-            os.environ.pop(DIRECT_ENV, None)
-        else:
+        os.environ.pop(DIRECT_ENV, None)
+        if old is not None:
             os.environ[DIRECT_ENV] = old
 
 
 def bench_runtime(max_robots: int = 24, pairs: int = 2) -> dict[str, Any]:
-    """N = 4 (Study 1) with zenoh-python's callback threads (the default) against callbacks on
-    Zenoh's own threads (``ZFORM_ZENOH_DIRECT=1``), ``pairs`` alternating runs each: the
-    baseline in the same run. Then the scale sweep with the default."""
+    """N = 4 (Study 1) with the defaults (zenoh-python's callback threads) against data
+    callbacks on Zenoh's own threads (``ZFORM_ZENOH_DIRECT=1``), ``pairs`` alternating runs
+    each: the baseline in the same run. Then the scale sweep (defaults)."""
     rows = []
     for _ in range(pairs):
         for direct in (False, True):

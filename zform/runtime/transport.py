@@ -205,6 +205,8 @@ class TransportConfig:
     acl_file : path of a JSON file holding Zenoh's ``access_control`` section (default deny,
         rules by user name); needs ``dictionary_file``, since the ACL keys on verified names
     faults : faults injected on receive (:class:`FaultConfig`); none by default
+    direct_callbacks : run data callbacks on Zenoh's receive threads instead of zenoh-python's
+        callback threads (see :func:`_data_handler`); ``ZFORM_ZENOH_DIRECT=0|1`` overrides
     """
 
     swarm: str
@@ -219,6 +221,7 @@ class TransportConfig:
     dictionary_file: str | None = None
     acl_file: str | None = None
     faults: FaultConfig = field(default=NO_FAULTS)
+    direct_callbacks: bool = False
 
     def __post_init__(self) -> None:
         keys.validate_swarm(self.swarm)
@@ -419,21 +422,27 @@ class Inbox:
             self._ready.notify_all()
 
 
-def _direct_callbacks() -> bool:
-    return os.environ.get("ZFORM_ZENOH_DIRECT", "0") == "1"
+DIRECT_ENV: Final = "ZFORM_ZENOH_DIRECT"
 
 
-def _data_handler(on_sample: Callable[[zenoh.Sample], None]) -> Any:
+def _direct_callbacks(default: bool) -> bool:
+    value = os.environ.get(DIRECT_ENV, "")
+    return default if value not in ("0", "1") else value == "1"
+
+
+def _data_handler(on_sample: Callable[[zenoh.Sample], None], direct: bool) -> Any:
     """Zenoh handler of a data subscription.
 
     zenoh-python runs a Python callback on a Python thread of its own by default (one thread
     per subscription, a thread switch and a GIL hand-over per sample). Our data callbacks only
     append bytes to a ring or set a flag and never call Zenoh, so they may instead run on
-    Zenoh's receive thread (``indirect=False``, ``ZFORM_ZENOH_DIRECT=1``): one hand-over fewer
-    per sample, but Zenoh's receive thread then waits for the GIL. The default stays
-    zenoh-python's own until measurements say otherwise (BENCHMARKS.md, runtime).
+    Zenoh's receive thread (``indirect=False``): one hand-over fewer per sample, but Zenoh's
+    receive thread then waits for the GIL, and in a router (the world of a compose team) those
+    threads also forward every other process's traffic. Off by default: alternating runs of
+    ``zform bench runtime`` did not show a difference larger than the run-to-run noise of this
+    2-core machine (BENCHMARKS.md). ``ZFORM_ZENOH_DIRECT=1`` turns it on for every process.
     """
-    if _direct_callbacks():
+    if _direct_callbacks(direct):
         return zenoh.handlers.Callback(on_sample, indirect=False)
     return on_sample
 
@@ -798,6 +807,9 @@ class Transport:
                 self._publishers[(key, block)] = publisher
             return publisher
 
+    def _handler(self, on_sample: Callable[[zenoh.Sample], None]) -> Any:
+        return _data_handler(on_sample, self.cfg.direct_callbacks)
+
     def _guard(self, callback: Callable[..., None], *args: Any) -> None:
         try:
             callback(*args)
@@ -839,7 +851,7 @@ class Transport:
                 self._receive(str(sample.key_expr), sample.payload.to_bytes(), deliver)
 
         entity = self._declare(
-            lambda s: s.declare_subscriber(key_expr, _data_handler(on_sample)),
+            lambda s: s.declare_subscriber(key_expr, self._handler(on_sample)),
             f"subscribe {key_expr!r}",
         )
         return Handle(entity)
@@ -857,7 +869,7 @@ class Transport:
 
         inbox._subscriber = self._declare(
             lambda s: s.declare_subscriber(
-                key_expr, _data_handler(on_sample), allowed_origin=_origin(remote_only)
+                key_expr, self._handler(on_sample), allowed_origin=_origin(remote_only)
             ),
             f"subscribe_ring {key_expr!r}",
         )
@@ -880,7 +892,7 @@ class Transport:
 
         entity = self._declare(
             lambda s: s.declare_subscriber(
-                key_expr, _data_handler(on_sample), allowed_origin=_origin(remote_only)
+                key_expr, self._handler(on_sample), allowed_origin=_origin(remote_only)
             ),
             f"subscribe_into {key_expr!r}",
         )
