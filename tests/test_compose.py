@@ -401,6 +401,37 @@ def test_swarm_survives_kill_pause_disconnect(compose_project: ComposeProject) -
     assert verdict == expected, logs
 
 
+@pytest.mark.docker
+@pytest.mark.slow
+def test_secure_profile_flies_in_compose(compose_project: ComposeProject, tmp_path: Path) -> None:
+    """The compose team in the secure profile (user/password + ACL, world as the verifying
+    router): every process authenticates with its own file and the team flies its scenario."""
+    if os.geteuid() != 0:
+        pytest.skip("needs root: the 0600 credentials are handed to the image's uid 10001")
+    project = compose_project
+    team = tmp_path / "team"
+    run(
+        [sys.executable, "-m", "zform", "secure", "init", str(team), "--swarm", project.swarm,
+         "--agents", str(N_AGENTS)],
+        timeout=DOCKER_TIMEOUT_S,
+    )  # fmt: skip
+    for path in (team, *team.iterdir()):
+        os.chown(path, 10001, 10001)
+    compose_file = tmp_path / "compose.secure.yaml"
+    compose_file.write_text(_make_compose(str(N_AGENTS), "--credentials", str(team)))
+    project.compose_file = compose_file
+    project.up(SERVICES)
+    verdict = project.wait_exit("world", timeout=WORLD_TIMEOUT_S)
+    report_path = wait_for_file(project.out_dir / "report.json", timeout=REPORT_TIMEOUT_S)
+    report = json.loads(report_path.read_text())
+    logs = project.logs()
+    assert report["partial"] is False, logs
+    assert report["summary"]["collisions"] == 0, logs
+    assert sorted(report["runtime"]["alive"]) == [1, 2, 3, 4], logs  # all four logged in
+    s = report["summary"]
+    assert verdict == (WORLD_PASS_EXIT if s["converged"] == s["trials"] else 1), logs
+
+
 def _epoch(rfc3339: str) -> float:
     """Docker's RFC 3339 timestamp (nanoseconds, 'Z') as seconds since the epoch."""
     from datetime import datetime
