@@ -6,6 +6,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -352,3 +353,61 @@ def test_rotor_limits_and_motor_lag() -> None:
     )
     many = quad.step_many(state, command, PARAMS, DT, n_steps=200)
     np.testing.assert_allclose(many.rotor_speed, PARAMS.rotor_speed_max_rad_s, rtol=1e-9)
+
+
+def _random_batch(rng: np.random.Generator, n: int, params: VehicleParams) -> tuple[Any, Any]:
+    from zform.vehicle.quadrotor import AttitudeCommand, VehicleState
+
+    q = rng.normal(size=(n, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    qd = rng.normal(size=(n, 4))
+    qd /= np.linalg.norm(qd, axis=1, keepdims=True)
+    pos = rng.uniform(-2, 2, size=(n, 3))
+    pos[:, 2] = rng.uniform(-0.001, 2.0, size=n)  # some on the ground
+    state = VehicleState.from_arrays(
+        pos,
+        rng.normal(scale=1.5, size=(n, 3)),
+        q,
+        rng.normal(scale=3.0, size=(n, 3)),
+        rng.uniform(params.rotor_speed_min_rad_s, params.rotor_speed_max_rad_s, size=(n, 4)),
+    )
+    hover = params.mass_kg * 9.81
+    cmd = AttitudeCommand(
+        thrust_n=rng.uniform(0.0, 3.0 * hover, size=n),  # saturates some rotors
+        attitude=qd,
+        angular_velocity=rng.normal(scale=2.0, size=(n, 3)),
+    )
+    return state, cmd
+
+
+def test_single_vehicle_step_matches_the_batched_step() -> None:
+    """step() runs one vehicle on Python scalars (_step_one) and a batch on numpy: the same
+    physics, checked against each other on random states and commands (ground contact and
+    rotor saturation included) and over a long closed run."""
+    from zform.vehicle.params import load_vehicle
+    from zform.vehicle.quadrotor import AttitudeCommand, VehicleState, step
+
+    params = load_vehicle()
+    rng = np.random.default_rng(7)
+    state, cmd = _random_batch(rng, 64, params)
+    batched = step(state, cmd, params)
+    fields = ("position", "velocity", "attitude", "angular_velocity", "rotor_speed")
+    for i in range(64):
+        one = step(
+            VehicleState(*(getattr(state, f)[i : i + 1] for f in fields)),
+            AttitudeCommand(cmd.thrust_n[i : i + 1], cmd.attitude[i : i + 1],
+                            cmd.angular_velocity[i : i + 1]),
+            params,
+        )  # fmt: skip
+        for f in fields:
+            assert np.allclose(getattr(one, f)[0], getattr(batched, f)[i], rtol=1e-12, atol=1e-12)
+    # 3 s of a held command: the single path and a batch of two identical vehicles agree.
+    s1 = VehicleState(*(getattr(state, f)[3:4] for f in fields))
+    s2 = VehicleState(*(np.repeat(getattr(state, f)[3:4], 2, axis=0) for f in fields))
+    c1 = AttitudeCommand(cmd.thrust_n[3:4], cmd.attitude[3:4], cmd.angular_velocity[3:4])
+    c2 = AttitudeCommand(*(np.repeat(x, 2, axis=0) for x in (c1.thrust_n, c1.attitude,
+                                                                c1.angular_velocity)))  # fmt: skip
+    for _ in range(3000):
+        s1, s2 = step(s1, c1, params), step(s2, c2, params)
+    for f in fields:
+        assert np.allclose(getattr(s1, f)[0], getattr(s2, f)[0], rtol=1e-9, atol=1e-9), f
