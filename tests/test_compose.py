@@ -406,8 +406,6 @@ def test_swarm_survives_kill_pause_disconnect(compose_project: ComposeProject) -
 def test_secure_profile_flies_in_compose(compose_project: ComposeProject, tmp_path: Path) -> None:
     """The compose team in the secure profile (user/password + ACL, world as the verifying
     router): every process authenticates with its own file and the team flies its scenario."""
-    if os.geteuid() != 0:
-        pytest.skip("needs root: the 0600 credentials are handed to the image's uid 10001")
     project = compose_project
     team = tmp_path / "team"
     run(
@@ -415,8 +413,8 @@ def test_secure_profile_flies_in_compose(compose_project: ComposeProject, tmp_pa
          "--agents", str(N_AGENTS)],
         timeout=DOCKER_TIMEOUT_S,
     )  # fmt: skip
-    for path in (team, *team.iterdir()):
-        os.chown(path, 10001, 10001)
+    # The credentials are 0600 and ours: the containers run as us (the generator's ZFORM_RUN_AS).
+    project.extra_env["ZFORM_RUN_AS"] = f"{os.getuid()}:{os.getgid()}"
     compose_file = tmp_path / "compose.secure.yaml"
     compose_file.write_text(_make_compose(str(N_AGENTS), "--credentials", str(team)))
     project.compose_file = compose_file

@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from short_scenarios import short_study1
 from typer.testing import CliRunner
 
 from zform.assignment import ACCEPTING, COMMITTED, IDLE, PROPOSING, TradeState
@@ -487,26 +488,7 @@ def test_monitor_counts_a_broken_handshake_and_aborts() -> None:
     assert c2.longest_s[0] == pytest.approx(59 * 0.025)
 
 
-SHORT_STUDY1 = """
-name = "study1-faults"
-robots = 4
-duration_s = 7.0
-leader = "virtual"
-initial_assignment = "random"
-[trajectory]
-kind = "hover"
-waypoints = [[0.0, 0.0, 1.5, 0.0]]
-[formation]
-range_m = "delta"
-[[formation.shapes]]
-shape = "square"
-params = { edge = 1.0 }
-[[formation.shapes]]
-shape = "line"
-params = { spacing = 1.0 }
-start_s = 1.0
-duration_s = 4.0
-"""
+SHORT_STUDY1 = short_study1("study1-faults", duration_s=7.0)
 
 
 @pytest.mark.slow

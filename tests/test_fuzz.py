@@ -17,6 +17,7 @@ from typing import Any
 import msgpack
 import numpy as np
 import pytest
+from short_scenarios import short_study1
 
 from zform.errors import InvalidMessage
 from zform.runtime import fuzz as f
@@ -173,26 +174,7 @@ def test_accounting_counts_a_plan_once_per_receiver() -> None:
 # ----------------------------------------------------------------------------- live
 
 
-SHORT_SCENARIO = """
-name = "fuzz-short"
-robots = 4
-duration_s = 5.0
-leader = "virtual"
-initial_assignment = "ordered"
-[trajectory]
-kind = "hover"
-waypoints = [[0.0, 0.0, 1.5, 0.0]]
-[formation]
-range_m = "delta"
-[[formation.shapes]]
-shape = "square"
-params = { edge = 1.0 }
-[[formation.shapes]]
-shape = "line"
-params = { spacing = 1.0 }
-start_s = 1.0
-duration_s = 3.0
-"""
+SHORT_SCENARIO = short_study1("fuzz-short", duration_s=5.0, change_for_s=3.0, assignment="ordered")
 
 LIVE_MESSAGES = 3000
 

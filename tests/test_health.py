@@ -8,8 +8,6 @@ import subprocess
 import time
 from pathlib import Path
 
-import pytest
-
 from zform.runtime.health import BEAT_PERIOD_S, Heartbeat
 
 SCRIPT = Path(__file__).resolve().parent.parent / "docker" / "healthcheck.sh"
@@ -41,7 +39,6 @@ def _check(env_file: Path | None, **extra: str) -> int:
     return subprocess.run(["sh", str(SCRIPT)], env=env, timeout=20, check=False).returncode
 
 
-@pytest.mark.skipif(not SCRIPT.exists(), reason="docker/healthcheck.sh missing")
 def test_shell_check_reads_the_heartbeat_age(tmp_path: Path) -> None:
     path = tmp_path / "health"
     assert _check(path) == 1  # no file yet

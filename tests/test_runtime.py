@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from short_scenarios import short_study1
 
 from zform.runtime.launcher import Action, Launcher
 from zform.scenario import load_scenario
@@ -44,26 +45,7 @@ shape = "v_shape"
 params = { spacing = 1.2, angle_rad = 1.4 }
 """
 
-STUDY1_SHORT = """
-name = "study1-short"
-robots = 4
-duration_s = 8.0
-leader = "virtual"
-initial_assignment = "random"
-[trajectory]
-kind = "hover"
-waypoints = [[0.0, 0.0, 1.5, 0.0]]
-[formation]
-range_m = "delta"
-[[formation.shapes]]
-shape = "square"
-params = { edge = 1.0 }
-[[formation.shapes]]
-shape = "line"
-params = { spacing = 1.0 }
-start_s = 1.0
-duration_s = 4.0
-"""
+STUDY1_SHORT = short_study1("study1-short", duration_s=8.0)
 
 
 def fly(

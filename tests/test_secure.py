@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from short_scenarios import short_study1
 from typer.testing import CliRunner
 
 from zform.cli.main import app
@@ -40,26 +41,7 @@ BURST = 20  # samples per declared publisher: a publisher that stops after one i
 BURST_PERIOD_S = 0.01
 MIN_PASSWORD_CHARS = 32  # secrets.token_urlsafe(24)
 
-SHORT_SCENARIO = """
-name = "secure-short"
-robots = 4
-duration_s = 4.0
-leader = "virtual"
-initial_assignment = "random"
-[trajectory]
-kind = "hover"
-waypoints = [[0.0, 0.0, 1.5, 0.0]]
-[formation]
-range_m = "delta"
-[[formation.shapes]]
-shape = "square"
-params = { edge = 1.0 }
-[[formation.shapes]]
-shape = "line"
-params = { spacing = 1.0 }
-start_s = 0.5
-duration_s = 2.5
-"""
+SHORT_SCENARIO = short_study1("secure-short", duration_s=4.0, change_at_s=0.5, change_for_s=2.5)
 
 
 # ---------------------------------------------------------------------------- files
