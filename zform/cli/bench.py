@@ -127,6 +127,31 @@ def bench_physics() -> dict[str, Any]:
     return {"rows": rows}
 
 
+def bench_study2() -> dict[str, Any]:
+    """Study 2 (Sect. V-B) at the built-in speed v and at 2v, one trial each (seed 0)."""
+    from zform.scenario import load_scenario
+    from zform.sim.simulator import run_batch
+
+    base = load_scenario("study2")
+    rows = []
+    for label, factor in (("v", 1.0), ("2v", 2.0)):
+        (r,), _ = run_batch(base.with_overrides(speed_factor=factor), [0])
+        x, y, z = r.rms_shape_error_axis_m
+        rows.append(
+            {
+                "speed": label,
+                "rms_shape_error_m": r.rms_shape_error_m,
+                "rms_x_m": x,
+                "rms_y_m": y,
+                "rms_z_m": z,
+                "min_separation_m": r.min_separation_m,
+                "collisions": r.collisions,
+                "converged": r.converged,
+            }
+        )
+    return {"rows": rows}
+
+
 def bench_sim(trials: int = 1000, workers: int = 2) -> dict[str, Any]:
     """Closed-loop real-time factor and Monte Carlo throughput for Study 1."""
     from zform.scenario import load_scenario
@@ -179,6 +204,7 @@ RUNNERS: dict[str, Callable[[BenchOptions], dict[str, Any]]] = {
     "physics": lambda o: bench_physics(),
     "sim": lambda o: bench_sim(trials=o.trials),
     "study1-settings": lambda o: bench_study1_settings(trials=o.trials),
+    "study2": lambda o: bench_study2(),
     "runtime": _lazy("zform.runtime.bench", "bench_runtime_cli"),
     "failover": _lazy("zform.runtime.bench", "bench_failover_cli"),
     "scoped": _lazy("zform.runtime.bench", "bench_scoped"),
@@ -190,6 +216,10 @@ RUNNERS: dict[str, Callable[[BenchOptions], dict[str, Any]]] = {
 
 
 DESCRIPTIONS = {
+    "study2": "Study 2 (`zform sim study2`, and `--speed 2`): the built-in mission at its speed v "
+    "(mean 0.5 m/s, 5 s shape changes) and at 2v, seed 0; RMS of the centroid-relative shape "
+    "error over the whole mission, per axis (the Fig. 6 replicas come from `zform sim study2 "
+    "--plots DIR`).",
     "fuzz": "Hostile input (`zform fuzz square-to-line --messages 100000`): world + 4 agents as "
     "processes, lockstep clock, while a separate Zenoh session publishes 100 000 malformed "
     "messages at their keys (random bytes, truncated or nested msgpack, wrong types, NaN/inf, "
