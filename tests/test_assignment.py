@@ -619,3 +619,80 @@ def test_study1_handshake_replica(capsys: pytest.CaptureFixture[str]) -> None:
         assert found >= PHYSICAL_DIAMETER
     with capsys.disabled():
         print("\nStudy-1 handshake replica: " + "; ".join(report))
+
+
+VIEW_FIELDS = ("valid", "alive", "slot", "phase", "partner", "epoch", "give", "take", "want")
+STATE_FIELDS = ("slot", "phase", "partner", "epoch", "give", "take", "since", "trades", "proposals")
+
+
+def test_idle_fast_path_changes_what_the_full_rules_change() -> None:
+    # trade_step returns its input when nobody is in a handshake and nobody starts one. Rows
+    # are independent, so an extra robot inside a handshake forces the full rules on the same
+    # rows: they must give the same result.
+    rng = np.random.default_rng(5)
+    b, k = 3, 6
+    fast_taken = 0
+    for _ in range(400):
+        me = np.array([0, 2, 4])
+        slot = rng.integers(-1, k, size=b)
+        state = TradeState(
+            slot=slot,
+            phase=np.full(b, IDLE),
+            partner=np.full(b, -1),
+            epoch=rng.integers(0, 5, size=b),
+            give=np.full(b, -1),
+            take=np.full(b, -1),
+            since=rng.uniform(0, 5, size=b),
+            trades=rng.integers(0, 3, size=b),
+            proposals=rng.integers(0, 3, size=b),
+        )
+        phases = rng.choice([IDLE, IDLE, IDLE, PROPOSING, ACCEPTING, COMMITTED], size=(b, k))
+        view = TradeView(
+            valid=rng.random((b, k)) < 0.8,
+            alive=rng.random((b, k)) < 0.9,
+            slot=rng.integers(-1, k, size=(b, k)),
+            phase=phases,
+            partner=rng.integers(-1, k, size=(b, k)),
+            epoch=rng.integers(0, 5, size=(b, k)),
+            give=rng.integers(-1, k, size=(b, k)),
+            take=rng.integers(-1, k, size=(b, k)),
+            want=rng.random((b, k)) < 0.3,
+        )
+        may = rng.random(b) < 0.5
+        score = rng.normal(size=(b, k))
+        out = trade_step(state, me, 6.0, view, may_propose=may, score=score)
+        if out is not state:
+            continue
+        fast_taken += 1
+
+        def plus_one(a: np.ndarray, extra: object) -> np.ndarray:
+            return np.concatenate([np.asarray(a), np.asarray([extra])])
+
+        forced_state = TradeState(
+            slot=plus_one(state.slot, 1),
+            phase=plus_one(state.phase, PROPOSING),
+            partner=plus_one(state.partner, 5),
+            epoch=plus_one(state.epoch, 1),
+            give=plus_one(state.give, 1),
+            take=plus_one(state.take, 2),
+            since=plus_one(state.since, 6.0),
+            trades=plus_one(state.trades, 0),
+            proposals=plus_one(state.proposals, 1),
+        )
+        forced_view = TradeView(
+            **{
+                f: np.concatenate([np.asarray(getattr(view, f)), np.asarray(getattr(view, f))[:1]])
+                for f in VIEW_FIELDS
+            }
+        )
+        full = trade_step(
+            forced_state,
+            plus_one(me, 1),
+            6.0,
+            forced_view,
+            may_propose=plus_one(may, False),
+            score=np.concatenate([score, score[:1]]),
+        )
+        for f in STATE_FIELDS:
+            np.testing.assert_array_equal(np.asarray(getattr(full, f))[:b], getattr(state, f))
+    assert 20 < fast_taken < 400  # both paths taken

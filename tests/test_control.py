@@ -297,3 +297,65 @@ def test_closed_loop_step_overshoot() -> None:
     crossed = np.argmax(errors[:, 0] < 0.02)
     assert crossed > 0
     assert np.max(errors[crossed:, 0]) < STEP_OVERSHOOT_M
+
+
+# ---------------------------------------------------------------------- single-robot paths
+# An agent process runs B = 1: estimator and controller then take Python-float paths
+# (numpy's per-call overhead was their whole cost). They must equal the batched ones.
+
+
+def _twice(a: np.ndarray) -> np.ndarray:
+    """Row 0 duplicated: a batch of two identical robots takes the batched path."""
+    a = np.asarray(a)
+    return np.concatenate([a, a])
+
+
+def test_single_robot_estimator_equals_the_batched_one() -> None:
+    rng = np.random.default_rng(7)
+    worst = 0.0
+    for _ in range(40):
+        one, two = PoseDifferentiator(1), PoseDifferentiator(2)
+        t = 0.0
+        for k in range(300):
+            # regular, repeated, out-of-order, long-gap and tiny steps
+            t += float(rng.choice([1 / 150, 0.0, -0.002, 0.05, 1e-6]))
+            pos = rng.normal(size=(1, 3)) * 0.01 + k * 0.004
+            yaw = rng.uniform(-7.0, 7.0, size=1)  # wraps across +-pi
+            reset = np.array([True]) if rng.random() < 0.02 else None
+            e1 = one.update(pos, yaw, t, reset)
+            e2 = two.update(_twice(pos), _twice(yaw), t, None if reset is None else _twice(reset))
+            for f in ("position", "velocity", "acceleration", "yaw", "yaw_rate", "time"):
+                a, b = getattr(e1, f)[0], getattr(e2, f)[0]
+                assert np.shape(a) == np.shape(b)
+                worst = max(worst, float(np.max(np.abs(a - b) / (1.0 + np.abs(b)))))
+    assert worst < 1e-12
+
+
+def test_single_robot_controller_equals_the_batched_one() -> None:
+    rng = np.random.default_rng(3)
+    drag = load_vehicle()  # the Hummingbird has body drag: the compensation branch runs
+    assert any(d != 0.0 for d in drag.body_drag)
+    for gains in (PositionGains(), PositionGains(drag_compensation=False, max_tilt_rad=0.3)):
+        worst = 0.0
+        for _ in range(1000):
+            q = rng.normal(size=4)
+            q /= np.linalg.norm(q)
+            s = float(rng.choice([0.05, 1.0, 8.0]))  # small errors ... saturating ones
+            args = [
+                rng.normal(size=(1, 3)) * s,  # estimate position
+                rng.normal(size=(1, 3)) * s,  # estimate velocity
+                q[None, :],
+                rng.normal(size=(1, 3)) * s,  # reference position
+                rng.normal(size=(1, 3)) * s,  # reference velocity
+                rng.normal(size=(1, 3)) * 3 * s,  # acceleration
+                rng.normal(size=(1, 3)) * 10 * s,  # jerk
+                rng.uniform(-4.0, 4.0, size=1),  # yaw
+                rng.normal(size=1),  # yaw rate
+            ]
+            one = position_control(*args, drag, gains)
+            two = position_control(*[_twice(a) for a in args], drag, gains)
+            for f in ("thrust_n", "attitude", "angular_velocity"):
+                a, b = getattr(one, f), getattr(two, f)[:1]
+                assert a.shape == b.shape
+                worst = max(worst, float(np.max(np.abs(a - b) / (1.0 + np.abs(b)))))
+        assert worst < 1e-12

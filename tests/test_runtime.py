@@ -13,6 +13,7 @@ from typing import Any
 
 import pytest
 from short_scenarios import short_study1
+from system_probe import fifo_granted
 
 from zform.runtime.launcher import Action, Launcher
 from zform.scenario import load_scenario
@@ -49,7 +50,12 @@ STUDY1_SHORT = short_study1("study1-short", duration_s=8.0)
 
 
 def fly(
-    tmp_path: Path, text: str, actions: list[Action], clock: str = "realtime", seed: int = 0
+    tmp_path: Path,
+    text: str,
+    actions: list[Action],
+    clock: str = "realtime",
+    seed: int = 0,
+    rt_priority: int = 0,
 ) -> dict[str, Any]:
     path = tmp_path / "scenario.toml"
     path.write_text(text)
@@ -63,6 +69,7 @@ def fly(
         seed=seed,
         workdir=tmp_path / "run",
         timeout_s=120.0,
+        rt_priority=rt_priority,
     )
     try:
         doc = launcher.run()
@@ -133,3 +140,25 @@ def test_lockstep_matches_the_in_process_simulator(tmp_path: Path) -> None:
     assert s["converged"] == 1 and ref.converged
     assert abs(s["max_final_shape_error_m"] - ref.final_shape_error_m) <= LOCKSTEP_VS_SIM_M
     assert doc["runtime"]["world"]["lockstep_timeouts"] <= 5
+
+
+def test_realtime_priority_runs_as_reported_and_replans_off_the_control_loop(
+    tmp_path: Path,
+) -> None:
+    doc = fly(tmp_path, STUDY1_SHORT, [], rt_priority=10)
+    rt = doc["runtime"]
+    sched = rt["scheduling"]
+    assert sched["requested"] == 10
+    granted = fifo_granted()
+    # The world one level above the agents; each process says what the kernel gave it.
+    assert sched["world"]["policy"] == ("fifo" if granted else "other")
+    assert sched["world"]["priority"] == (11 if granted else 0)
+    assert len(sched["agents"]) == 4
+    for a in rt["agents"]:
+        assert a["scheduling"]["policy"] == ("fifo" if granted else "other")
+        assert a["scheduling"]["priority"] == (10 if granted else 0)
+        # Every replan ran on the replan thread and was timed from its pose's arrival.
+        assert a["plan_latency_us"]["samples"] == a["sent"]["plan"] > 0
+        assert a["plan_latency_us"]["p50"] > 0
+        assert a["latency_us"]["samples"] == a["commands"] > 0
+    assert doc["summary"]["collisions"] == 0

@@ -101,3 +101,38 @@ def test_monitor_validates_shapes() -> None:
         monitor.update(np.zeros((3, 3, 3)))
     with pytest.raises(InvalidParameter):
         SafetyMonitor(1, 2, -1.0, 0.7, 0.7, 1.4)
+
+
+def test_many_instants_at_once_count_as_one_at_a_time() -> None:
+    rng = np.random.default_rng(11)
+    t, n, steps = 3, 5, 400
+    # Random walks in a small box: contacts, near misses and downwash intrusions come and go.
+    x = np.cumsum(rng.normal(scale=0.04, size=(steps, t, n, 3)), axis=0) + rng.uniform(
+        -0.6, 0.6, size=(1, t, n, 3)
+    )
+    alive = rng.random((steps, t, n)) > 0.05  # robots drop out and come back
+    kw = dict(
+        physical_diameter_m=0.3,
+        effective_diameter_m=0.6,
+        downwash_radius_m=0.3,
+        downwash_half_height_m=0.8,
+    )
+    one = SafetyMonitor(t, n, **kw)
+    many = SafetyMonitor(t, n, **kw)
+    for s in range(steps):
+        one.update(x[s], alive[s])
+    start = 0
+    while start < steps:  # uneven chunks, as frames of 6 or 7 physics steps
+        size = int(rng.integers(1, 9))
+        many.update_many(x[start : start + size], alive[start : start + size])
+        start += size
+    a, b = one.summary(), many.summary()
+    assert a.collisions.sum() > 0 and a.near_misses.sum() > 0  # the case is not trivial
+    np.testing.assert_array_equal(a.collisions, b.collisions)
+    np.testing.assert_array_equal(a.near_misses, b.near_misses)
+    np.testing.assert_array_equal(a.min_separation_pair_m, b.min_separation_pair_m)
+    assert a.steps == b.steps == steps
+    with pytest.raises(InvalidParameter):
+        many.update_many(x[0])  # one instant without its leading axis
+    with pytest.raises(InvalidParameter):
+        many.update_many(x[:2], alive[:1])

@@ -517,16 +517,6 @@ def trade_step(
     alive = np.asarray(view.alive, dtype=bool) & not_self
     phase, slot, epoch = state.phase, state.slot, state.epoch
 
-    # Partner's fields, gathered per row (index clipped; masked by has_p).
-    has_p = state.partner >= 0
-    p = np.clip(state.partner, 0, k_count - 1)
-    p_valid = valid[rows, p] & has_p
-    p_alive = alive[rows, p] & has_p
-    p_phase = view.phase[rows, p]
-    p_slot = view.slot[rows, p]
-    p_epoch = view.epoch[rows, p]
-    p_points_me = view.partner[rows, p] == me
-
     # --- IDLE -----------------------------------------------------------------------
     idle = (phase == IDLE) & (slot >= 0)
     accept_c = (
@@ -552,6 +542,20 @@ def trade_step(
     score_m = np.where(propose_c, np.asarray(score, dtype=np.float64), np.inf)
     k_propose = np.argmin(score_m, axis=1)
     do_propose = idle & ~do_accept & propose_c.any(axis=1)
+    if not (do_accept.any() or do_propose.any()) and bool(np.all(phase == IDLE)):
+        # Nobody inside a handshake and nobody starting one: every rule below is a no-op
+        # (the common case outside transitions, at every replan of every robot).
+        return state
+
+    # Partner's fields, gathered per row (index clipped; masked by has_p).
+    has_p = state.partner >= 0
+    p = np.clip(state.partner, 0, k_count - 1)
+    p_valid = valid[rows, p] & has_p
+    p_alive = alive[rows, p] & has_p
+    p_phase = view.phase[rows, p]
+    p_slot = view.slot[rows, p]
+    p_epoch = view.epoch[rows, p]
+    p_points_me = view.partner[rows, p] == me
 
     # --- PROPOSING ------------------------------------------------------------------
     proposing = phase == PROPOSING

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from fractions import Fraction
+from functools import lru_cache
 from math import comb, factorial
 
 import numpy as np
@@ -270,11 +271,23 @@ def shift(coeffs: ArrayLike, delta: ArrayLike) -> FloatArray:
         return c @ shift_matrix(n - 1, float(d)).T
     # Batched delta: Y[..., j, i] = C(i, j) delta^(i-j), built from a power table.
     powers = d[..., np.newaxis] ** np.arange(n, dtype=np.float64)  # (..., n)
+    binom, exponent = _shift_tables(n)
+    y = binom * powers[..., exponent]  # (..., n, n), zero below the diagonal via binom
+    return np.einsum("...ji,...i->...j", y, c)
+
+
+@lru_cache(maxsize=32)
+def _shift_tables(n: int) -> tuple[FloatArray, NDArray[np.intp]]:
+    """Binomials C(i, j) at [j, i] and exponents max(i - j, 0) for :func:`shift` (read-only).
+
+    Cached: every replan shifts all neighbours' plans (a few µs instead of ~100 rebuilt).
+    """
     i_idx, j_idx = np.meshgrid(np.arange(n), np.arange(n), indexing="xy")  # [j, i]
     binom = np.array([[comb(i, j) for i in range(n)] for j in range(n)], dtype=np.float64)
     exponent = np.clip(i_idx - j_idx, 0, None)
-    y = binom * powers[..., exponent]  # (..., n, n), zero below the diagonal via binom
-    return np.einsum("...ji,...i->...j", y, c)
+    binom.setflags(write=False)
+    exponent.setflags(write=False)
+    return binom, exponent
 
 
 # --------------------------------------------------------------------------- cost and constraints

@@ -493,6 +493,44 @@ _SNAP_BREAKS, _SNAP_DATA = _constant_snap_pieces()
 CONSTANT_SNAP_MAGNITUDE = float(_SNAP_DATA[0, 4])
 
 
+def progress_derivatives(kind: Progress, u: ArrayLike, count: int) -> NDArray[np.float64]:
+    """b and its first ``count - 1`` derivatives in normalised time ``u`` (t_s1 = 0, t_s2 = 1).
+
+    The same values as ``progress(kind, u, 0.0, 1.0, k)`` for k = 0 .. count - 1, stacked on a
+    new leading axis, (count, ...). Why: the planner evaluates all derivatives at the horizon's
+    quadrature nodes at every replan (ShapeSchedule.horizon_profiles); the piece lookup is
+    shared instead of repeated per derivative.
+    """
+    if not isinstance(kind, Progress):
+        raise InvalidParameter(f"kind must be a Progress, got {kind!r}")
+    if isinstance(count, bool) or not isinstance(count, int) or count < 1:
+        raise InvalidParameter(f"count must be an int >= 1, got {count!r}")
+    tt = np.asarray(u, dtype=np.float64)
+    out = np.zeros((count, *tt.shape))
+    inside = (tt >= 0.0) & (tt <= 1.0)
+    if kind is Progress.LINEAR:
+        out[0] = np.clip(tt, 0.0, 1.0)
+        if count > 1:
+            out[1] = np.where(inside, 1.0, 0.0)
+        return out
+    uc = np.clip(tt, 0.0, 1.0)
+    piece = np.clip(np.searchsorted(_SNAP_BREAKS, uc, side="right") - 1, 0, 3)
+    h = uc - _SNAP_BREAKS[piece]
+    data = _SNAP_DATA[piece]  # (..., 5)
+    powers = [np.ones_like(h)]
+    for _ in range(4):
+        powers.append(powers[-1] * h)
+    for k in range(min(count, 5)):
+        acc = np.zeros(tt.shape)
+        for n in range(k, 5):
+            acc = acc + data[..., n] * powers[n - k] / math.factorial(n - k)
+        if k == 0:
+            out[0] = np.where(tt > 1.0, 1.0, np.where(tt < 0.0, 0.0, acc))
+        else:
+            out[k] = np.where(inside, acc, 0.0)
+    return out
+
+
 def progress(
     kind: Progress, t: ArrayLike, t_s1: float, t_s2: float, derivative: int = 0
 ) -> NDArray[np.float64]:

@@ -242,14 +242,21 @@ DESCRIPTIONS = {
     "distance < d_r = 0.7 m or inside the downwash ellipsoid) and the minimum separation per "
     "trial; the kinematic bound of this geometry is Δ/√2 = 0.7071 m (1/√2 m), only 7 mm above d_r.",
     "runtime": "World + N agents as separate processes on loopback, realtime clock. Control "
-    "deadline: a command leaves within one mocap period (6.67 ms) of its pose; the world "
-    "publishes each frame on time. Planning deadline: a replan within 25 ms. Baseline in the "
-    "same run: N = 4 with the defaults (zenoh-python's callback threads) and with the data "
-    "callbacks on Zenoh's own threads (`ZFORM_ZENOH_DIRECT=1`), alternating; the scale sweep "
-    "uses the defaults.",
+    "deadline: a command leaves within one mocap period (6.67 ms) of its pose's arrival in the "
+    "agent (the time a pose waits in the agent's inbox counts); the world publishes each frame "
+    "on time. Latency: pose arrival to command sent, worst agent's percentile. Replans run on "
+    "their own thread (zform.runtime.worker); a replan is late if it is out more than 25 ms "
+    "after its pose, superseded if a newer one was asked for before it started (both count in "
+    "plan_miss_rate). Largest N: control and planning miss rates both under 1 %. Baseline in "
+    "the same run: N = 4 on the default scheduler against SCHED_FIFO (`--rt-priority 10`: "
+    "agents' control at 10, their replans at 9, the world at 11), alternating; the scale sweep "
+    "runs under SCHED_FIFO. The scheduling column is what the processes report they got.",
     "failover": "SIGKILL of the leader robot of `leader-follow` at t = 6 s, repeated; times from "
-    "the kill. Targets: detected <= 50 ms, new leader's plan <= 100 ms, no collision, back within "
-    "0.1 m of the shape within 3 s.",
+    "the kill. Each run twice, alternating: on the default scheduler and under SCHED_FIFO "
+    "(`--rt-priority 10`), same seed. Targets: detected <= 50 ms, new leader's plan <= 100 ms, no "
+    "collision, back within 0.1 m of the shape within 3 s. Recovery is bimodal: when no robot "
+    "is near the falling vehicle the shape never leaves 0.1 m; when one is, it holds its shape "
+    "point until the dead vehicle has landed (zform.team.agent_core), about 2.5-3.3 s.",
     "rotorpy": "zform's physics against RotorPy 3.0.0 (zform.vehicle.rotorpy_check): the same "
     "Hummingbird parameters (RotorPy's dictionary built from zform's) and the same commands "
     "(zform's 50 Hz SE(3) controller and 1 kHz attitude firmware; RotorPy gets the firmware's "

@@ -247,6 +247,18 @@ def _transport(
         raise typer.Exit(2) from exc
 
 
+# Realtime scheduling (zform.runtime.realtime): SCHED_FIFO at this priority, 0 = default.
+RtPriorityOpt = Annotated[
+    int,
+    typer.Option(
+        "--rt-priority",
+        envvar="ZFORM_RT_PRIORITY",
+        help="run at this SCHED_FIFO realtime priority, 1..98 (0: default scheduler); needs "
+        "CAP_SYS_NICE or ulimit -r, else a warning and the default scheduler",
+    ),
+]
+
+
 # Secure profile (zform.runtime.security): one principal's credentials file, written by
 # `zform secure init`. It puts the process in the authenticated star: the world becomes the
 # router that verifies every user and enforces the team's ACL, every other process a client.
@@ -334,8 +346,10 @@ def world(
     delay: DelayOpt = 0.0,
     jitter: JitterOpt = 0.0,
     fault_topics: FaultTopicsOpt = "plan",
+    rt_priority: RtPriorityOpt = 0,
 ) -> None:
     """The world process: physics of every vehicle, mocap at 150 Hz, safety, the report."""
+    from zform.errors import InvalidParameter
     from zform.runtime.transport import exit_on_signals
     from zform.runtime.world_process import WorldProcess
 
@@ -348,14 +362,19 @@ def world(
     # referee (swap and slot-conflict counts), so `zform up` never passes faults to it.
     cfg = replace(cfg, faults=_faults(loss, delay, jitter, fault_topics, seed))
     exit_on_signals()
-    wp = WorldProcess(
-        sc,
-        cfg,
-        clock=clock,
-        seed=seed,
-        report_path=report,
-        startup_timeout_s=startup_timeout,
-    )
+    try:
+        wp = WorldProcess(
+            sc,
+            cfg,
+            clock=clock,
+            seed=seed,
+            report_path=report,
+            startup_timeout_s=startup_timeout,
+            rt_priority=rt_priority,
+        )
+    except InvalidParameter as exc:
+        _error(exc)
+        raise typer.Exit(2) from exc
     with wp:
         try:
             doc = wp.run()
@@ -396,6 +415,7 @@ def agent(
     jitter: JitterOpt = 0.0,
     fault_topics: FaultTopicsOpt = "plan",
     scoped: ScopedOpt = False,
+    rt_priority: RtPriorityOpt = 0,
 ) -> None:
     """One robot: estimation, planning at 40 Hz, trades, SE(3) control, over Zenoh."""
     from zform.errors import InvalidParameter
@@ -419,6 +439,7 @@ def agent(
             lockstep=clock == "lockstep",
             stats_path=stats,
             scoped=scoped,
+            rt_priority=rt_priority,
         )
     except InvalidParameter as exc:
         _error(exc)
@@ -462,8 +483,12 @@ def up(
     jitter: JitterOpt = 0.0,
     fault_topics: FaultTopicsOpt = "plan",
     scoped: ScopedOpt = False,
+    rt_priority: RtPriorityOpt = 0,
 ) -> None:
-    """Start the world and N agents as separate processes on loopback and fly the scenario."""
+    """Start the world and N agents as separate processes on loopback and fly the scenario.
+
+    With ``--rt-priority P`` the agents run at SCHED_FIFO priority P and the world one above.
+    """
     from zform.cli.report import write_json_atomic
     from zform.errors import InvalidParameter
     from zform.runtime.launcher import Action, Launcher
@@ -505,6 +530,7 @@ def up(
         faults=_faults(loss, delay, jitter, fault_topics, seed),
         credentials=credentials,
         scoped=scoped,
+        rt_priority=rt_priority,
     )
     console.print(
         f"zform up: world + {n} agents, swarm {launcher.swarm}, seed peer {launcher.endpoint}, "

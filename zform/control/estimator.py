@@ -60,6 +60,11 @@ def _wrap(angle: FloatArray) -> FloatArray:
     return result
 
 
+def _wrap_one(angle: float) -> float:
+    """:func:`_wrap` of one angle (Python's % has numpy's np.mod sign convention)."""
+    return math.pi - (math.pi - angle) % (2.0 * math.pi)
+
+
 class PoseDifferentiator:
     """Filtered finite differences of mocap poses for B robots (it has a memory: a class).
 
@@ -150,6 +155,8 @@ class PoseDifferentiator:
         now = np.broadcast_to(np.asarray(time, dtype=np.float64), (self.n_robots,))
         if reset is not None:
             self.reset(reset)
+        if self.n_robots == 1:
+            return self._update_one(position[0].tolist(), float(heading[0]), float(now[0]))
         fresh = ~self._initialised
         dt = now - self._time
         valid = self._initialised & (dt > 0)
@@ -174,4 +181,44 @@ class PoseDifferentiator:
         self._acceleration = np.where(fresh[:, None], 0.0, acceleration)
         self._yaw_rate = np.where(fresh, 0.0, yaw_rate)
         self._initialised |= fresh
+        return self.estimate()
+
+    def _update_one(self, position: list[float], heading: float, now: float) -> Estimate:
+        """:meth:`update` for one robot, the same operations on Python floats.
+
+        Why: an agent process estimates one robot at 150 Hz on its latency-critical path,
+        where numpy's per-call overhead was the whole cost. tests/test_control.py checks both
+        paths agree to 1e-12 over long irregular pose streams with repeats and resets.
+        """
+        initialised = bool(self._initialised[0])
+        fresh = not initialised
+        last_time = float(self._time[0])
+        dt = now - last_time
+        valid = initialised and dt > 0
+        p_old = self._position[0].tolist()
+        v_old = self._velocity[0].tolist()
+        a_old = self._acceleration[0].tolist()
+        yaw_old, yaw_rate_old = float(self._yaw[0]), float(self._yaw_rate[0])
+        if valid:
+            gain_v = -math.expm1(-dt / self.velocity_tau_s)
+            gain_a = -math.expm1(-dt / self.acceleration_tau_s)
+            velocity = [
+                v_old[i] + gain_v * ((position[i] - p_old[i]) / dt - v_old[i]) for i in range(3)
+            ]
+            acceleration = [
+                a_old[i] + gain_a * ((velocity[i] - v_old[i]) / dt - a_old[i]) for i in range(3)
+            ]
+            yaw_rate = yaw_rate_old + gain_v * (_wrap_one(heading - yaw_old) / dt - yaw_rate_old)
+        else:  # ignored sample (not after the previous one) or the first one
+            velocity, acceleration, yaw_rate = v_old, a_old, yaw_rate_old
+        if valid or fresh:
+            self._position = np.array([position])
+            self._yaw = np.array([_wrap_one(heading)])
+            self._time = np.array([now])
+        if fresh:
+            velocity, acceleration, yaw_rate = [0.0, 0.0, 0.0], [0.0, 0.0, 0.0], 0.0
+        self._velocity = np.array([velocity])
+        self._acceleration = np.array([acceleration])
+        self._yaw_rate = np.array([yaw_rate])
+        self._initialised = np.array([True])
         return self.estimate()

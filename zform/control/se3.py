@@ -126,6 +126,20 @@ def position_control(
         Thrust in ``[params.min_thrust_n, params.max_thrust_n]``, desired attitude and body rate.
     """
     gains = PositionGains() if gains is None else gains
+    if np.shape(attitude)[0] == 1:
+        return _position_control_one(
+            estimate_position,
+            estimate_velocity,
+            attitude,
+            reference_position,
+            reference_velocity,
+            reference_acceleration,
+            reference_jerk,
+            reference_yaw,
+            reference_yaw_rate,
+            params,
+            gains,
+        )
     mass = params.mass_kg
     # component-major views (3, B): every operation below loops over the B robots contiguously
     x = np.asarray(estimate_position, dtype=float).T
@@ -197,6 +211,106 @@ def position_control(
     rate[:, 1] = h[0] * b1[0] + h[1] * b1[1] + h[2] * b1[2]
     rate[:, 2] = yaw_rate * b3[2]
     return AttitudeCommand(thrust_n=thrust, attitude=q_desired, angular_velocity=rate)
+
+
+def _position_control_one(
+    estimate_position: ArrayLike,
+    estimate_velocity: ArrayLike,
+    attitude: ArrayLike,
+    reference_position: ArrayLike,
+    reference_velocity: ArrayLike,
+    reference_acceleration: ArrayLike,
+    reference_jerk: ArrayLike,
+    reference_yaw: ArrayLike,
+    reference_yaw_rate: ArrayLike,
+    params: VehicleParams,
+    gains: PositionGains,
+) -> AttitudeCommand:
+    """:func:`position_control` for one robot, the same operations on Python floats.
+
+    Why: an agent process controls one robot at mocap rate, and for one robot numpy's per-call
+    overhead (about 80 calls) was the whole cost of a command, on the latency-critical path.
+    It follows :func:`position_control` line by line, in the same order;
+    tests/test_control.py checks both agree to 1e-12 on random states and references.
+    """
+
+    def row(a: ArrayLike) -> list[float]:
+        out: list[float] = np.asarray(a, dtype=float).reshape(-1).tolist()
+        return out
+
+    mass = params.mass_kg
+    x, v, v_ref = row(estimate_position), row(estimate_velocity), row(reference_velocity)
+    r, acc, jerk = row(reference_position), row(reference_acceleration), row(reference_jerk)
+    (yaw,) = row(reference_yaw)
+    (yaw_rate,) = row(reference_yaw_rate)
+    w, qx, qy, qz = row(attitude)
+    ww, xx, yy, zz = w * w, qx * qx, qy * qy, qz * qz
+    xy, xz, yz, wx, wy, wz = qx * qy, qx * qz, qy * qz, w * qx, w * qy, w * qz
+    axes = (
+        (ww + xx - yy - zz, 2 * (xy + wz), 2 * (xz - wy)),
+        (2 * (xy - wz), ww - xx + yy - zz, 2 * (yz + wx)),
+        (2 * (xz + wy), 2 * (yz - wx), ww - xx - yy + zz),
+    )
+    force = [
+        gains.kx[i] * (r[i] - x[i]) + gains.kv[i] * (v_ref[i] - v[i]) + mass * acc[i]
+        for i in range(3)
+    ]
+    force[2] += mass * GRAVITY_M_S2
+    if gains.drag_compensation:
+        for k, drag in enumerate(params.body_drag):
+            if drag != 0.0:
+                ax = axes[k]
+                along = drag * (ax[0] * v_ref[0] + ax[1] * v_ref[1] + ax[2] * v_ref[2])
+                force = [force[i] + along * ax[i] for i in range(3)]
+
+    force[2] = max(force[2], gains.min_vertical_force_fraction * params.weight_n)
+    horizontal = math.sqrt(force[0] ** 2 + force[1] ** 2)
+    allowed = force[2] * math.tan(gains.max_tilt_rad)
+    shrink = allowed / max(horizontal, 1e-300) if horizontal > allowed else 1.0
+    force[0] *= shrink
+    force[1] *= shrink
+
+    z_axis = axes[2]
+    along_z = force[0] * z_axis[0] + force[1] * z_axis[1] + force[2] * z_axis[2]
+    thrust = min(max(along_z, params.min_thrust_n), params.max_thrust_n)
+    force_norm = math.sqrt(force[0] * force[0] + force[1] * force[1] + force[2] * force[2])
+    b3 = (force[0] / force_norm, force[1] / force_norm, force[2] / force_norm)
+
+    cos_yaw, sin_yaw = math.cos(yaw), math.sin(yaw)
+    sin_theta = cos_yaw * b3[0] + sin_yaw * b3[1]
+    cos_theta = math.sqrt(max(1.0 - sin_theta**2, 0.0))
+    sin_phi = (sin_yaw * b3[0] - cos_yaw * b3[1]) / cos_theta
+    cos_phi = b3[2] / cos_theta
+    c_phi = math.sqrt(0.5 * (1.0 + cos_phi))
+    s_phi = sin_phi / (2.0 * c_phi)
+    c_theta = math.sqrt(0.5 * (1.0 + cos_theta))
+    s_theta = sin_theta / (2.0 * c_theta)
+    c_yaw, s_yaw = math.cos(0.5 * yaw), math.sin(0.5 * yaw)
+    tilt_w, tilt_x = c_phi * c_theta, s_phi * c_theta
+    tilt_y, tilt_z = c_phi * s_theta, s_phi * s_theta
+    q_desired = [
+        c_yaw * tilt_w - s_yaw * tilt_z,
+        c_yaw * tilt_x - s_yaw * tilt_y,
+        c_yaw * tilt_y + s_yaw * tilt_x,
+        c_yaw * tilt_z + s_yaw * tilt_w,
+    ]
+    u0, u1 = cos_theta, sin_phi * sin_theta
+    b1 = (cos_yaw * u0 - sin_yaw * u1, sin_yaw * u0 + cos_yaw * u1, -cos_phi * sin_theta)
+    b2 = (-sin_yaw * cos_phi, cos_yaw * cos_phi, sin_phi)
+
+    along_jerk = b3[0] * jerk[0] + b3[1] * jerk[1] + b3[2] * jerk[2]
+    scale = mass / force_norm
+    h = [scale * (jerk[i] - along_jerk * b3[i]) for i in range(3)]
+    rate = [
+        -(h[0] * b2[0] + h[1] * b2[1] + h[2] * b2[2]),
+        h[0] * b1[0] + h[1] * b1[1] + h[2] * b1[2],
+        yaw_rate * b3[2],
+    ]
+    return AttitudeCommand(
+        thrust_n=np.array([thrust]),
+        attitude=np.array([q_desired]),
+        angular_velocity=np.array([rate]),
+    )
 
 
 def _body_axes(q: FloatArray) -> FloatArray:

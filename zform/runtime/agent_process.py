@@ -19,6 +19,7 @@ replan as it moves; the virtual leader stays on ``plan/0``.
 from __future__ import annotations
 
 import contextlib
+import gc
 import math
 import sys
 import threading
@@ -44,8 +45,16 @@ from zform.runtime.messages import (
     decode_world_status,
     encode,
 )
+from zform.runtime.realtime import (
+    GIL_SWITCH_INTERVAL_S,
+    Scheduling,
+    apply_realtime_priority,
+    check_priority,
+    lower_this_thread,
+)
 from zform.runtime.transport import Handle, Transport, TransportConfig
 from zform.runtime.wire import build_view, plan_message
+from zform.runtime.worker import LatestRequestWorker
 from zform.scenario import Scenario
 from zform.sim.simulator import agent_config, initial_slots
 from zform.team.agent_core import AgentBatch, virtual_leader_broadcast, yaw_of
@@ -56,9 +65,10 @@ from zform.vehicle.params import load_vehicle
 EPS_S = 1e-6
 SCOPED_FORGET_S = 1.5  # a live robot unheard this long has left our zones (lease: 0.5 s)
 HAZARD_SILENCE_S = 0.15  # 6 plan periods without a plan: treat the peer as an obstacle
+SLOW_COMMAND_S = 0.002  # commands later than the p99 budget are listed in the report ...
+SLOW_COMMANDS_KEPT = 100  # ... the first this many, with their simulated time: when they happen
 SLOW_FRAME_S = 0.1  # a frame this slow is logged: it starves the vehicle of commands
 PLAN_RING_PER_PEER = 8  # queued plans per possible sender between two replans (1 expected)
-GIL_SWITCH_INTERVAL_S = 0.0005  # hand the GIL over within 0.5 ms (CPython's default: 5 ms)
 # Virtual-leader sequence numbers count simulated milliseconds (frames are 6.7 ms apart).
 VL_SEQ_PER_S = 1000
 
@@ -74,16 +84,19 @@ class AgentStats:
     commands_sent: int = 0
     plans_received: int = 0
     deadline_misses: int = 0  # commands sent later than one mocap period after their pose
-    plan_deadline_misses: int = 0  # replans that took longer than the plan period
+    plan_deadline_misses: int = 0  # replans out later than one plan period after their pose
+    plans_superseded: int = 0  # replans never run: a newer one was asked for first (overload)
+    plan_us: list[float] = field(default_factory=list)  # pose arrival to replan published
     latencies_us: list[float] = field(default_factory=list)
+    slow: list[tuple[float, float]] = field(default_factory=list)  # (t s, latency ms)
     leader_since_wall: float | None = None
     host_since_wall: float | None = None
     zone_subscribes: int = 0  # zone subscriptions declared (neighbour-scoped traffic)
     # CPU time at the start of the flight loop: the report counts the flight, not the imports.
     cpu_at_run: dict[str, float] = field(default_factory=lambda: {"user": 0.0, "system": 0.0})
+    scheduling: Scheduling = field(default_factory=lambda: Scheduling(0, "other", 0))
 
     def to_json(self, drops: dict[str, int]) -> dict[str, Any]:
-        lat = np.asarray(self.latencies_us) if self.latencies_us else np.zeros(1)
         return {
             "robot_id": self.robot_id,
             "pid": self.pid,
@@ -93,18 +106,27 @@ class AgentStats:
             "dropped": drops,
             "deadline_misses": self.deadline_misses,
             "plan_deadline_misses": self.plan_deadline_misses,
+            "plans_superseded": self.plans_superseded,
+            "plan_latency_us": _percentiles(self.plan_us),
             "commands": self.commands_sent,
-            "latency_us": {
-                "p50": float(np.percentile(lat, 50)),
-                "p99": float(np.percentile(lat, 99)),
-                "max": float(np.max(lat)),
-                "samples": len(self.latencies_us),
-            },
+            "latency_us": _percentiles(self.latencies_us),
             "leader_since_wall": self.leader_since_wall,
             "host_since_wall": self.host_since_wall,
             "zone_subscribes": self.zone_subscribes,
+            "scheduling": self.scheduling.to_json(),
+            "slow_commands": self.slow,
             "cpu_s": {k: v - self.cpu_at_run[k] for k, v in _cpu_seconds().items()},
         }
+
+
+def _percentiles(samples: list[float]) -> dict[str, float | int]:
+    lat = np.asarray(samples) if samples else np.zeros(1)
+    return {
+        "p50": float(np.percentile(lat, 50)),
+        "p99": float(np.percentile(lat, 99)),
+        "max": float(np.max(lat)),
+        "samples": len(samples),
+    }
 
 
 def _log_event(text: str) -> None:
@@ -133,6 +155,7 @@ class AgentProcess:
         lockstep: bool = False,
         stats_path: Path | None = None,
         scoped: bool = False,
+        rt_priority: int = 0,
     ) -> None:
         import os
 
@@ -142,6 +165,7 @@ class AgentProcess:
             raise InvalidParameter(f"--id must be in 1..{scenario.robots}, got {robot_id}")
         self.scenario = scenario
         self.robot_id = robot_id
+        self.rt_priority = check_priority(rt_priority)
         self.swarm = transport.swarm
         self.transport = Transport(transport)
         self.lockstep = lockstep
@@ -177,7 +201,14 @@ class AgentProcess:
         self._cmd_seq = 0
         self._next_plan = 0.0
         self._replan_now = False
-        self._next_command = 0.0
+        self._planner: LatestRequestWorker[tuple[float, float]] | None = None
+        # Robots send their 50 Hz commands on different mocap frames (robot i on frames
+        # i - 1 mod 3): the team's command work is spread over the frames instead of all of
+        # it landing on every third one, where it queued on the two cores.
+        rates = scenario.rates
+        frames_per_command = max(1, round(rates.mocap_hz / rates.command_hz))
+        self._command_phase_s = ((robot_id - 1) % frames_per_command) / rates.mocap_hz
+        self._next_command = self._command_phase_s
         self.scoped = scoped
         # Listen as far as the planner (h) and the safety holds (hazard radius) look.
         hear = max(scenario.formation.range_m, self.config.hazard_radius_m)
@@ -196,8 +227,11 @@ class AgentProcess:
         self.close()
 
     def start(self, *, connect_timeout_s: float = 30.0) -> None:
-        # A Zenoh thread holding the GIL would otherwise delay a mocap frame by up to 5 ms.
+        # The replan thread or a Zenoh thread holding the GIL would otherwise delay a mocap
+        # frame by up to 5 ms (zform.runtime.realtime).
         sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)
+        # Before the session: Zenoh's threads inherit the policy (zform.runtime.realtime).
+        self.stats.scheduling = apply_realtime_priority(self.rt_priority)
         # A client needs its router up (the world, in containers); it may still be starting.
         deadline = time.monotonic() + connect_timeout_s
         while True:
@@ -230,9 +264,20 @@ class AgentProcess:
         if self.scenario.leader == "virtual":
             # Any agent may have to host the group reference at a moment's notice (failover).
             t.prepare_publisher(keys.plan(s, 0))
+        if not self.lockstep:
+            # Realtime: replans run on their own thread, below the control loop (worker.py).
+            # Lockstep answers a frame only once its replan is out, so it replans inline.
+            self._planner = LatestRequestWorker(
+                self._timed_plan,
+                name=f"replan-{self.robot_id}",
+                on_start=lambda: lower_this_thread(self.stats.scheduling),
+            )
 
     def close(self) -> None:
         self._heartbeat.clear()
+        if self._planner is not None:
+            self._planner.close()
+            self.stats.plans_superseded = self._planner.superseded
         # Transport first: samples still held by the fault injector are counted as it closes,
         # so the counters written next are the final ones.
         self.transport.close()
@@ -300,15 +345,19 @@ class AgentProcess:
         """Serve mocap frames until the world says the run is done (or SIGTERM)."""
         start = time.monotonic()
         self.stats.cpu_at_run = _cpu_seconds()
+        # Everything allocated so far (modules, the core, the solver) lives for the whole
+        # run: out of the collector's full passes, which otherwise paused the loop for ms.
+        gc.freeze()
         while not self._done.is_set():
             if max_wall_s is not None and time.monotonic() - start > max_wall_s:
                 break
             self._heartbeat.beat(self._world_seen)
-            item = self._mocap.recv(0.2)
+            item = self._mocap.recv_stamped(0.2)
             if item is None:
                 continue
-            received = time.perf_counter()
-            _, payload = item
+            # Latency counts from the pose's arrival in this process, so time spent queued
+            # behind a replan or a preempted loop is in it.
+            _, payload, received = item
             pose = decode_counted(decode_mocap, payload, self.robot_id, self.drops)
             if pose is None or not self.mocap_filter.accept(self.robot_id, pose.seq):
                 continue
@@ -335,20 +384,25 @@ class AgentProcess:
             self.stats.commands_sent += 1
             latency = time.perf_counter() - received
             self.stats.latencies_us.append(latency * 1e6)
+            if latency > SLOW_COMMAND_S and len(self.stats.slow) < SLOW_COMMANDS_KEPT:
+                self.stats.slow.append((round(t, 3), round(latency * 1e3, 2)))
             # Control deadline: the command answering a pose leaves before the next pose.
             if latency > 1.0 / rates.mocap_hz:
                 self.stats.deadline_misses += 1
-            self._next_command = (math.floor(t * rates.command_hz + 1e-6) + 1) / rates.command_hz
+            phase = self._command_phase_s
+            ticks = math.floor((t - phase) * rates.command_hz + 1e-6) + 1
+            self._next_command = ticks / rates.command_hz + phase
         # The replan comes after the command: the command is the latency-critical output, the
         # new plan is used from the next command on.
         if t + EPS_S >= self._next_plan or self._replan_now:
             self._replan_now = False
-            started = time.perf_counter()
-            self._plan(t)
-            # Planning deadline: a replan within its period δ (A2).
-            if time.perf_counter() - started > 1.0 / rates.plan_hz:
-                self.stats.plan_deadline_misses += 1
+            if self._planner is None:
+                self._timed_plan((t, received))
+            else:
+                self._planner.request((t, received))
             self._next_plan = (math.floor(t * rates.plan_hz + 1e-6) + 1) / rates.plan_hz
+        if self._planner is not None:
+            self._planner.check()  # a replan that raised stops the agent, as inline
         if self.lockstep:
             self.transport.put(
                 keys.ack(self.swarm, self.robot_id), encode(AckMessage(self.robot_id, frame))
@@ -360,6 +414,16 @@ class AgentProcess:
                 file=sys.stderr,
                 flush=True,
             )
+
+    def _timed_plan(self, request: tuple[float, float]) -> None:
+        """Replan for time t; ``received`` is when the pose that asked for it arrived."""
+        t, received = request
+        self._plan(t)
+        took = time.perf_counter() - received
+        self.stats.plan_us.append(took * 1e6)
+        # Planning deadline: the replan is out within its period δ of its pose (A2).
+        if took > 1.0 / self.scenario.rates.plan_hz:
+            self.stats.plan_deadline_misses += 1
 
     def _update_zones(self) -> None:
         """Listen to the zones around this robot's estimate; forget robots out of them."""

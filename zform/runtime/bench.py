@@ -1,23 +1,21 @@
 """``zform bench runtime``: latency and deadline misses of the multi-process team, and scale.
 
-For N = 4 the Study-1 scenario runs in realtime; for the scale sweep a generated scenario
-(N robots on a ring, hovering, one shape change) runs at N = 4, 8, 12, 16, ... until the
-deadline-miss rate passes 1 %. Each row is one real run of world + N agent processes.
+For N = 4 the Study-1 scenario runs in realtime on the default scheduler and under SCHED_FIFO
+(zform.runtime.realtime), alternating; for the scale sweep a generated scenario (N robots on
+a ring, hovering, one shape change) runs under SCHED_FIFO at N = 4, 5, 6, 7, 8, 10, ... until
+the control or the planning deadline-miss rate reaches 1 %. Each row is one real run of
+world + N agent processes.
 """
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
 import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 from zform.cli.bench import BenchOptions
 from zform.runtime.launcher import Launcher
-from zform.runtime.transport import DIRECT_ENV
 from zform.scenario import load_scenario
 
 MISS_LIMIT = 0.01
@@ -49,112 +47,128 @@ duration_s = 4.0
 """
 
 
-def _run(scenario_arg: str, n: int) -> dict[str, Any]:
+RT_PRIORITY = 10
+"""SCHED_FIFO priority of the agents in the realtime rows (the world runs one above)."""
+
+SCALE_SIZES = (4, 5, 6, 7, 8, 10, 12, 16, 20, 24)
+
+
+def _run(scenario_arg: str, n: int, rt_priority: int) -> dict[str, Any]:
     sc = load_scenario(scenario_arg)
-    launcher = Launcher(scenario_arg, sc, agents=n, clock="realtime", actions=[])
+    launcher = Launcher(
+        scenario_arg, sc, agents=n, clock="realtime", actions=[], rt_priority=rt_priority
+    )
     doc = launcher.run()
     rt = doc.get("runtime", {})
     agents = rt.get("agents", [])
-    # Control deadlines: each command sent within one mocap period of its pose (agents), each
-    # mocap frame published on time (world).
+    # Control deadlines: each command sent within one mocap period of its pose's arrival
+    # (agents), each mocap frame published on time (world).
     frames = sum(int(a.get("commands", 0)) for a in agents) + int(
         rt.get("world", {}).get("frames", 0)
     )
     misses = int(rt.get("deadline_misses", 0))
     p50 = max((a["latency_us"]["p50"] for a in agents), default=float("nan"))
     p99 = max((a["latency_us"]["p99"] for a in agents), default=float("nan"))
+    plan_p99 = max((a["plan_latency_us"]["p99"] for a in agents), default=float("nan"))
+    plans = sum(int(a.get("sent", {}).get("plan", 0)) for a in agents)
+    superseded = sum(int(a.get("plans_superseded", 0)) for a in agents)
+    late_plans = int(rt.get("plan_deadline_misses", 0))
     s = doc.get("summary", {})
     return {
         "robots": n,
+        "scheduling": _scheduling_label(rt.get("scheduling", {})),
         "frames": frames,
         "deadline_misses": misses,
         "miss_rate": misses / max(frames, 1),
-        "plan_deadline_misses": int(rt.get("plan_deadline_misses", 0)),
         "latency_p50_us": p50,
         "latency_p99_us": p99,
+        "plans": plans,
+        "plan_deadline_misses": late_plans,
+        "plans_superseded": superseded,
+        # A superseded replan never went out: it missed its deadline too.
+        "plan_miss_rate": (late_plans + superseded) / max(plans + superseded, 1),
+        "plan_latency_p99_us": plan_p99,
         "collisions": s.get("collisions"),
         "converged": s.get("converged"),
     }
 
 
-@contextlib.contextmanager
-def _callbacks(direct: bool) -> Iterator[None]:
-    """Children of the launcher inherit the environment: ``direct`` runs every process with
-    its data callbacks on Zenoh's threads (``ZFORM_ZENOH_DIRECT=1``), otherwise the defaults."""
-    old = os.environ.pop(DIRECT_ENV, None)
-    if direct:
-        os.environ[DIRECT_ENV] = "1"
-    try:
-        yield
-    finally:
-        os.environ.pop(DIRECT_ENV, None)
-        if old is not None:
-            os.environ[DIRECT_ENV] = old
+def _scheduling_label(sched: dict[str, Any]) -> str:
+    """What the processes really ran under, from their reports (not what was asked for)."""
+    procs = [sched.get("world") or {}, *(sched.get("agents") or [])]
+    fifo = [p for p in procs if p.get("policy") == "fifo"]
+    if not fifo:
+        asked = int(sched.get("requested") or 0)
+        return "default" if asked == 0 else f"default (SCHED_FIFO {asked} refused)"
+    if len(fifo) < len(procs):
+        return f"SCHED_FIFO in {len(fifo)} of {len(procs)} processes"
+    return f"SCHED_FIFO {min(int(p.get('priority', 0)) for p in fifo)}"
 
 
-def bench_runtime(max_robots: int = 24, pairs: int = 2) -> dict[str, Any]:
-    """N = 4 (Study 1) with the defaults (zenoh-python's callback threads) against data
-    callbacks on Zenoh's own threads (``ZFORM_ZENOH_DIRECT=1``), ``pairs`` alternating runs
-    each: the baseline in the same run. Then the scale sweep (defaults)."""
+def bench_runtime(pairs: int = 2, sizes: tuple[int, ...] = SCALE_SIZES) -> dict[str, Any]:
+    """N = 4 (Study 1) on the default scheduler against SCHED_FIFO, ``pairs`` alternating runs
+    each (the baseline in the same run); then the scale sweep (ring scenario, SCHED_FIFO)
+    until the control or the planning deadline-miss rate reaches 1 %."""
     rows = []
     for _ in range(pairs):
-        for direct in (False, True):
-            with _callbacks(direct):
-                row = _run("square-to-line", 4)
-            rows.append(row | {"scenario": "square-to-line", "callbacks": _label(direct)})
-    default = [r for r in rows if r["callbacks"] == _label(False)]
-    largest_ok = 4 if max(r["miss_rate"] for r in default) < MISS_LIMIT else 0
+        for prio in (0, RT_PRIORITY):
+            rows.append(_run("square-to-line", 4, prio) | {"scenario": "square-to-line"})
+    largest_ok = 0
     with tempfile.TemporaryDirectory() as tmp:
-        for n in range(8, max_robots + 1, 4):
+        for n in sizes:
             path = Path(tmp) / f"ring-{n}.toml"
             path.write_text(ring_scenario(n))
-            with _callbacks(False):
-                row = _run(str(path), n) | {"scenario": f"ring-{n}", "callbacks": _label(False)}
+            row = _run(str(path), n, RT_PRIORITY) | {"scenario": f"ring-{n}"}
             rows.append(row)
-            if row["miss_rate"] < MISS_LIMIT:
+            # In realtime means both loops keep their deadlines: control and the 40 Hz replan.
+            if row["miss_rate"] < MISS_LIMIT and row["plan_miss_rate"] < MISS_LIMIT:
                 largest_ok = n
             else:
                 break
-    for r in rows:
-        r["largest_realtime_n_under_1pct_misses"] = largest_ok
-    return {"rows": rows}
+    return {"rows": rows, "largest_realtime_n_under_1pct_misses": largest_ok}
 
 
-def _label(direct: bool) -> str:
-    return "zenoh threads" if direct else "python threads (default)"
+def bench_runtime_cli(opts: BenchOptions) -> dict[str, Any]:
+    """``zform bench runtime``."""
+    return bench_runtime()
 
 
 def bench_failover(runs: int = 20, kill_at_s: float = 6.0) -> dict[str, Any]:
-    """SIGKILL of the leader robot in ``leader-follow``, ``runs`` times (realtime)."""
+    """SIGKILL of the leader robot in ``leader-follow``, ``runs`` times on the default scheduler
+    and ``runs`` times under SCHED_FIFO (realtime clock), alternating: run i of both uses seed
+    i, so the two columns fly the same missions."""
     from zform.runtime.launcher import Action
 
     sc = load_scenario("leader-follow")
     rows = []
     for i in range(runs):
-        launcher = Launcher(
-            "leader-follow",
-            sc,
-            agents=sc.robots,
-            clock="realtime",
-            actions=[Action("kill", 0, kill_at_s)],
-            seed=i,
-        )
-        doc = launcher.run()
-        rt = doc.get("runtime", {})
-        fo = (rt.get("failovers") or [{}])[0]
-        rec = (rt.get("recovery") or [{}])[0]
-        s = doc.get("summary", {})
-        rows.append(
-            {
-                "run": i,
-                "new_leader_id": fo.get("new_leader_id"),
-                "detected_after_ms": fo.get("detected_after_ms"),
-                "new_plan_after_ms": fo.get("new_plan_after_ms"),
-                "back_within_0_1m_after_s": rec.get("back_within_0_1m_after_s"),
-                "collisions": s.get("collisions"),
-                "slot_conflicts": rt.get("slot_conflicts"),
-            }
-        )
+        for prio in (0, RT_PRIORITY):
+            launcher = Launcher(
+                "leader-follow",
+                sc,
+                agents=sc.robots,
+                clock="realtime",
+                actions=[Action("kill", 0, kill_at_s)],
+                seed=i,
+                rt_priority=prio,
+            )
+            doc = launcher.run()
+            rt = doc.get("runtime", {})
+            fo = (rt.get("failovers") or [{}])[0]
+            rec = (rt.get("recovery") or [{}])[0]
+            s = doc.get("summary", {})
+            rows.append(
+                {
+                    "run": i,
+                    "scheduling": _scheduling_label(rt.get("scheduling", {})),
+                    "new_leader_id": fo.get("new_leader_id"),
+                    "detected_after_ms": fo.get("detected_after_ms"),
+                    "new_plan_after_ms": fo.get("new_plan_after_ms"),
+                    "back_within_0_1m_after_s": rec.get("back_within_0_1m_after_s"),
+                    "collisions": s.get("collisions"),
+                    "slot_conflicts": rt.get("slot_conflicts"),
+                }
+            )
 
     def ok(r: dict[str, Any]) -> bool:
         return bool(
@@ -167,15 +181,14 @@ def bench_failover(runs: int = 20, kill_at_s: float = 6.0) -> dict[str, Any]:
             and r["back_within_0_1m_after_s"] <= 3.0
         )
 
-    passed = sum(ok(r) for r in rows)
     for r in rows:
         r["meets_all_targets"] = ok(r)
-    return {"rows": rows, "passed": passed, "runs": runs}
-
-
-def bench_runtime_cli(opts: BenchOptions) -> dict[str, Any]:
-    """``zform bench runtime``."""
-    return bench_runtime()
+    out: dict[str, Any] = {"rows": rows, "runs_per_scheduling": runs}
+    for label in dict.fromkeys(r["scheduling"] for r in rows):
+        out[f"passed ({label})"] = sum(
+            r["meets_all_targets"] for r in rows if r["scheduling"] == label
+        )
+    return out
 
 
 def bench_failover_cli(opts: BenchOptions) -> dict[str, Any]:

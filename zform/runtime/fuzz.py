@@ -29,9 +29,10 @@ reason by reason, with the drop counters the world writes to its report
 clean lockstep run is no drop at all, so the two must be equal.
 
 The rings the processes decode from have a bounded size (agent mocap 8, agent plans
-8 (N + 1), world commands 8 N): a burst that overflows one would replace a fuzz message's
-reason by ``ring_overflow`` (or push out a legitimate pose). Bursts are therefore sized per
-frame (:data:`FRAME_CAPS`) and sent once per world frame, well inside those rings. Our own
+8 (N + 1), world commands 8 N, world plans 16 (N + 1)): a burst that overflows one would
+replace a fuzz message's reason by ``ring_overflow`` (or push out a legitimate pose). Bursts
+are therefore sized per frame (:data:`FRAME_CAPS`) and sent once per world frame, well inside
+those rings. Our own
 session can also drop: messages published with congestion control DROP (commands, poses:
 express, REAL_TIME priority) wait only briefly for the link's queue, which a burst of blocking
 acks on the same priority can hold; so each burst sends one of them per link, before its acks.
@@ -90,9 +91,10 @@ BAD_ID_CHUNKS: Final = ("abc", "01", "-1", "99999999999", "1x", "+2", "0x1")
 
 # Per-frame burst caps, per topic (PER_ROBOT_CAPS ones are multiplied by N). Inbox sizes:
 # agent mocap 8 (drained one pose at a time; the next pose waits for every agent's ack), agent
-# plans 8 (N + 1) (drained at each replan, every ~4 frames), world commands 8 N (drained every
-# frame). Zenoh may hand a receiver several bursts at once (measured: with 3 N commands a frame
-# the world's command inbox overflowed 90 times in 100 000 messages), so each inbox must hold
+# plans 8 (N + 1) (drained at each replan, every ~4 frames), world commands 8 N and world
+# plans 16 (N + 1) (drained every frame). Zenoh may hand a receiver several bursts at once
+# (measured: with 3 N commands a frame the world's command inbox overflowed 90 times in
+# 100 000 messages), so each inbox must hold
 # several bursts and its legitimate traffic. Commands and poses are also express messages that
 # our own session drops when the link's queue is busy for a millisecond (measured: 9 of 54 000
 # lost with 4 commands a burst): one per link and burst. Acks and statuses are decoded on

@@ -30,6 +30,7 @@ from zform.runtime.messages import (
     decode_plan,
     decode_world_status,
 )
+from zform.runtime.realtime import MAX_PRIORITY, WORLD_PRIORITY_OFFSET, check_priority
 from zform.runtime.security import MONITOR, load_credentials, load_team, transport_settings
 from zform.runtime.transport import (
     NO_FAULTS,
@@ -45,6 +46,7 @@ AGENT_EXIT_S = 3.0  # agents leave by themselves this long after the world
 # One worker thread per Zenoh runtime pool: five or more processes share two cores here, and
 # Zenoh's default (pools sized by the core count) mostly adds context switches (measured at
 # N = 4: pose-to-command p99 3.3 -> 2.8 ms). A user's own ZENOH_RUNTIME wins.
+PLAN_DECODE_PERIOD_S = 0.1  # the launcher reads robots' roles and slots at 10 Hz
 ZENOH_RUNTIME_SMALL = (
     "(rx: (handover: app), acc: (handover: app), net: (handover: app), "
     "app: (worker_threads: 1), tx: (worker_threads: 1))"
@@ -101,8 +103,11 @@ class Launcher:
         faults: FaultConfig = NO_FAULTS,
         credentials: Path | None = None,
         scoped: bool = False,
+        rt_priority: int = 0,
     ) -> None:
         self.scenario_arg = scenario_arg
+        # Agents at rt_priority, the world one level above (zform.runtime.realtime).
+        self.rt_priority = check_priority(rt_priority)
         self.scoped = scoped  # neighbour-scoped plan traffic (zform.team.zones)
         # Injected on the agents' receive side only: the world observes plans as the referee
         # (swaps, slot conflicts) and must see them all. The seed here is the base; each
@@ -133,6 +138,7 @@ class Launcher:
         self.kills: list[dict[str, Any]] = []
         self._lock = threading.Lock()
         self.drops = DropCounter()
+        self._raw_plans: dict[int, bytes] = {}
         self.transport: Transport | None = None
         self.started_wall = time.time()
 
@@ -172,6 +178,7 @@ class Launcher:
                 str(self.workdir / "report.json"),
                 *common,
                 *self._credential_args("world"),
+                *self._priority_args(WORLD_PRIORITY_OFFSET),
             ],
         )
         for i in range(1, self.agents + 1):
@@ -193,6 +200,7 @@ class Launcher:
                     *self._fault_args(),
                     *self._credential_args(f"robot-{i}"),
                     *(["--scoped"] if self.scoped else []),
+                    *self._priority_args(0),
                 ],
             )
         cfg = TransportConfig(swarm=self.swarm, connect=(self.endpoint,), **self._monitor())
@@ -213,6 +221,11 @@ class Launcher:
         t.subscribe(keys.plans_all(self.swarm), self._on_plan)
         t.subscribe(keys.zone_plans_all(self.swarm), self._on_plan)
         t.watch_presence(keys.presence_all(self.swarm), self._on_presence)
+
+    def _priority_args(self, offset: int) -> list[str]:
+        if self.rt_priority == 0:
+            return []
+        return ["--rt-priority", str(min(self.rt_priority + offset, MAX_PRIORITY))]
 
     def _listen_args(self) -> list[str]:
         # A secure agent is a client of the world's router and listens on nothing.
@@ -280,15 +293,27 @@ class Launcher:
             self.live.done = self.live.done or st.done
 
     def _on_plan(self, key: str, payload: bytes) -> None:
+        # Kept raw: the launcher needs only each robot's latest role and slot, a few times a
+        # second (the table, --kill-leader-at); decoding all N x 40 plans/s cost it a tenth
+        # of a core at N = 4, taken from the team it watches.
         try:
             rid = keys.parse_robot_id(key)
         except Exception:
             return
-        m = decode_counted(decode_plan, payload, rid, self.drops)
-        if m is not None and rid > 0:
+        if rid > 0:
             with self._lock:
-                self.live.roles[rid] = m.role
-                self.live.slots[rid] = m.slot
+                self._raw_plans[rid] = payload
+
+    def _decode_plans(self) -> None:
+        """Roles and slots from each robot's latest plan received since the last call."""
+        with self._lock:
+            raw, self._raw_plans = self._raw_plans, {}
+        for rid, payload in raw.items():
+            m = decode_counted(decode_plan, payload, rid, self.drops)
+            if m is not None:
+                with self._lock:
+                    self.live.roles[rid] = m.role
+                    self.live.slots[rid] = m.slot
 
     def _on_presence(self, key: str, present: bool) -> None:
         try:
@@ -301,6 +326,7 @@ class Launcher:
 
     def leader_process(self) -> int | None:
         """Robot id of the process that holds the leader role now."""
+        self._decode_plans()
         with self._lock:
             if self.scenario.leader == "robot":
                 leaders = [
@@ -318,6 +344,7 @@ class Launcher:
             start = time.monotonic()
             pending = list(self.actions)
             world = self.procs["world"]
+            next_decode = 0.0
             while world.poll() is None:
                 if time.monotonic() - start > self.timeout_s:
                     raise TimeoutError(f"the run did not finish within {self.timeout_s:.0f} s")
@@ -325,6 +352,9 @@ class Launcher:
                     now = self.live.time
                 while pending and now >= pending[0].at_s:
                     self._act(pending.pop(0), now)
+                if time.monotonic() >= next_decode:
+                    self._decode_plans()
+                    next_decode = time.monotonic() + PLAN_DECODE_PERIOD_S
                 if on_tick is not None:
                     on_tick(self)
                 time.sleep(0.005)
@@ -403,6 +433,11 @@ class Launcher:
                 "p50_max": max(x.get("p50", 0.0) for x in latencies),
                 "p99_max": max(x.get("p99", 0.0) for x in latencies),
             }
+        runtime["scheduling"] = {
+            "requested": self.rt_priority,
+            "world": w.get("scheduling"),
+            "agents": [a.get("scheduling") for a in agents],
+        }
         runtime["failovers"] = self._failovers(runtime.get("failover_events", []))
         doc["runtime"] = runtime
         return doc

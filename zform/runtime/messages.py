@@ -133,8 +133,20 @@ Float64Array = NDArray[np.float64]
 
 
 def _frozen_array(value: ArrayLike, shape: tuple[int | None, ...], name: str) -> Float64Array:
-    """A read-only float64 copy of ``value``; raises InvalidMessage on a bad shape."""
-    array = np.array(value, dtype=np.float64, copy=True)
+    """A read-only float64 copy of ``value``; raises InvalidMessage on a bad shape.
+
+    An array that is already float64, read-only and owns its data (what the decoders build)
+    is kept as it is: nobody else holds a writeable view of it.
+    """
+    if (
+        isinstance(value, np.ndarray)
+        and value.dtype == np.float64
+        and value.flags.owndata
+        and not value.flags.writeable
+    ):
+        array = value
+    else:
+        array = np.array(value, dtype=np.float64, copy=True)
     if array.ndim != len(shape) or any(
         want is not None and got != want for got, want in zip(array.shape, shape, strict=True)
     ):
@@ -200,9 +212,10 @@ def _float_list(value: Any, name: str, length: int | None) -> list[float]:
 
 def _vector(d: Mapping[str, Any], name: str, length: int) -> Float64Array:
     values = _float_list(_field(d, name), name, length)
-    array = np.array(values, dtype=np.float64)
-    if not np.all(np.isfinite(array)):
+    # Checked on the floats: for a handful of values numpy's calls cost more than the test.
+    if not all(map(math.isfinite, values)):
         raise InvalidMessage("not_finite", name)
+    array = np.array(values, dtype=np.float64)
     array.setflags(write=False)
     return array
 
@@ -223,7 +236,7 @@ def _matrix(
     if not min_cols <= cols <= max_cols:
         raise InvalidMessage("bad_shape", f"{name}: {cols} columns not in [{min_cols}, {max_cols}]")
     array = np.array(value, dtype=np.float64)
-    if not np.all(np.isfinite(array)):
+    if not np.isfinite(array).all():
         raise InvalidMessage("not_finite", name)
     array.setflags(write=False)
     return array
@@ -247,10 +260,11 @@ def _int_list(d: Mapping[str, Any], name: str, lo: int, hi: int) -> list[int]:
 
 def _unit_quaternion(d: Mapping[str, Any], name: str) -> Float64Array:
     q = _vector(d, name, 4)
-    if float(np.max(np.abs(q))) > 2.0:
+    values = q.tolist()
+    if max(map(abs, values)) > 2.0:
         # Checked first so the norm below cannot overflow on huge entries.
         raise InvalidMessage("bad_value", f"{name}: entries of a unit quaternion exceed 1")
-    norm = float(np.linalg.norm(q))
+    norm = math.sqrt(math.fsum(v * v for v in values))
     if abs(norm - 1.0) > QUATERNION_NORM_TOL:
         raise InvalidMessage("bad_value", f"{name}: norm {norm} is not 1")
     return q

@@ -381,7 +381,8 @@ class Inbox:
     """
 
     def __init__(self, capacity: int, drops: DropCounter, reason: str) -> None:
-        self._items: deque[tuple[str, bytes]] = deque(maxlen=capacity)
+        # (key, payload, time.perf_counter() when the sample reached this process)
+        self._items: deque[tuple[str, bytes, float]] = deque(maxlen=capacity)
         self._ready = threading.Condition()
         self._drops = drops
         self._reason = reason
@@ -392,16 +393,23 @@ class Inbox:
         with self._ready:
             if len(self._items) == self._items.maxlen:
                 self._drops.count(self._reason)
-            self._items.append((key, payload))
+            self._items.append((key, payload, time.perf_counter()))
             self._ready.notify()
 
     def try_recv(self) -> tuple[str, bytes] | None:
         """The oldest queued ``(key, payload)``, or None if empty (never blocks)."""
         with self._ready:
-            return self._items.popleft() if self._items else None
+            return self._items.popleft()[:2] if self._items else None
 
     def drain(self) -> list[tuple[str, bytes]]:
         """Everything queued, oldest first (never blocks)."""
+        with self._ready:
+            items = [(k, p) for k, p, _ in self._items]
+            self._items.clear()
+            return items
+
+    def drain_stamped(self) -> list[tuple[str, bytes, float]]:
+        """:meth:`drain` with each sample's arrival time (``time.perf_counter()``)."""
         with self._ready:
             items = list(self._items)
             self._items.clear()
@@ -409,6 +417,13 @@ class Inbox:
 
     def recv(self, timeout_s: float) -> tuple[str, bytes] | None:
         """Wait up to ``timeout_s`` s for a sample; None on timeout or after close."""
+        item = self.recv_stamped(timeout_s)
+        return None if item is None else item[:2]
+
+    def recv_stamped(self, timeout_s: float) -> tuple[str, bytes, float] | None:
+        """:meth:`recv`, with the ``time.perf_counter()`` at which the sample reached this
+        process (its arrival in the inbox): latencies measured from there include the time
+        the sample waited for the consumer."""
         with self._ready:
             if not self._items and not self._closed:
                 self._ready.wait(timeout_s)
@@ -439,8 +454,9 @@ def _data_handler(on_sample: Callable[[zenoh.Sample], None], direct: bool) -> An
     Zenoh's receive thread (``indirect=False``): one hand-over fewer per sample, but Zenoh's
     receive thread then waits for the GIL, and in a router (the world of a compose team) those
     threads also forward every other process's traffic. Off by default: alternating runs of
-    ``zform bench runtime`` did not show a difference larger than the run-to-run noise of this
-    2-core machine (BENCHMARKS.md). ``ZFORM_ZENOH_DIRECT=1`` turns it on for every process.
+    an earlier ``zform bench runtime`` (2026-12-13) did not show a difference larger than the
+    run-to-run noise of a 2-core machine. ``ZFORM_ZENOH_DIRECT=1`` turns it on for every
+    process.
     """
     if _direct_callbacks(direct):
         return zenoh.handlers.Callback(on_sample, indirect=False)

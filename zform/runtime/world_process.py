@@ -16,6 +16,7 @@ readable report.
 
 from __future__ import annotations
 
+import gc
 import os
 import sys
 import threading
@@ -41,6 +42,12 @@ from zform.runtime.messages import (
     decode_plan,
     encode,
 )
+from zform.runtime.realtime import (
+    GIL_SWITCH_INTERVAL_S,
+    Scheduling,
+    apply_realtime_priority,
+    check_priority,
+)
 from zform.runtime.transport import Transport, TransportConfig
 from zform.scenario import Scenario
 from zform.sim.simulator import CONVERGED_TOLERANCE_M, RunSummary, TrialResult, initial_slots
@@ -53,6 +60,8 @@ from zform.vehicle.safety import SafetyMonitor
 STATUS_HZ = 10.0
 METRICS_HZ = 40.0
 RECORD_HZ = 20.0
+PLAN_RING_PER_ROBOT = 16  # plans held per sender between two frames (one expected)
+WRITER_JOIN_S = 10.0  # longest wait for a partial report being written before the final one
 RECOVERED_M = 0.1  # shape error under which the team counts as back in formation
 
 
@@ -80,6 +89,7 @@ class WorldStats:
     plans_received: int = 0
     mocap_sent: int = 0
     slot_conflicts: int = 0
+    partial_reports_skipped: int = 0  # a partial report still being written a second later
     failovers: list[FailoverEvent] = field(default_factory=list)
 
 
@@ -96,8 +106,11 @@ class WorldProcess:
         report_path: Path | None = None,
         startup_timeout_s: float = 30.0,
         lockstep_timeout_s: float = 0.25,
+        rt_priority: int = 0,
     ) -> None:
         self.scenario = scenario
+        self.rt_priority = check_priority(rt_priority)
+        self.scheduling = Scheduling(0, "other", 0)
         self.swarm = transport.swarm
         self.transport = Transport(transport)
         self.drops = self.transport.drops
@@ -151,6 +164,7 @@ class WorldProcess:
         self._rec_des: list[np.ndarray] = []
         self._rec_ref: list[np.ndarray] = []
         self._frame_seq = 0
+        self._writer: threading.Thread | None = None
         self.started_wall: float | None = None
 
     # ------------------------------------------------------------------ lifetime
@@ -162,13 +176,19 @@ class WorldProcess:
         self.close()
 
     def start(self) -> None:
-        sys.setswitchinterval(0.0005)  # see zform.runtime.agent_process.GIL_SWITCH_INTERVAL_S
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)  # as the agents (agent_process)
+        # Before the session: Zenoh's threads inherit the policy (zform.runtime.realtime).
+        self.scheduling = apply_realtime_priority(self.rt_priority)
         t = self.transport.start()
         s = self.swarm
         # Commands queue as raw bytes, decoded by the physics loop before each frame.
+        n1 = self.n + 1  # robots and the virtual leader
         self._command_inbox = t.subscribe_ring(keys.commands_all(s), capacity=8 * self.n)
-        t.subscribe(keys.plans_all(s), self._on_plan)
-        t.subscribe(keys.zone_plans_all(s), self._on_plan)  # neighbour-scoped agents
+        # Plans queue raw and stamped on arrival; the frame loop decodes them. Decoding them
+        # on Zenoh's callback threads cost the world a tenth of a core at N = 8, mostly in
+        # handing the interpreter back and forth with the frame loop.
+        self._plan_inbox = t.subscribe_ring(keys.plans_all(s), capacity=PLAN_RING_PER_ROBOT * n1)
+        t.subscribe_into(keys.zone_plans_all(s), self._plan_inbox)  # neighbour-scoped agents
         t.subscribe(keys.acks_all(s), self._on_ack)
         t.watch_presence(keys.presence_all(s), self._on_presence)
         t.declare_presence(keys.presence(s, "world", 0))
@@ -199,14 +219,20 @@ class WorldProcess:
             self._commands[rid] = msg
             self.stats.commands_received += 1
 
-    def _on_plan(self, key: str, payload: bytes) -> None:
+    def _drain_plans(self) -> None:
+        """Decode the plans received since the last frame, each at its arrival time."""
+        wall, mono = time.time(), time.perf_counter()
+        for key, payload, arrived in self._plan_inbox.drain_stamped():
+            self._on_plan(key, payload, wall - (mono - arrived))
+
+    def _on_plan(self, key: str, payload: bytes, now: float) -> None:
+        """One plan, received at wall time ``now``."""
         rid = self._key_id(key)
         if rid is None:
             return
         msg = decode_counted(decode_plan, payload, rid, self.drops, known=range(0, self.n + 1))
         if msg is None or not self._plan_filter.accept(rid, msg.seq):
             return
-        now = time.time()
         with self._lock:
             prev = self._plans.get(rid)
             if prev is not None and msg.trade_phase == COMMITTED and prev.trade_phase != COMMITTED:
@@ -297,6 +323,7 @@ class WorldProcess:
         deadline = time.monotonic() + self.startup_timeout_s
         while time.monotonic() < deadline:
             self._heartbeat.beat()
+            self._drain_plans()
             with self._lock:
                 if len(self._alive) >= self.n:
                     return
@@ -306,6 +333,7 @@ class WorldProcess:
     def run(self) -> dict[str, Any]:
         """Fly the scenario; returns the final report document."""
         self.wait_for_agents()
+        gc.freeze()  # as in the agents: long-lived objects out of the collector's full passes
         sc = self.scenario
         rates = sc.rates
         dt = 1.0 / rates.physics_hz
@@ -322,11 +350,16 @@ class WorldProcess:
                 break
             target_step = round(t_frame / dt)
             self._apply_commands()
+            positions, flying = [], []
             while step < target_step:
-                # A vehicle stays in collision checks until it has landed.
-                self.safety.update(self.world.state.position[None], ~self.world.landed[None])
+                # A vehicle stays in collision checks until it has landed. Every physics step
+                # is checked; the frame's steps in one call (SafetyMonitor.update_many).
+                positions.append(self.world.state.position)
+                flying.append(~self.world.landed)
                 self.world.step()
                 step += 1
+            if positions:
+                self.safety.update_many(np.stack(positions)[:, None], np.stack(flying)[:, None])
             t = step * dt
             self._publish_mocap(t, frame)
             self._heartbeat.beat()
@@ -340,7 +373,7 @@ class WorldProcess:
                 self._publish_status(t, done=False)
                 next_status += 1.0 / STATUS_HZ
             if t >= next_partial:
-                self._write_report(t, partial=True)
+                self._write_report(t, partial=True, background=True)
                 next_partial += 1.0
             self.stats.frames += 1
             if self.clock == "realtime":
@@ -353,6 +386,7 @@ class WorldProcess:
                 self._wait_acks(frame)
             frame += 1
         t = step * dt
+        self._drain_plans()  # plans of the last frame count in the report
         doc = self._write_report(t, partial=False)
         for _ in range(5):  # tell agents a few times: status is best-effort (DROP)
             self._publish_status(t, done=True)
@@ -372,6 +406,7 @@ class WorldProcess:
             time.sleep(0.0002)
 
     def _apply_commands(self) -> None:
+        self._drain_plans()
         for key, payload in self._command_inbox.drain():
             self._on_command(key, payload)
         with self._lock:
@@ -494,12 +529,40 @@ class WorldProcess:
             )
         return out
 
+    def _write_in_background(self, doc: dict[str, Any]) -> None:
+        """Write a per-second partial report off the frame loop.
+
+        Why: serialising and fsync-ing the report took the frame loop milliseconds once a
+        second (counted deadline misses in realtime). If the previous write has not finished
+        (a slow disk), this one is skipped rather than queued: the next second's supersedes it.
+        """
+        from zform.cli.report import write_json_atomic
+
+        if self._writer is not None and self._writer.is_alive():
+            self.stats.partial_reports_skipped += 1
+            return
+        assert self.report_path is not None
+        self._writer = threading.Thread(
+            target=write_json_atomic, args=(self.report_path, doc), name="report", daemon=True
+        )
+        self._writer.start()
+
+    def _join_writer(self) -> None:
+        if self._writer is not None:
+            self._writer.join(WRITER_JOIN_S)
+
     def write_partial_report(self) -> dict[str, Any]:
         """The run was cut short (SIGTERM/SIGINT): report and recordings so far, marked partial."""
+        self._drain_plans()
         return self._write_report(self.world.time, partial=True, recordings=True)
 
     def _write_report(
-        self, t: float, *, partial: bool, recordings: bool | None = None
+        self,
+        t: float,
+        *,
+        partial: bool,
+        recordings: bool | None = None,
+        background: bool = False,
     ) -> dict[str, Any]:
         """Write the report (and, if ``recordings``, default: the final report, the ``.npz``
         recordings), each atomically. The per-second partial reports skip the recordings (they
@@ -565,6 +628,8 @@ class WorldProcess:
                 "frames": self.stats.frames,
                 "deadline_misses": self.stats.deadline_misses,
                 "lockstep_timeouts": self.stats.lockstep_timeouts,
+                "partial_reports_skipped": self.stats.partial_reports_skipped,
+                "scheduling": self.scheduling.to_json(),
                 "sent": {"mocap": self.stats.mocap_sent},
                 "received": {
                     "command": self.stats.commands_received,
@@ -582,7 +647,10 @@ class WorldProcess:
         doc = report_document(
             self.scenario.name, [trial], summary, {"partial": partial, "runtime": runtime}
         )
-        if self.report_path is not None:
+        if self.report_path is not None and background:
+            self._write_in_background(doc)
+        elif self.report_path is not None:
+            self._join_writer()  # the final (or SIGTERM) report is the last one written
             write_json_atomic(self.report_path, doc)
             if (not partial if recordings is None else recordings) and self._rec_t:
                 write_npz_atomic(

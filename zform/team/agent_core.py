@@ -165,10 +165,13 @@ class AgentBatch:
         positions = np.asarray(positions, dtype=float)
         yaw0 = trajectory.evaluate(start_time)[3]
         # Initial plan: hover where the robot is (the FSM hands over a hovering robot, Sect. V).
-        self.plan_coefficients = np.zeros((b, AXES, p))
-        self.plan_coefficients[:, :3, 0] = positions
-        self.plan_coefficients[:, 3, 0] = yaw0
-        self.plan_t0 = np.full(b, start_time)
+        coefficients = np.zeros((b, AXES, p))
+        coefficients[:, :3, 0] = positions
+        coefficients[:, 3, 0] = yaw0
+        # (coefficients, t0) as one reference: a replan replaces both in one assignment, so
+        # a command computed on another thread (zform.runtime.agent_process) never pairs a new
+        # polynomial with the old time origin.
+        self._plan: tuple[FloatArray, FloatArray] = (coefficients, np.full(b, start_time))
         self.slot = np.asarray(slots, dtype=np.int64).copy()
         self.shape_index = np.zeros(b, dtype=np.int64)
         self.shape_point = schedule.offsets[0, self.slot].copy()
@@ -192,6 +195,16 @@ class AgentBatch:
         self.hazard = np.zeros(b, dtype=bool)
         self.lateness = np.zeros(b)  # held plan age of the followers heard, in extra periods
         self.hold_level = np.zeros(b, dtype=np.int64)
+
+    @property
+    def plan_coefficients(self) -> FloatArray:
+        """(B, 4, p+1) monomial coefficients of the current plans, local time from plan_t0."""
+        return self._plan[0]
+
+    @property
+    def plan_t0(self) -> FloatArray:
+        """(B,) time origins of the current plans, s."""
+        return self._plan[1]
 
     # ------------------------------------------------------------------ mocap
     def on_pose(self, t: float, position: FloatArray, attitude: FloatArray) -> None:
@@ -223,6 +236,9 @@ class AgentBatch:
         latest = view.latest
         ids = np.arange(k)
         tb = np.full(b, t)
+        # The state this replan starts from, read once: poses may keep arriving meanwhile.
+        position, velocity = self.estimate_position, self.estimate_velocity
+        coefficients, plan_t0 = self._plan
 
         # Slot map at a transition start (identity for Algorithm 2; Hungarian for "optimal").
         idx = sched.active(tb)
@@ -239,7 +255,7 @@ class AgentBatch:
         # level k + 1 near a holding robot of level k, up to MAX_HOLD_HOPS. The cap also
         # dissolves holds that only support each other once the dead robot has landed.
         was = self.hazard
-        gap = np.linalg.norm(latest.position - self.estimate_position[:, None, :], axis=-1)
+        gap = np.linalg.norm(latest.position - position[:, None, :], axis=-1)
         near = (gap < cfg.hazard_radius_m) & (ids[None, :] != self.robot_ids[:, None])
         level = np.zeros(b, dtype=np.int64)
         fresh = view.valid & view.alive & (latest.role != ROLE_VIRTUAL)
@@ -255,7 +271,7 @@ class AgentBatch:
         if np.any(entering):
             # The plan lags the shape point (by 2/3 s at constant speed with κ of Sect. V):
             # holding the shape point would carry the robot on toward the obstacle.
-            here = evaluate_rows(self.plan_coefficients, t - self.plan_t0, self._deriv[:1])[0]
+            here = evaluate_rows(coefficients, t - plan_t0, self._deriv[:1])[0]
             g_now = self.trajectory.evaluate(t)
             self.shape_point = np.where(entering[:, None], here - g_now[None, :], self.shape_point)
 
@@ -298,7 +314,7 @@ class AgentBatch:
 
         # Neighbourhood N_i: robots within h (A3), by broadcast states; the virtual leader is
         # a reference every robot is given, not a body: it is never range-gated.
-        distance = np.linalg.norm(latest.position - self.estimate_position[:, None, :], axis=-1)
+        distance = np.linalg.norm(latest.position - position[:, None, :], axis=-1)
         robot_sender = latest.role != ROLE_VIRTUAL
         in_range = usable & robot_sender & (distance <= cfg.range_m)
         mask = in_range | (usable & virtual)
@@ -321,14 +337,14 @@ class AgentBatch:
         self.orphan = ~np.any(mask, axis=1) & ~leader
 
         # Continuity values d (eq. (6) constraints): derivatives 0..l-1 at t_c.
-        local = t - self.plan_t0
-        own = evaluate_rows(self.plan_coefficients, local, self._deriv)  # (D, B, 4)
+        local = t - plan_t0
+        own = evaluate_rows(coefficients, local, self._deriv)  # (D, B, 4)
         d = np.moveaxis(own[: cfg.continuity], 0, -1)  # (B, 4, l)
         if cfg.continuity_source == "state":
             d = d.copy()
-            d[:, :3, 0] = self.estimate_position
+            d[:, :3, 0] = position
             if cfg.continuity >= 2:
-                d[:, :3, 1] = self.estimate_velocity
+                d[:, :3, 1] = velocity
 
         # Target τ_i = Σ_j c_ij (α_j - γ_ij), γ_ij = Q_j - Q_i over the horizon (PAPER-NOTES §1).
         shifted = shift(latest.coefficients, (t - latest.t0)[..., None])  # (B, K, 4, P)
@@ -356,14 +372,16 @@ class AgentBatch:
             tau = np.where(self.orphan[:, None, None], hold, tau)
 
         alpha = solver.solve(tau, d) if cfg.bounds is None else self._solve_bounded(tau, d)
-        self.plan_coefficients = np.where(self.alive[:, None, None], alpha, self.plan_coefficients)
-        self.plan_t0 = np.where(self.alive, t, self.plan_t0)
+        self._plan = (
+            np.where(self.alive[:, None, None], alpha, coefficients),
+            np.where(self.alive, t, plan_t0),
+        )
 
         # Algorithm 2 with the two-sided handshake (zform.assignment).
         self._trade(t, view, latest, usable, in_range, q, goal, q_j, goal_j)
 
         self.seq += 1
-        return self.broadcast()
+        return self.broadcast(position, velocity)
 
     def _solve_bounded(self, tau: FloatArray, d: FloatArray) -> FloatArray:
         """piqp per robot when bounds apply; the safe plan when the QP is infeasible."""
@@ -433,16 +451,20 @@ class AgentBatch:
         self.trades_completed += self.trade.trades - before
         self.slot = self.trade.slot.copy()
 
-    def broadcast(self) -> PlanBroadcast:
-        """The current plan messages of the batch."""
+    def broadcast(
+        self, position: FloatArray | None = None, velocity: FloatArray | None = None
+    ) -> PlanBroadcast:
+        """The current plan messages of the batch; the state broadcast is the estimate, or
+        ``position``/``velocity`` (the state the last replan started from)."""
         tr = self.trade
+        coefficients, plan_t0 = self._plan
         return PlanBroadcast(
             robot_id=self.robot_ids.copy(),
             seq=self.seq.copy(),
-            t0=self.plan_t0.copy(),
-            coefficients=self.plan_coefficients.copy(),
-            position=self.estimate_position.copy(),
-            velocity=self.estimate_velocity.copy(),
+            t0=plan_t0.copy(),
+            coefficients=coefficients.copy(),
+            position=(self.estimate_position if position is None else position).copy(),
+            velocity=(self.estimate_velocity if velocity is None else velocity).copy(),
             slot=self.slot.copy(),
             shape_point=self.shape_point.copy(),
             goal_point=np.where(
@@ -462,7 +484,8 @@ class AgentBatch:
     # ------------------------------------------------------------------ control
     def reference(self, t: float) -> FloatArray:
         """Plan derivatives 0..3 at t: (4, B, 4) — position, velocity, acceleration, jerk."""
-        return evaluate_rows(self.plan_coefficients, t - self.plan_t0, self._deriv[:4])
+        coefficients, t0 = self._plan  # one read: see __init__
+        return evaluate_rows(coefficients, t - t0, self._deriv[:4])
 
     def command(self, t: float) -> AttitudeCommand:
         """SE(3) control toward the plan at t (Lee et al. 2010, flatness feed-forward)."""

@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from zform.planner import FollowerSolver
 from zform.scenario import Scenario
-from zform.shapes import Progress, builtin_shape, progress
+from zform.shapes import Progress, builtin_shape, progress, progress_derivatives
 from zform.trajectory import ConstantTrajectory, MinSnapTrajectory, Trajectory
 
 FloatArray = NDArray[np.float64]
@@ -132,6 +132,28 @@ class ShapeSchedule:
             return np.where(initial, 1.0, val)
         return np.where(initial, 0.0, val)
 
+    def b_derivatives(
+        self, index: NDArray[np.int64] | int, t: FloatArray, count: int
+    ) -> FloatArray:
+        """``b(index, t, k)`` for k = 0 .. count - 1, stacked on axis -2: (..., count, T).
+
+        ``index`` has the leading shape of ``t`` without its last axis (one transition per
+        row of times). The same values as :meth:`b`, one piece lookup for all derivatives.
+        """
+        idx = np.asarray(index)[..., None]
+        t = np.asarray(t, dtype=float)
+        s1 = self.starts[idx]
+        initial = ~np.isfinite(s1)
+        s1 = np.where(initial, 0.0, s1)
+        span = np.where(initial, 1.0, self.ends[idx]) - s1
+        vals = progress_derivatives(self.kind, (t - s1) / span, count)  # (count, ..., T)
+        vals = np.moveaxis(vals, 0, -2)  # (..., count, T)
+        scale = span[..., None, :] ** -np.arange(count, dtype=float)[:, None]
+        vals = vals * scale
+        held = np.zeros(count)
+        held[0] = 1.0
+        return np.where(initial[..., None, :], held[:, None], vals)
+
     def in_transition(self, t: FloatArray | float) -> NDArray[np.bool_]:
         """True while a transition is under way (Algorithm 2, line 2: t < t_s2)."""
         idx = self.active(t)
@@ -171,19 +193,32 @@ class ShapeSchedule:
         q(t+s) = q + β1(s) (G - q) + β2(s) (G' - G).
         """
         t = np.asarray(t, dtype=float)
+        if t.ndim == 0 and self._settled_over_horizon(float(t), float(solver.nodes.max())):
+            # No transition under way or starting within the horizon: both profiles are 0
+            # (the common case between shape changes; one replan per robot at 40 Hz).
+            zeros = np.zeros(solver.order + 1)
+            return zeros, zeros.copy()
         nodes = t[..., None] + solver.nodes  # (..., Q)
         idx = self.active(t)
         b_now = self.b(idx, t)
         denom = np.maximum(1.0 - b_now, 1e-12)
         k = len(solver.kappa)
-        s1 = np.stack([self.b(idx[..., None], nodes, d) for d in range(k)], axis=-2)  # (..., k, Q)
+        s1 = self.b_derivatives(idx, nodes, k)  # (..., k, Q)
         s1[..., 0, :] -= b_now[..., None]
         s1 = np.where((1.0 - b_now)[..., None, None] > 1e-12, s1 / denom[..., None, None], 0.0)
         nxt = np.minimum(idx + 1, self.offsets.shape[0] - 1)
         has_next = (idx + 1) < self.offsets.shape[0]
-        s2 = np.stack([self.b(nxt[..., None], nodes, d) for d in range(k)], axis=-2)
+        s2 = self.b_derivatives(nxt, nodes, k)
         s2 = np.where(has_next[..., None, None], s2, 0.0)
         return solver.project(s1), solver.project(s2)
+
+    def _settled_over_horizon(self, t: float, horizon: float) -> bool:
+        """True if b of the shape in force is 1 at t (its transition is over, or it is the
+        initial shape) and the next transition starts after t + horizon."""
+        idx = int(self.active(t))
+        done = idx == 0 or t >= float(self.ends[idx])
+        nxt = idx + 1
+        return done and (nxt >= self.offsets.shape[0] or t + horizon < float(self.starts[nxt]))
 
     def next_goal(
         self, t: FloatArray | float, slot: NDArray[np.int64], goal: FloatArray

@@ -131,12 +131,15 @@ class WorldBatch:
         """Advance physics by ``n_steps`` fixed steps of ``dt``."""
         cfg = self.failsafe_config
         for _ in range(n_steps):
-            stale = (self.time - self.last_command_time) > cfg.command_timeout_s
-            enter = stale & (self.failsafe == FAILSAFE_NONE)
-            if np.any(enter):
-                self.failsafe = np.where(enter, FAILSAFE_HOVER, self.failsafe)
-                self.failsafe_since = np.where(enter, self.time, self.failsafe_since)
-            if np.any(self.failsafe != FAILSAFE_NONE):
+            # Scalar pre-checks first: at 1 kHz the array tests cost more than the step's
+            # arithmetic for a handful of vehicles, and they are almost always false.
+            if self.time - float(self.last_command_time.min()) > cfg.command_timeout_s:
+                stale = (self.time - self.last_command_time) > cfg.command_timeout_s
+                enter = stale & (self.failsafe == FAILSAFE_NONE)
+                if np.any(enter):
+                    self.failsafe = np.where(enter, FAILSAFE_HOVER, self.failsafe)
+                    self.failsafe_since = np.where(enter, self.time, self.failsafe_since)
+            if self.failsafe.any():  # FAILSAFE_NONE is 0
                 to_descend = (self.failsafe == FAILSAFE_HOVER) & (
                     self.time - self.failsafe_since > cfg.hover_s
                 )

@@ -181,10 +181,34 @@ class SafetyMonitor:
             raise InvalidParameter(
                 f"positions: expected shape {(self.n_trials, self.n_robots, 3)}, got {x.shape}"
             )
-        self._steps += 1
-        if self._pair_i.size == 0:
+        alive = None if alive_mask is None else np.asarray(alive_mask, dtype=bool)
+        if alive is not None and alive.shape != (self.n_trials, self.n_robots):
+            raise InvalidParameter(
+                f"alive_mask: expected shape {(self.n_trials, self.n_robots)}, got {alive.shape}"
+            )
+        self.update_many(x[None], None if alive is None else alive[None])
+
+    def update_many(self, positions: ArrayLike, alive_mask: ArrayLike | None = None) -> None:
+        """Account S successive instants at once: the same counts as S calls of :meth:`update`.
+
+        Why: the world process checks every 1 kHz physics step but steps 6 or 7 of them per
+        mocap frame; one call per frame does the pairwise work in one set of array operations.
+
+        Parameters
+        ----------
+        positions : (S, T, N, 3) array, m, oldest instant first.
+        alive_mask : (S, T, N) bool array (see :meth:`update`). Default: all alive.
+        """
+        x = np.asarray(positions, dtype=np.float64)
+        if x.ndim != 4 or x.shape[1:] != (self.n_trials, self.n_robots, 3):
+            raise InvalidParameter(
+                f"positions: expected shape (S, {self.n_trials}, {self.n_robots}, 3), got {x.shape}"
+            )
+        instants = x.shape[0]
+        self._steps += instants
+        if self._pair_i.size == 0 or instants == 0:
             return
-        relative = x[:, self._pair_j] - x[:, self._pair_i]  # (T, P, 3)
+        relative = x[:, :, self._pair_j] - x[:, :, self._pair_i]  # (S, T, P, 3)
         # squared distances throughout (no square root per step); the minimum is rooted on read
         component_sq = relative * relative
         horizontal_sq = component_sq[..., 0] + component_sq[..., 1]
@@ -198,21 +222,23 @@ class SafetyMonitor:
         )  # the same test as inside_downwash
         if alive_mask is not None:
             alive = np.asarray(alive_mask, dtype=bool)
-            if alive.shape != (self.n_trials, self.n_robots):
+            if alive.shape != x.shape[:3]:
                 raise InvalidParameter(
-                    f"alive_mask: expected shape {(self.n_trials, self.n_robots)}, "
-                    f"got {alive.shape}"
+                    f"alive_mask: expected shape {x.shape[:3]}, got {alive.shape}"
                 )
-            both = alive[:, self._pair_i] & alive[:, self._pair_j]
+            both = alive[:, :, self._pair_i] & alive[:, :, self._pair_j]
             contact &= both
             envelope &= both
             distance_sq = np.where(both, distance_sq, np.inf)
-        # an event is a pair that enters the region now and was outside at the last update
-        self._collisions += np.count_nonzero(contact & ~self._in_contact, axis=1)
-        self._near_misses += np.count_nonzero(envelope & ~self._in_envelope, axis=1)
-        self._in_contact = contact
-        self._in_envelope = envelope
-        np.minimum(self._min_pair_sq, distance_sq, out=self._min_pair_sq)
+        # an event is a pair that enters the region at an instant and was outside at the one
+        # before (the last instant of the previous call for the first)
+        was_contact = np.concatenate([self._in_contact[None], contact[:-1]])
+        was_envelope = np.concatenate([self._in_envelope[None], envelope[:-1]])
+        self._collisions += np.count_nonzero(contact & ~was_contact, axis=(0, 2))
+        self._near_misses += np.count_nonzero(envelope & ~was_envelope, axis=(0, 2))
+        self._in_contact = contact[-1]
+        self._in_envelope = envelope[-1]
+        np.minimum(self._min_pair_sq, distance_sq.min(axis=0), out=self._min_pair_sq)
 
     def summary(self) -> SafetySummary:
         """Per-trial statistics so far (copies; the monitor keeps accumulating)."""

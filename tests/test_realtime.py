@@ -1,0 +1,237 @@
+"""Realtime scheduling (zform.runtime.realtime) and the replanning worker (zform.runtime.worker).
+
+The scheduling tests that change a policy run in a child process, so the test process itself
+never runs under SCHED_FIFO. Whether this machine grants SCHED_FIFO is found out by trying it
+(a child process); the code under test must then report exactly what the kernel did.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import shutil
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from system_probe import fifo_granted
+
+from zform.errors import InvalidParameter
+from zform.runtime import realtime
+from zform.runtime.messages import DropCounter
+from zform.runtime.realtime import Scheduling, apply_realtime_priority, check_priority
+from zform.runtime.transport import Inbox
+from zform.runtime.worker import LatestRequestWorker
+
+CHILD = """
+import json, os, threading
+from zform.runtime.realtime import apply_realtime_priority, lower_this_thread
+got = apply_realtime_priority({prio})
+seen = {{}}
+def worker():
+    seen["thread_policy_before"] = os.sched_getscheduler(0)
+    seen["lowered_to"] = lower_this_thread(got)
+    seen["thread_priority_after"] = os.sched_getparam(0).sched_priority
+th = threading.Thread(target=worker); th.start(); th.join()
+print(json.dumps({{
+    "scheduling": got.to_json(),
+    "main_policy": os.sched_getscheduler(0),
+    "main_priority": os.sched_getparam(0).sched_priority,
+    "fifo": os.SCHED_FIFO,
+    **seen,
+}}))
+"""
+
+
+def _child(prio: int) -> dict[str, object]:
+    out = subprocess.run(
+        [sys.executable, "-c", CHILD.format(prio=prio)],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
+    result: dict[str, object] = json.loads(out.stdout.strip().splitlines()[-1])
+    result["stderr"] = out.stderr
+    return result
+
+
+@pytest.mark.parametrize("bad", [-1, 99, 1000, 2.5, True, "10", None])
+def test_priority_must_be_an_int_in_range(bad: object) -> None:
+    with pytest.raises(InvalidParameter):
+        check_priority(bad)  # type: ignore[arg-type]
+
+
+def test_priority_zero_leaves_the_scheduler_alone() -> None:
+    before = os.sched_getscheduler(0)
+    got = apply_realtime_priority(0)
+    assert os.sched_getscheduler(0) == before
+    assert got.requested == 0 and got.error is None
+
+
+def test_a_refused_priority_is_reported_not_raised(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def refuse(*args: object) -> None:
+        raise PermissionError(1, "Operation not permitted")
+
+    monkeypatch.setattr(realtime.os, "sched_setscheduler", refuse)
+    got = apply_realtime_priority(10)
+    assert got == Scheduling(10, "other", 0, got.error)
+    assert got.error is not None and "CAP_SYS_NICE" in got.error
+    assert "not set" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="needs Linux scheduling")
+def test_the_report_matches_what_the_kernel_granted() -> None:
+    child = _child(10)
+    sched = child["scheduling"]
+    assert isinstance(sched, dict)
+    if fifo_granted():
+        assert sched == {"requested": 10, "policy": "fifo", "priority": 10, "error": None}
+        assert child["main_policy"] == child["fifo"] and child["main_priority"] == 10
+        # Threads started afterwards inherit the policy (Zenoh's, the replan thread) ...
+        assert child["thread_policy_before"] == child["fifo"]
+        # ... and the replan thread runs one level below control.
+        assert child["lowered_to"] == 9 and child["thread_priority_after"] == 9
+    else:
+        assert sched["policy"] == "other" and sched["error"]
+        assert child["main_policy"] != child["fifo"]
+        assert child["lowered_to"] == 0
+        assert "not set" in str(child["stderr"])
+
+
+def test_the_launcher_runs_the_world_one_level_above_the_agents() -> None:
+    from zform.runtime.launcher import Launcher
+    from zform.scenario import load_scenario
+
+    sc = load_scenario("square-to-line")
+    lch = Launcher("square-to-line", sc, agents=4, clock="realtime", actions=[], rt_priority=10)
+    assert lch._priority_args(realtime.WORLD_PRIORITY_OFFSET) == ["--rt-priority", "11"]
+    assert lch._priority_args(0) == ["--rt-priority", "10"]
+    top = Launcher("square-to-line", sc, agents=4, clock="realtime", actions=[], rt_priority=98)
+    assert top._priority_args(realtime.WORLD_PRIORITY_OFFSET) == ["--rt-priority", "98"]
+    off = Launcher("square-to-line", sc, agents=4, clock="realtime", actions=[])
+    assert off._priority_args(realtime.WORLD_PRIORITY_OFFSET) == []
+    with pytest.raises(InvalidParameter):
+        Launcher("square-to-line", sc, agents=4, clock="realtime", actions=[], rt_priority=-3)
+
+
+# ----------------------------------------------------------------------------- the worker
+
+
+def test_worker_runs_the_newest_request_and_counts_the_superseded() -> None:
+    seen: list[int] = []
+    gate = threading.Event()
+    started = threading.Event()
+
+    def work(v: int) -> None:
+        started.set()
+        gate.wait(5.0)
+        seen.append(v)
+
+    w: LatestRequestWorker[int] = LatestRequestWorker(work, name="test")
+    try:
+        w.request(1)
+        assert started.wait(5.0)  # 1 runs (blocked on the gate)
+        w.request(2)  # waits ...
+        w.request(3)  # ... and is replaced by 3
+        assert w.busy
+        gate.set()
+        assert w.wait_idle(5.0)
+        assert seen == [1, 3]
+        assert (w.completed, w.superseded) == (2, 1)
+        assert not w.busy
+    finally:
+        w.close()
+
+
+def test_worker_error_reaches_the_requesting_thread() -> None:
+    def work(v: int) -> None:
+        raise ValueError(f"bad {v}")
+
+    w: LatestRequestWorker[int] = LatestRequestWorker(work, name="test")
+    w.request(7)
+    assert not w.wait_idle(5.0) or w._error is not None
+    deadline = time.monotonic() + 5.0
+    while w._error is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    with pytest.raises(ValueError, match="bad 7"):
+        w.check()
+    with pytest.raises(ValueError):
+        w.request(8)
+    w.close()
+
+
+def test_worker_close_does_not_hang_and_refuses_new_work() -> None:
+    ran = threading.Event()
+    w: LatestRequestWorker[int] = LatestRequestWorker(lambda v: ran.set(), name="test")
+    w.request(1)
+    assert ran.wait(5.0)
+    t0 = time.monotonic()
+    w.close()
+    assert time.monotonic() - t0 < 2.0
+    assert not w._thread.is_alive()
+    with pytest.raises(RuntimeError):
+        w.request(2)
+
+
+def test_worker_runs_on_start_on_its_own_thread() -> None:
+    where: list[str] = []
+    w: LatestRequestWorker[int] = LatestRequestWorker(
+        lambda v: None, name="named", on_start=lambda: where.append(threading.current_thread().name)
+    )
+    w.request(1)
+    assert w.wait_idle(5.0)
+    w.close()
+    assert where == ["named"]
+
+
+# ----------------------------------------------------------------------------- arrival stamps
+
+
+def test_inbox_stamps_each_sample_on_arrival() -> None:
+    box = Inbox(4, DropCounter(), "ring_overflow")
+    before = time.perf_counter()
+    box._push("k", b"a")
+    after = time.perf_counter()
+    time.sleep(0.02)  # waiting in the inbox must count: the stamp is the arrival, not the read
+    item = box.recv_stamped(1.0)
+    assert item is not None
+    key, payload, stamp = item
+    assert (key, payload) == ("k", b"a")
+    assert before <= stamp <= after
+    box._push("k", b"b")
+    assert box.recv(1.0) == ("k", b"b")
+    assert box.recv_stamped(0.01) is None
+
+
+@pytest.mark.skipif(shutil.which("setpriv") is None, reason="needs util-linux setpriv")
+def test_a_kernel_refusal_is_reported_as_the_default_scheduler() -> None:
+    # Without CAP_SYS_NICE (dropped from the bounding set) and no RLIMIT_RTPRIO, the kernel
+    # refuses SCHED_FIFO, root or not.
+    out = subprocess.run(
+        [
+            "setpriv",
+            "--bounding-set=-sys_nice",
+            "--inh-caps=-sys_nice",
+            sys.executable,
+            "-c",
+            CHILD.format(prio=10),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0)),
+    )
+    if "setpriv:" in out.stderr and out.returncode != 0:
+        pytest.skip(f"setpriv cannot drop capabilities here: {out.stderr.strip()}")
+    assert out.returncode == 0, out.stderr
+    child = json.loads(out.stdout.strip().splitlines()[-1])
+    assert child["scheduling"]["policy"] == "other"
+    assert "CAP_SYS_NICE" in child["scheduling"]["error"]
+    assert child["main_policy"] != child["fifo"]
+    assert "not set" in out.stderr

@@ -1,0 +1,61 @@
+"""The shape schedule's fast paths against the general ones they stand in for."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from zform.planner import follower_solver
+from zform.scenario import load_scenario
+from zform.shapes import Progress, progress, progress_derivatives
+from zform.team.schedule import ShapeSchedule
+
+SCENARIOS = ("square-to-line", "hexagon-to-v", "leader-follow", "study2", "grid-to-line-9")
+
+
+@pytest.mark.parametrize("kind", list(Progress))
+def test_all_derivatives_at_once_equal_one_at_a_time(kind: Progress) -> None:
+    u = np.concatenate([np.linspace(-0.5, 1.5, 4001), [0.0, 1.0, 0.1464, 0.5]])
+    stacked = progress_derivatives(kind, u, 5)
+    for k in range(5):
+        one = progress(kind, u, 0.0, 1.0, k)
+        # Near a zero crossing the summation order shows: absolute, at the derivative's scale.
+        np.testing.assert_allclose(stacked[k], one, rtol=0, atol=1e-13 * (1 + np.max(np.abs(one))))
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+@pytest.mark.parametrize("kind", list(Progress))
+def test_b_derivatives_equal_b(name: str, kind: Progress) -> None:
+    sch = dataclasses.replace(ShapeSchedule.from_scenario(load_scenario(name)), kind=kind)
+    t = np.linspace(-1.0, 25.0, 2601)
+    for index in range(sch.offsets.shape[0]):
+        stacked = sch.b_derivatives(np.asarray(index), t, 3)
+        for k in range(3):
+            one = sch.b(index, t, k)
+            np.testing.assert_allclose(
+                stacked[k], one, rtol=0, atol=1e-13 * (1 + np.max(np.abs(one)))
+            )
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+@pytest.mark.parametrize("kind", list(Progress))
+def test_settled_horizon_profiles_are_exactly_the_general_ones(
+    name: str, kind: Progress, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    sc = load_scenario(name)
+    sch = dataclasses.replace(ShapeSchedule.from_scenario(sc), kind=kind)
+    solver = follower_solver()
+    reach = float(solver.nodes.max())
+    edges = np.concatenate([sch.starts[1:] - reach, sch.starts[1:], sch.ends[1:]])
+    times = np.concatenate([np.linspace(-1.0, sc.duration_s + 2.0, 2001), edges])
+    times = np.concatenate([times, np.nextafter(times, -np.inf), np.nextafter(times, np.inf)])
+    settled = [t for t in times if sch._settled_over_horizon(float(t), reach)]
+    assert 0 < len(settled) < times.size  # both cases occur
+    fast = [sch.horizon_profiles(float(t), solver) for t in settled]
+    monkeypatch.setattr(ShapeSchedule, "_settled_over_horizon", lambda self, t, h: False)
+    for t, (b1, b2) in zip(settled, fast, strict=True):
+        g1, g2 = sch.horizon_profiles(float(t), solver)  # the general computation
+        assert not np.any(b1) and not np.any(b2)
+        assert not np.any(g1) and not np.any(g2), t  # exactly what the fast path returns
