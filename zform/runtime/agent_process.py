@@ -3,12 +3,18 @@
 The agent is driven by its own mocap stream: each pose carries the world's (synchronised,
 A2) time, so the same loop runs in ``realtime`` (the world paces poses by the wall clock) and
 in ``lockstep`` (the world waits for every live agent's answer before the next frame). Per
-pose: estimate; at 40 Hz replan and publish the plan; at 50 Hz send a command; in lockstep,
-acknowledge the frame.
+pose: estimate; at 50 Hz send a command; at 40 Hz ask for a replan; in lockstep, acknowledge
+the frame.
 
-Neighbours' plans arrive on Zenoh threads; they are validated (``messages``), filtered by
-sequence number, counted when dropped, and the latest per sender is kept under a lock. Range
-gating (A3) happens in the core, from the sender's broadcast state and this robot's own.
+In realtime the replan runs on its own thread (:mod:`zform.runtime.worker`), below the
+control loop's priority under SCHED_FIFO (:mod:`zform.runtime.realtime`), so a pose never
+waits for a replan; in lockstep it runs inline, before the frame is acknowledged. Latencies
+count from a pose's arrival in this process.
+
+Neighbours' plans queue raw on Zenoh threads and are decoded at each replan; they are
+validated (``messages``), filtered by sequence number, counted when dropped, and the latest
+per sender is kept under a lock. Range gating (A3) happens in the core, from the sender's
+broadcast state and this robot's own.
 
 Plan traffic is flat (every plan on ``plan/<id>``, every agent hears all N) or, with
 ``scoped=True``, neighbour-scoped (:mod:`zform.team.zones`): the plan goes out under the
