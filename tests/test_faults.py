@@ -16,7 +16,6 @@ import sys
 import textwrap
 import threading
 import time
-from collections.abc import Callable
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -24,6 +23,7 @@ from typing import Any
 import numpy as np
 import pytest
 from short_scenarios import short_study1
+from testkit import assert_all_gone, wait_for
 from typer.testing import CliRunner
 
 from zform.assignment import ACCEPTING, COMMITTED, IDLE, PROPOSING, TradeState
@@ -55,15 +55,6 @@ PROMPT_CLOSE_S = 0.5  # close() with samples pending returns this soon
 EXIT_TIMEOUT_S = 5.0  # a process leaving main with delayed samples pending exits this soon
 CONNECT_TIMEOUT_S = 5.0
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _wait_for(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.005) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(poll_s)
-    return predicate()
 
 
 class Sink:
@@ -176,7 +167,7 @@ def test_delay_lies_within_delay_and_delay_plus_jitter() -> None:
             sent[_payload(i)] = time.monotonic()
             inj.submit(PLAN_KEY, _payload(i), sink)
             time.sleep(0.002)
-        assert _wait_for(lambda: len(sink) == n, 5.0)
+        assert wait_for(lambda: len(sink) == n, 5.0)
     finally:
         inj.close()
     waits = np.array([t - sent[p] for t, _, p in sink.items])
@@ -195,7 +186,7 @@ def test_fixed_delay_without_loss_keeps_every_sample_in_order() -> None:
     try:
         for i in range(n):
             inj.submit(PLAN_KEY, _payload(i), sink)
-        assert _wait_for(lambda: len(sink) == n, 5.0)
+        assert wait_for(lambda: len(sink) == n, 5.0)
     finally:
         inj.close()
     assert sink.payloads() == [_payload(i) for i in range(n)]
@@ -248,7 +239,7 @@ def test_transport_injects_on_receive_between_two_sessions() -> None:
         while ring.recv(0.05) is None:  # probes until the route is up (some are lost)
             assert time.monotonic() < deadline, "no link"
             tx.put(PLAN_KEY, b"probe")
-        assert _wait_for(lambda: rx.faults.pending == 0, 1.0)
+        assert wait_for(lambda: rx.faults.pending == 0, 1.0)
         time.sleep(0.1)
         ring.drain()
         lost0 = rx.drops.get(INJECTED_LOSS)
@@ -264,7 +255,7 @@ def test_transport_injects_on_receive_between_two_sessions() -> None:
             got.extend(p for _, p in ring.drain())
             return len(got) + rx.drops.get(INJECTED_LOSS) - lost0 >= n and len(sink) >= n
 
-        assert _wait_for(settled, 5.0)
+        assert wait_for(settled, 5.0)
         lost = rx.drops.get(INJECTED_LOSS) - lost0
         assert lost + len(got) == n
         assert abs(lost / n - 0.4) <= SIGMAS * math.sqrt(0.4 * 0.6 / n)
@@ -537,9 +528,7 @@ def test_zform_up_with_loss_and_delay_flies_without_collision(tmp_path: Path) ->
     assert report.exists(), f"{result.output}; logs in {tmp_path / 'run'}"
     doc = json.loads(report.read_text())
     rt = doc["runtime"]
-    for pid in rt["pids"].values():  # nothing left behind
-        with pytest.raises(ProcessLookupError):
-            os.kill(pid, 0)
+    assert_all_gone(rt["pids"].values())  # nothing left behind
     faults = rt["faults"]
     assert faults["active"] and faults["loss"] == 0.1 and faults["delay_ms"] == 50.0
     assert faults["agents_reporting"] == 4

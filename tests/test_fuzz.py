@@ -9,7 +9,6 @@ per-reason accounting against the processes' own counters.
 
 from __future__ import annotations
 
-import os
 from collections import Counter
 from pathlib import Path
 from typing import Any
@@ -18,6 +17,7 @@ import msgpack
 import numpy as np
 import pytest
 from short_scenarios import short_study1
+from testkit import assert_all_gone
 
 from zform.errors import InvalidMessage
 from zform.runtime import fuzz as f
@@ -205,9 +205,7 @@ def test_live_team_under_fuzz_counts_every_message(tmp_path: Path) -> None:
     # A plan reaches the world and three agents: more deliveries than messages sent.
     assert sum(r["fuzz_received"] for r in rows.values()) > result["messages_sent"]
     assert result["ok"] is True
-    for pid in (p for p in _pids(tmp_path / "run")):  # nothing left behind
-        with pytest.raises(ProcessLookupError):
-            os.kill(pid, 0)
+    assert_all_gone(_pids(tmp_path / "run"))  # nothing left behind
 
 
 def _pids(workdir: Path) -> list[int]:

@@ -17,7 +17,7 @@ import threading
 import time
 
 import pytest
-from system_probe import fifo_granted
+from testkit import fifo_granted
 
 from zform.errors import InvalidParameter
 from zform.runtime import realtime
@@ -155,11 +155,8 @@ def test_worker_error_reaches_the_requesting_thread() -> None:
 
     w: LatestRequestWorker[int] = LatestRequestWorker(work, name="test")
     w.request(7)
-    assert not w.wait_idle(5.0) or w._error is not None
-    deadline = time.monotonic() + 5.0
-    while w._error is None and time.monotonic() < deadline:
-        time.sleep(0.01)
-    with pytest.raises(ValueError, match="bad 7"):
+    assert w.wait_idle(5.0)  # the failed request is over ...
+    with pytest.raises(ValueError, match="bad 7"):  # ... and its error is the caller's
         w.check()
     with pytest.raises(ValueError):
         w.request(8)
@@ -227,6 +224,8 @@ def test_a_kernel_refusal_is_reported_as_the_default_scheduler() -> None:
         timeout=60,
         preexec_fn=lambda: resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0)),
     )
+    # setpriv itself needs CAP_SETPCAP to change the bounding set; where even that is
+    # refused (an unprivileged container), the refusal path cannot be staged here.
     if "setpriv:" in out.stderr and out.returncode != 0:
         pytest.skip(f"setpriv cannot drop capabilities here: {out.stderr.strip()}")
     assert out.returncode == 0, out.stderr

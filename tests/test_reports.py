@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from testkit import run_launcher
 
 from zform.cli.report import write_json_atomic, write_npz_atomic, write_text_atomic
 
@@ -90,13 +91,7 @@ def test_sigterm_of_the_world_leaves_a_partial_report_and_recording(tmp_path: Pa
             sent.append(lch.live.time)
             lch.procs["world"].send_signal(signal.SIGTERM)
 
-    try:
-        doc = launcher.run(on_tick=cut_short)
-    finally:
-        pids = list(launcher.pids().values())
-    for pid in pids:  # nothing left behind
-        with pytest.raises(ProcessLookupError):
-            os.kill(pid, 0)
+    doc, _ = run_launcher(launcher, on_tick=cut_short)
     assert sent, "the run ended before the world could be stopped"
     assert launcher.procs["world"].returncode is not None
     report = json.loads((tmp_path / "run" / "report.json").read_text())

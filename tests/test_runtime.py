@@ -7,13 +7,12 @@ terminated on every exit path; each test checks that none is left behind.
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
 import pytest
 from short_scenarios import short_study1
-from system_probe import fifo_granted
+from testkit import fifo_granted, run_launcher
 
 from zform.runtime.launcher import Action, Launcher
 from zform.scenario import load_scenario
@@ -71,13 +70,7 @@ def fly(
         timeout_s=120.0,
         rt_priority=rt_priority,
     )
-    try:
-        doc = launcher.run()
-    finally:
-        pids = list(launcher.pids().values())
-    for pid in pids:  # nothing left behind
-        with pytest.raises(ProcessLookupError):
-            os.kill(pid, 0)
+    doc, pids = run_launcher(launcher)
     assert doc.get("summary"), f"no report; logs in {tmp_path / 'run'}"
     assert len(set(pids)) == sc.robots + 1  # world + one process per robot, distinct PIDs
     return doc

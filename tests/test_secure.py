@@ -22,6 +22,7 @@ from typing import Any
 
 import pytest
 from short_scenarios import short_study1
+from testkit import run_launcher
 from typer.testing import CliRunner
 
 from zform.cli.main import app
@@ -427,13 +428,7 @@ def test_zform_up_flies_in_the_secure_profile(tmp_path: Path) -> None:
         except TransportError:
             refused.append(True)
 
-    try:
-        doc = launcher.run(on_tick=probe)
-    finally:
-        pids = list(launcher.pids().values())
-    for pid in pids:  # nothing left behind
-        with pytest.raises(ProcessLookupError):
-            os.kill(pid, 0)
+    doc, _ = run_launcher(launcher, on_tick=probe)
     assert refused == [True]
     assert launcher.swarm == "secure-up"
     s = doc["summary"]

@@ -14,6 +14,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 
 import pytest
+from testkit import wait_for
 
 from zform.errors import InvalidParameter, TransportError
 from zform.runtime import keys
@@ -40,15 +41,6 @@ CHILD_READY_TIMEOUT_S = 15.0
 """Time for a child process to import zenoh and connect."""
 
 REPO = Path(__file__).resolve().parents[1]
-
-
-def _wait_for(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.005) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(poll_s)
-    return predicate()
 
 
 def _cfg(port: int, connect: int | None = None, swarm: str = SWARM) -> TransportConfig:
@@ -167,7 +159,7 @@ def test_two_sessions_exchange_messages_in_order(pair: tuple[Transport, Transpor
     payloads = [i.to_bytes(2, "big") for i in range(200)]
     for payload in payloads:
         assert b.put(keys.plan(SWARM, 7), payload)
-    assert _wait_for(lambda: len(got) >= len(payloads), 2.0)
+    assert wait_for(lambda: len(got) >= len(payloads), 2.0)
     with lock:
         tail = [p for k, p in got if p != b"probe"]
         assert {k for k, _ in got} == {keys.plan(SWARM, 7)}
@@ -213,7 +205,7 @@ def test_callback_exception_is_counted_and_thread_survives(
     for _ in range(3):
         b.put(keys.trade(SWARM, 1), b"boom")
     b.put(keys.trade(SWARM, 1), b"after")
-    assert _wait_for(lambda: b"after" in good, 2.0)
+    assert wait_for(lambda: b"after" in good, 2.0)
     assert a.drops.get(CALLBACK_ERROR) == 3
 
 
@@ -261,17 +253,17 @@ def test_presence_appears_and_vanishes_on_close(pair: tuple[Transport, Transport
         keys.presence_all(SWARM), lambda k, alive: events.append((time.monotonic(), k, alive))
     )
     # history=True: a's own token, declared before the watch, is reported.
-    assert _wait_for(
+    assert wait_for(
         lambda: (keys.presence(SWARM, "world", 0), True) in [(k, v) for _, k, v in events], 2.0
     )
     b.declare_presence(key)
-    assert _wait_for(lambda: any(k == key and v for _, k, v in events), CONNECT_TIMEOUT_S)
-    assert _wait_for(lambda: key in a.get_presence(keys.presence_all(SWARM)), CONNECT_TIMEOUT_S)
+    assert wait_for(lambda: any(k == key and v for _, k, v in events), CONNECT_TIMEOUT_S)
+    assert wait_for(lambda: key in a.get_presence(keys.presence_all(SWARM)), CONNECT_TIMEOUT_S)
     assert keys.parse_presence(key) == ("agent", 4)
 
     closed_at = time.monotonic()
     b.close()
-    assert _wait_for(lambda: any(k == key and not v for _, k, v in events), CLEAN_CLOSE_S)
+    assert wait_for(lambda: any(k == key and not v for _, k, v in events), CLEAN_CLOSE_S)
     gone_at = next(t for t, k, v in events if k == key and not v)
     print(f"token removed {1e3 * (gone_at - closed_at):.1f} ms after close")
     assert key not in a.get_presence(keys.presence_all(SWARM))
@@ -283,9 +275,9 @@ def test_undeclared_token_is_reported_dead(pair: tuple[Transport, Transport]) ->
     events: list[tuple[str, bool]] = []
     a.watch_presence(keys.presence_all(SWARM), lambda k, alive: events.append((k, alive)))
     token = b.declare_presence(key)
-    assert _wait_for(lambda: (key, True) in events, CONNECT_TIMEOUT_S)
+    assert wait_for(lambda: (key, True) in events, CONNECT_TIMEOUT_S)
     token.close()
-    assert _wait_for(lambda: (key, False) in events, CLEAN_CLOSE_S)
+    assert wait_for(lambda: (key, False) in events, CLEAN_CLOSE_S)
 
 
 # ------------------------------------------------------------------------- processes
@@ -371,12 +363,12 @@ def test_sigkilled_peer_is_declared_dead_within_lease(
     proc = _spawn_child(free_tcp_port(), port, "loop")
     try:
         _wait_ready(proc)
-        assert _wait_for(lambda: any(k == CHILD_KEY and v for _, k, v in events), 5.0)
+        assert wait_for(lambda: any(k == CHILD_KEY and v for _, k, v in events), 5.0)
         time.sleep(0.2)  # let keep-alives settle
         killed_at = time.monotonic()
         os.kill(proc.pid, signal.SIGKILL)
         bound = LEASE_MS / 1e3 + DETECTION_MARGIN_S
-        assert _wait_for(lambda: any(k == CHILD_KEY and not v for _, k, v in events), 3.0)
+        assert wait_for(lambda: any(k == CHILD_KEY and not v for _, k, v in events), 3.0)
         dead_at = next(t for t, k, v in events if k == CHILD_KEY and not v)
         latency = dead_at - killed_at
         print(f"SIGKILL detection latency: {1e3 * latency:.0f} ms (lease {LEASE_MS} ms)")
@@ -397,12 +389,12 @@ def test_frozen_peer_is_declared_dead_by_lease_expiry(
     proc = _spawn_child(free_tcp_port(), port, "loop")
     try:
         _wait_ready(proc)
-        assert _wait_for(lambda: any(k == CHILD_KEY and v for _, k, v in events), 5.0)
+        assert wait_for(lambda: any(k == CHILD_KEY and v for _, k, v in events), 5.0)
         time.sleep(0.2)
         stopped_at = time.monotonic()
         os.kill(proc.pid, signal.SIGSTOP)
         bound = LEASE_MS / 1e3 + DETECTION_MARGIN_S
-        assert _wait_for(lambda: any(k == CHILD_KEY and not v for _, k, v in events), 3.0)
+        assert wait_for(lambda: any(k == CHILD_KEY and not v for _, k, v in events), 3.0)
         dead_at = next(t for t, k, v in events if k == CHILD_KEY and not v)
         latency = dead_at - stopped_at
         print(f"silent-peer (SIGSTOP) detection latency: {1e3 * latency:.0f} ms")
@@ -419,7 +411,7 @@ def test_sigterm_exits_cleanly_and_promptly(
     proc = _spawn_child(free_tcp_port(), port, "loop")
     try:
         _wait_ready(proc)
-        assert _wait_for(lambda: any(k == CHILD_KEY and v for _, k, v in events), 5.0)
+        assert wait_for(lambda: any(k == CHILD_KEY and v for _, k, v in events), 5.0)
         sent_at = time.monotonic()
         proc.send_signal(signal.SIGTERM)
         rc = proc.wait(timeout=EXIT_TIMEOUT_S)
@@ -429,7 +421,7 @@ def test_sigterm_exits_cleanly_and_promptly(
         assert rc == 128 + signal.SIGTERM, stderr
         assert "Traceback" not in stderr
         # A clean close removes the token at once, not after the lease expires.
-        assert _wait_for(lambda: any(k == CHILD_KEY and not v for _, k, v in events), 1.0)
+        assert wait_for(lambda: any(k == CHILD_KEY and not v for _, k, v in events), 1.0)
     finally:
         _kill(proc)
 

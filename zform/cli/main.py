@@ -6,8 +6,10 @@ input (scenario file, options).
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sys
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -34,6 +36,18 @@ def _error(exc: BaseException | str) -> None:
     """Print one error line; the message is user data (file names, values) and is printed
     verbatim, never read as rich markup."""
     console.print("[bold red]error:[/]", escape(str(exc)))
+
+
+@contextlib.contextmanager
+def _bad_input() -> Iterator[None]:
+    """A bad parameter inside the block is one error line and exit code 2, not a traceback."""
+    from zform.errors import InvalidParameter
+
+    try:
+        yield
+    except InvalidParameter as exc:
+        _error(exc)
+        raise typer.Exit(2) from exc
 
 
 def _load(scenario: str, **overrides: Any) -> Scenario:
@@ -209,16 +223,12 @@ FaultTopicsOpt = Annotated[
 
 def _faults(loss: float, delay: float, jitter: float, topics: str, seed: int) -> FaultConfig:
     """A validated FaultConfig (exit 2 on a bad value)."""
-    from zform.errors import InvalidParameter
     from zform.runtime.transport import FaultConfig
 
-    try:
+    with _bad_input():
         return FaultConfig(
             loss=loss, delay_ms=delay, jitter_ms=jitter, seed=seed, topics=_split(topics)
         )
-    except InvalidParameter as exc:
-        _error(exc)
-        raise typer.Exit(2) from exc
 
 
 def _transport(
@@ -230,10 +240,9 @@ def _transport(
     mode: str = "peer",
     gossip: bool = True,
 ) -> TransportConfig:
-    from zform.errors import InvalidParameter
     from zform.runtime.transport import TransportConfig
 
-    try:
+    with _bad_input():
         return TransportConfig(
             swarm=swarm,
             listen=listen,
@@ -242,9 +251,6 @@ def _transport(
             mode=mode,
             gossip=gossip,
         )
-    except InvalidParameter as exc:
-        _error(exc)
-        raise typer.Exit(2) from exc
 
 
 # Realtime scheduling (zform.runtime.realtime): SCHED_FIFO at this priority, 0 = default.
@@ -284,7 +290,7 @@ def _secure(
     from zform.errors import InvalidParameter
     from zform.runtime import security
 
-    try:
+    with _bad_input():
         creds = security.load_credentials(credentials)
         if creds.swarm != cfg.swarm:
             raise InvalidParameter(
@@ -305,9 +311,6 @@ def _secure(
                 f"{','.join(cfg.listen)} (or unset ZFORM_LISTEN)"
             )
         return replace(cfg, **settings)
-    except InvalidParameter as exc:
-        _error(exc)
-        raise typer.Exit(2) from exc
 
 
 def _check_clock(clock: str) -> None:
@@ -349,7 +352,6 @@ def world(
     rt_priority: RtPriorityOpt = 0,
 ) -> None:
     """The world process: physics of every vehicle, mocap at 150 Hz, safety, the report."""
-    from zform.errors import InvalidParameter
     from zform.runtime.transport import exit_on_signals
     from zform.runtime.world_process import WorldProcess
 
@@ -362,7 +364,7 @@ def world(
     # referee (swap and slot-conflict counts), so `zform up` never passes faults to it.
     cfg = replace(cfg, faults=_faults(loss, delay, jitter, fault_topics, seed))
     exit_on_signals()
-    try:
+    with _bad_input():
         wp = WorldProcess(
             sc,
             cfg,
@@ -372,9 +374,6 @@ def world(
             startup_timeout_s=startup_timeout,
             rt_priority=rt_priority,
         )
-    except InvalidParameter as exc:
-        _error(exc)
-        raise typer.Exit(2) from exc
     with wp:
         try:
             doc = wp.run()
@@ -418,7 +417,6 @@ def agent(
     rt_priority: RtPriorityOpt = 0,
 ) -> None:
     """One robot: estimation, planning at 40 Hz, trades, SE(3) control, over Zenoh."""
-    from zform.errors import InvalidParameter
     from zform.runtime.agent_process import AgentProcess
     from zform.runtime.transport import exit_on_signals
 
@@ -430,7 +428,7 @@ def agent(
     # Each robot its own fault stream: seed + robot id.
     cfg = replace(cfg, faults=_faults(loss, delay, jitter, fault_topics, seed + robot_id))
     exit_on_signals()
-    try:
+    with _bad_input():
         ap = AgentProcess(
             sc,
             robot_id,
@@ -441,9 +439,6 @@ def agent(
             scoped=scoped,
             rt_priority=rt_priority,
         )
-    except InvalidParameter as exc:
-        _error(exc)
-        raise typer.Exit(2) from exc
     with ap:
         ap.run()
 
@@ -500,25 +495,19 @@ def up(
     if n != sc.robots:
         console.print(f"[bold red]error:[/] --agents {n}: this scenario flies {sc.robots} robots")
         raise typer.Exit(2)
-    try:
+    with _bad_input():
         actions = [Action.parse("kill", k) for k in kill or []] + [
             Action.parse("stop", s) for s in stop or []
         ]
-    except InvalidParameter as exc:
-        _error(exc)
-        raise typer.Exit(2) from exc
     if kill_leader_at is not None:
         actions.append(Action("kill", 0, kill_leader_at))
     if credentials is not None:
         from zform.runtime.security import load_team
 
-        try:
+        with _bad_input():
             team = load_team(credentials)
             if team.agents < n:
                 raise InvalidParameter(f"{credentials} holds credentials for {team.agents} robots")
-        except InvalidParameter as exc:
-            _error(exc)
-            raise typer.Exit(2) from exc
     launcher = Launcher(
         scenario,
         sc,
@@ -617,14 +606,10 @@ def secure_init(
     plan keys (and plan/0, the virtual leader's), may hold only its own
     presence tokens, and receives only its own mocap.
     """
-    from zform.errors import InvalidParameter
     from zform.runtime.security import init_team
 
-    try:
+    with _bad_input():
         team = init_team(folder, swarm=swarm, agents=agents, force=force)
-    except InvalidParameter as exc:
-        _error(exc)
-        raise typer.Exit(2) from exc
     typer.echo(f"team {team.swarm!r}: world + {team.agents} robots + monitor in {team.folder}")
 
 

@@ -403,10 +403,7 @@ class Inbox:
 
     def drain(self) -> list[tuple[str, bytes]]:
         """Everything queued, oldest first (never blocks)."""
-        with self._ready:
-            items = [(k, p) for k, p, _ in self._items]
-            self._items.clear()
-            return items
+        return [(k, p) for k, p, _ in self.drain_stamped()]
 
     def drain_stamped(self) -> list[tuple[str, bytes, float]]:
         """:meth:`drain` with each sample's arrival time (``time.perf_counter()``)."""

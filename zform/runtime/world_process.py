@@ -349,6 +349,7 @@ class WorldProcess:
             if t_frame > duration + 1e-9:
                 break
             target_step = round(t_frame / dt)
+            self._drain_plans()
             self._apply_commands()
             positions, flying = [], []
             while step < target_step:
@@ -406,7 +407,6 @@ class WorldProcess:
             time.sleep(0.0002)
 
     def _apply_commands(self) -> None:
-        self._drain_plans()
         for key, payload in self._command_inbox.drain():
             self._on_command(key, payload)
         with self._lock:

@@ -460,6 +460,11 @@ def _run(
     )
 
 
+def _sample(state: VehicleState) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Position, velocity, attitude and rate of vehicle 0 of a zform state."""
+    return (state.position[0], state.velocity[0], state.attitude[0], state.angular_velocity[0])
+
+
 def simulate_zform(
     initial: VehicleState,
     controller: Controller,
@@ -473,15 +478,9 @@ def simulate_zform(
     def advance(command: AttitudeCommand) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
         nonlocal state
         state = step(state, command, params, dt)
-        return (state.position[0], state.velocity[0], state.attitude[0], state.angular_velocity[0])
+        return _sample(state)
 
-    start = (
-        initial.position[0],
-        initial.velocity[0],
-        initial.attitude[0],
-        initial.angular_velocity[0],
-    )
-    return _run(_ticks(duration_s, dt), dt, start, controller, advance)
+    return _run(_ticks(duration_s, dt), dt, _sample(initial), controller, advance)
 
 
 def simulate_rotorpy(
@@ -519,13 +518,7 @@ def simulate_rotorpy(
             np.array(state["w"]),
         )
 
-    start = (
-        initial.position[0],
-        initial.velocity[0],
-        initial.attitude[0],
-        initial.angular_velocity[0],
-    )
-    return _run(_ticks(duration_s, dt), dt, start, controller, advance)
+    return _run(_ticks(duration_s, dt), dt, _sample(initial), controller, advance)
 
 
 # ---------------------------------------------------------------------- comparison

@@ -186,7 +186,7 @@ class SafetyMonitor:
             raise InvalidParameter(
                 f"alive_mask: expected shape {(self.n_trials, self.n_robots)}, got {alive.shape}"
             )
-        self.update_many(x[None], None if alive is None else alive[None])
+        self._account(x[None], None if alive is None else alive[None])
 
     def update_many(self, positions: ArrayLike, alive_mask: ArrayLike | None = None) -> None:
         """Account S successive instants at once: the same counts as S calls of :meth:`update`.
@@ -204,6 +204,13 @@ class SafetyMonitor:
             raise InvalidParameter(
                 f"positions: expected shape (S, {self.n_trials}, {self.n_robots}, 3), got {x.shape}"
             )
+        alive = None if alive_mask is None else np.asarray(alive_mask, dtype=bool)
+        if alive is not None and alive.shape != x.shape[:3]:
+            raise InvalidParameter(f"alive_mask: expected shape {x.shape[:3]}, got {alive.shape}")
+        self._account(x, alive)
+
+    def _account(self, x: FloatArray, alive: BoolArray | None) -> None:
+        """:meth:`update_many` on checked (S, T, N, 3) positions and (S, T, N) or None."""
         instants = x.shape[0]
         self._steps += instants
         if self._pair_i.size == 0 or instants == 0:
@@ -220,12 +227,7 @@ class SafetyMonitor:
             + vertical_sq * self.downwash_half_height_m**-2
             < 1.0
         )  # the same test as inside_downwash
-        if alive_mask is not None:
-            alive = np.asarray(alive_mask, dtype=bool)
-            if alive.shape != x.shape[:3]:
-                raise InvalidParameter(
-                    f"alive_mask: expected shape {x.shape[:3]}, got {alive.shape}"
-                )
+        if alive is not None:
             both = alive[:, :, self._pair_i] & alive[:, :, self._pair_j]
             contact &= both
             envelope &= both

@@ -1,0 +1,47 @@
+"""Helpers shared by the test modules (not a test module): waiting, process hygiene, and
+what this machine allows."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterable
+from typing import Any
+
+import pytest
+
+
+def wait_for(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.005) -> bool:
+    """Poll ``predicate`` until it holds (True) or ``timeout_s`` passes (its last value)."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(poll_s)
+    return predicate()
+
+
+def assert_all_gone(pids: Iterable[int]) -> None:
+    """Every process a test started has exited: the suite leaves nothing behind."""
+    for pid in pids:
+        with pytest.raises(ProcessLookupError):
+            os.kill(pid, 0)
+
+
+def run_launcher(launcher: Any, on_tick: Any = None) -> tuple[dict[str, Any], list[int]]:
+    """Run a :class:`zform.runtime.launcher.Launcher` to its end; its report and the PIDs it
+    started, checked gone afterwards."""
+    try:
+        doc: dict[str, Any] = launcher.run(on_tick=on_tick)
+    finally:
+        pids = list(launcher.pids().values())
+    assert_all_gone(pids)
+    return doc, pids
+
+
+def fifo_granted() -> bool:
+    """True if a process of this user may switch itself to SCHED_FIFO (tried in a child)."""
+    probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))"
+    return subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
