@@ -89,17 +89,24 @@ def commands(draw: st.DrawFn) -> m.CommandMessage:
     )
 
 
-statuses = st.builds(
-    m.WorldStatus,
-    time=finite,
-    frame=seqs,
-    clock=st.sampled_from(m.CLOCKS),
-    alive=st.lists(ids, max_size=50).map(tuple),
-    landed=st.lists(ids, max_size=50).map(tuple),
-    collisions=seqs,
-    near_misses=seqs,
-    done=st.booleans(),
-)
+@st.composite
+def statuses(draw: st.DrawFn) -> m.WorldStatus:
+    unpiloted = draw(st.lists(st.integers(1, m.MAX_ROBOT_ID), max_size=20, unique=True))
+    positions = [draw(vec(3)) for _ in unpiloted]
+    return m.WorldStatus(
+        time=draw(finite),
+        frame=draw(seqs),
+        clock=draw(st.sampled_from(m.CLOCKS)),
+        alive=tuple(draw(st.lists(ids, max_size=50))),
+        landed=tuple(draw(st.lists(ids, max_size=50))),
+        collisions=draw(seqs),
+        near_misses=draw(seqs),
+        done=draw(st.booleans()),
+        unpiloted=tuple(unpiloted),
+        unpiloted_positions=np.array(positions).reshape(len(unpiloted), 3),
+    )
+
+
 acks = st.builds(m.AckMessage, robot_id=ids, frame=seqs)
 
 
@@ -148,7 +155,7 @@ def test_command_round_trip(msg: m.CommandMessage) -> None:
 
 
 @settings(max_examples=100, deadline=None)
-@given(statuses)
+@given(statuses())
 def test_world_status_round_trip(msg: m.WorldStatus) -> None:
     _assert_same(msg, m.decode_world_status(m.encode(msg)))
 
@@ -197,6 +204,14 @@ def _command_dict() -> dict[str, Any]:
 def _pack(d: Any) -> bytes:
     payload: bytes = msgpack.packb(d, use_bin_type=True)
     return payload
+
+
+def _status_dict() -> dict[str, Any]:
+    msg = m.WorldStatus(
+        1.0, 3, "realtime", (2, 3), (), 0, 0, False, (1,), np.array([[0.5, 0.0, 1.2]])
+    )
+    result: dict[str, Any] = msgpack.unpackb(m.encode(msg))
+    return result
 
 
 def _with(base: dict[str, Any], **changes: Any) -> bytes:
@@ -266,7 +281,26 @@ CRAFTED: list[tuple[str, str, bytes, int | None]] = [
     ("bad_value", "world_status", _pack({"v": 1, "t": "world_status", "time": 1.0, "frame": 1,
                                          "clock": "sometimes", "alive": [], "landed": [],
                                          "collisions": 0, "near_misses": 0, "done": True}), None),
+    ("bad_value", "world_status", _with(_status_dict(), unpiloted=[2, 2],
+                                        unpiloted_positions=[[0.0, 0.0, 1.0]] * 2), None),
+    ("bad_value", "world_status", _with(_status_dict(), unpiloted=[0],
+                                        unpiloted_positions=[[0.0, 0.0, 1.0]]), None),
+    ("bad_shape", "world_status", _with(_status_dict(), unpiloted=[2, 3],
+                                        unpiloted_positions=[[0.0, 0.0, 1.0]]), None),
+    ("bad_shape", "world_status", _with(_status_dict(), unpiloted=[],
+                                        unpiloted_positions=[[0.0, 0.0, 1.0]]), None),
+    ("bad_shape", "world_status", _with(_status_dict(), unpiloted_positions=[[0.0, 1.0]]), None),
+    ("not_finite", "world_status", _with(_status_dict(),
+                                         unpiloted_positions=[[0.0, math.nan, 1.0]]), None),
+    ("missing_field", "world_status", _with(_status_dict(), unpiloted_positions=_DELETE), None),
 ]  # fmt: skip
+
+
+def test_a_status_without_unpiloted_vehicles_decodes_as_none() -> None:
+    # The fields came later in v1; a world that does not send them reports none.
+    legacy = _with(_status_dict(), unpiloted=_DELETE, unpiloted_positions=_DELETE)
+    status = m.decode_world_status(legacy)
+    assert status.unpiloted == () and status.unpiloted_positions.shape == (0, 3)
 
 
 @pytest.mark.parametrize(("reason", "kind", "payload", "key_id"), CRAFTED)

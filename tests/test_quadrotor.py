@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -150,6 +151,38 @@ def test_quaternion_helpers_agree_with_scipy() -> None:
 
 
 # ---------------------------------------------------------------------- physics
+def _reference_mix(thrust: float, moment: np.ndarray, params: VehicleParams) -> np.ndarray:
+    """Squared rotor speeds for a wrench, desaturated with thrust priority (yaw given up first),
+    found by bisection on the scale of each moment part: slow, obvious, independent."""
+    lo, hi = params.rotor_speed_min_rad_s**2, params.rotor_speed_max_rad_s**2
+    allocation = params.allocation_matrix * params.k_thrust
+
+    def mix(t: float, roll_pitch: float, yaw: float) -> np.ndarray:
+        wrench = np.array([t, roll_pitch * moment[0], roll_pitch * moment[1], yaw * moment[2]])
+        return np.linalg.solve(allocation, wrench)
+
+    def fits(sq: np.ndarray) -> bool:
+        return bool(np.all(sq >= lo) and np.all(sq <= hi))
+
+    if fits(mix(thrust, 1.0, 1.0)):
+        return np.clip(mix(thrust, 1.0, 1.0), lo, hi)
+    hover_sq = mix(1.0, 0.0, 0.0)  # every rotor the same share of the thrust
+    thrust = float(np.clip(thrust, np.max(lo / hover_sq), np.min(hi / hover_sq)))
+
+    def largest(ok: Callable[[float], bool]) -> float:
+        if ok(1.0):
+            return 1.0
+        low, high = 0.0, 1.0
+        for _ in range(80):
+            mid = 0.5 * (low + high)
+            low, high = (mid, high) if ok(mid) else (low, mid)
+        return low
+
+    tilt = largest(lambda k: fits(mix(thrust, k, 0.0)))
+    yaw = largest(lambda k: fits(mix(thrust, tilt, k)))
+    return np.clip(mix(thrust, tilt, yaw), lo, hi)
+
+
 def _reference_step(
     state: quad.VehicleState, command: quad.AttitudeCommand, params: VehicleParams, dt: float
 ) -> quad.VehicleState:
@@ -167,14 +200,7 @@ def _reference_step(
         e_w = w - rot.T @ rot_d @ command.angular_velocity[b]
         gyro = np.cross(w, inertia @ w)
         moment = inertia @ (-kp * e_r - kd * e_w) + gyro
-        forces = np.linalg.solve(allocation, np.r_[command.thrust_n[b], moment])
-        speed_cmd = np.sqrt(
-            np.clip(
-                forces / params.k_thrust,
-                params.rotor_speed_min_rad_s**2,
-                params.rotor_speed_max_rad_s**2,
-            )
-        )
+        speed_cmd = np.sqrt(_reference_mix(command.thrust_n[b], moment, params))
         blend = 1 - math.exp(-dt / params.motor_time_constant_s)
         speed = state.rotor_speed[b] + blend * (speed_cmd - state.rotor_speed[b])
         thrust_moment = allocation @ (params.k_thrust * speed**2)
@@ -212,10 +238,15 @@ def test_step_matches_independent_reference() -> None:
     )
     fast = quad.step(state, command, PARAMS, DT)
     slow = _reference_step(state, command, PARAMS, DT)
-    for name in ("position", "velocity", "angular_velocity", "rotor_speed"):
+    for name in ("position", "velocity", "angular_velocity"):
         np.testing.assert_allclose(
             getattr(fast, name), getattr(slow, name), rtol=REFERENCE_STEP_TOL, atol=1e-9
         )
+    # A desaturated rotor sits at its limit up to rounding (1e-10 of omega^2 = 2.25e6): at the
+    # lower limit 0 the square root makes that up to 1e-5 rad/s (a thrust of 1e-16 N).
+    np.testing.assert_allclose(
+        fast.rotor_speed, slow.rotor_speed, rtol=REFERENCE_STEP_TOL, atol=1e-4
+    )
     np.testing.assert_allclose(
         np.abs(np.sum(fast.attitude * slow.attitude, axis=1)), 1.0, atol=1e-12
     )
@@ -411,3 +442,32 @@ def test_single_vehicle_step_matches_the_batched_step() -> None:
         s1, s2 = step(s1, c1, params), step(s2, c2, params)
     for f in fields:
         assert np.allclose(getattr(s1, f)[0], getattr(s2, f)[0], rtol=1e-9, atol=1e-9), f
+
+
+def test_a_saturating_moment_demand_keeps_the_collective_thrust() -> None:
+    """Desaturation with thrust priority (quadrotor.step): a tilt step too large for the rotors
+    is flown with the commanded collective thrust, not more. Clipping each rotor alone made the
+    rotors that the moment slows stop at 0 while the others sped up: extra thrust, a climb."""
+    params = PARAMS
+    blend = -math.expm1(-DT / params.motor_time_constant_s)
+    state = quad.hover_state(np.array([[0.0, 0.0, 1.0]]), params)
+    command = quad.AttitudeCommand(
+        thrust_n=np.array([params.weight_n]),
+        attitude=quad.quaternion_from_rotation_vector(np.array([[0.8, 0.0, 0.3]])),
+        angular_velocity=np.zeros((1, 3)),
+    )
+    rotor = state.rotor_speed[0]
+    after = quad.step(state, command, params, DT)
+    applied = rotor + (after.rotor_speed[0] - rotor) / blend  # the rotor command of the tick
+    low, high = params.rotor_speed_min_rad_s, params.rotor_speed_max_rad_s
+    assert np.any(np.isclose(applied, low) | np.isclose(applied, high))  # it did saturate
+    wrench = params.k_thrust * params.allocation_matrix @ applied**2
+    assert wrench[0] == pytest.approx(params.weight_n, rel=1e-9)  # thrust kept
+    assert wrench[1] > 0.0  # rolls toward the commanded +0.8 rad about x
+    assert abs(wrench[3]) < 1e-12  # the yaw moment is given up first (little yaw authority)
+    # Held for 0.2 s: the vehicle tilts over with the commanded thrust; it must not climb.
+    top = 1.0
+    for _ in range(200):
+        state = quad.step(state, command, params, DT)
+        top = max(top, float(state.position[0, 2]))
+    assert top < 1.0 + 1e-3

@@ -50,6 +50,56 @@ def test_written_files_are_readable_by_others(tmp_path: Path) -> None:
         assert (tmp_path / name).stat().st_mode & 0o777 == 0o644
 
 
+def _strict(text: str) -> Any:
+    """Parse as strict JSON: NaN and Infinity are not JSON."""
+
+    def refuse(name: str) -> None:
+        raise ValueError(f"non-standard JSON constant {name}")
+
+    return json.loads(text, parse_constant=refuse)
+
+
+def test_reports_are_strict_json_with_unmeasured_figures_as_null(tmp_path: Path) -> None:
+    doc = {
+        "worst_error_m": float("nan"),
+        "min_separation_m": np.float64("inf"),
+        "series": np.array([1.0, np.nan, -np.inf]),
+        "nested": [{"x": np.float32(2.5), "n": np.int64(3), "ok": np.bool_(True)}],
+        "pair": (1, "a"),
+        "none": None,
+    }
+    write_json_atomic(tmp_path / "r.json", doc)
+    assert _strict((tmp_path / "r.json").read_text()) == {
+        "worst_error_m": None,
+        "min_separation_m": None,
+        "series": [1.0, None, None],
+        "nested": [{"x": 2.5, "n": 3, "ok": True}],
+        "pair": [1, "a"],
+        "none": None,
+    }
+    with pytest.raises(TypeError, match="not JSON serialisable"):
+        write_json_atomic(tmp_path / "bad.json", {"what": object()})
+
+
+def test_the_run_summary_prints_unmeasured_figures_as_a_dash() -> None:
+    from rich.console import Console
+
+    from zform.cli.report import print_up_summary
+
+    summary = {
+        "trials": 1, "collisions": 0, "near_misses": 0, "min_separation_m": None,
+        "max_final_shape_error_m": None, "rms_shape_error_m": 0.0123, "max_swaps": 0,
+        "converged": 0, "wall_s": 1.0,
+    }  # fmt: skip
+    console = Console(record=True, width=200)
+    print_up_summary({"scenario": "s", "summary": summary, "runtime": {}}, console)
+    text = console.export_text()
+    assert "0.012 m" in text
+    assert "minimum separation" in text and "FAIL" in text
+    row = next(line for line in text.splitlines() if "max final shape error" in line)
+    assert row.rstrip(" │|").endswith("-"), row
+
+
 HOVER = """
 name = "hover-long"
 robots = 3
@@ -94,7 +144,7 @@ def test_sigterm_of_the_world_leaves_a_partial_report_and_recording(tmp_path: Pa
     doc, _ = run_launcher(launcher, on_tick=cut_short)
     assert sent, "the run ended before the world could be stopped"
     assert launcher.procs["world"].returncode is not None
-    report = json.loads((tmp_path / "run" / "report.json").read_text())
+    report = _strict((tmp_path / "run" / "report.json").read_text())
     assert report["partial"] is True
     assert report["runtime"]["partial"] is True
     assert doc["partial"] is True

@@ -7,12 +7,17 @@ terminated on every exit path; each test checks that none is left behind.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
 from short_scenarios import short_study1
-from testkit import fifo_granted, run_launcher
+from testkit import assert_all_gone, children_of, fifo_granted, run_launcher, wait_for
 
 from zform.runtime.launcher import Action, Launcher
 from zform.scenario import load_scenario
@@ -155,3 +160,30 @@ def test_realtime_priority_runs_as_reported_and_replans_off_the_control_loop(
         assert a["plan_latency_us"]["p50"] > 0
         assert a["latency_us"]["samples"] == a["commands"] > 0
     assert doc["summary"]["collisions"] == 0
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_to_zform_up_stops_its_whole_team(tmp_path: Path, signum: int) -> None:
+    """`zform up` ended by SIGTERM or SIGINT (to it alone) leaves no process of its team."""
+    path = tmp_path / "scenario.toml"
+    path.write_text(short_study1("study1-long", duration_s=60.0))
+    up = subprocess.Popen(
+        [sys.executable, "-m", "zform", "up", str(path), "--quiet", "--workdir", str(tmp_path)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    team: list[int] = []
+    try:
+        # The world and 4 agents, flying: the world has written its first partial report.
+        assert wait_for(lambda: len(children_of(up.pid)) == 5, 60.0, poll_s=0.1)
+        team = children_of(up.pid)
+        assert wait_for((tmp_path / "report.json").exists, 60.0, poll_s=0.1)
+        up.send_signal(signum)
+        assert up.wait(30.0) == 128 + signum
+        assert_all_gone(team)
+    finally:
+        for pid in [*team, up.pid]:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            up.wait(5.0)

@@ -30,6 +30,24 @@ def assert_all_gone(pids: Iterable[int]) -> None:
             os.kill(pid, 0)
 
 
+def children_of(pid: int) -> list[int]:
+    """PIDs whose parent is ``pid`` (from /proc; Linux)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat") as f:
+                stat = f.read()
+        except OSError:
+            continue  # exited meanwhile
+        # Fields after the command name, which is in parentheses and may hold spaces.
+        fields = stat.rsplit(")", 1)[1].split()
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(entry))
+    return out
+
+
 def run_launcher(launcher: Any, on_tick: Any = None) -> tuple[dict[str, Any], list[int]]:
     """Run a :class:`zform.runtime.launcher.Launcher` to its end; its report and the PIDs it
     started, checked gone afterwards."""

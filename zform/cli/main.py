@@ -7,7 +7,6 @@ input (scenario file, options).
 from __future__ import annotations
 
 import contextlib
-import json
 import sys
 from collections.abc import Iterator
 from dataclasses import replace
@@ -140,10 +139,10 @@ def bench(
     ),
 ) -> None:
     """Measure the planner, the physics, the simulator or the runtime; update BENCHMARKS.md."""
-    import json as _json
 
     from zform.cli import bench as b
-    from zform.cli.report import write_json_atomic
+    from zform.cli.report import json_text, write_json_atomic
+    from zform.runtime.transport import exit_on_signals
 
     if what not in b.RUNNERS:
         console.print(
@@ -151,8 +150,10 @@ def bench(
             f"expected one of {', '.join(b.RUNNERS)}"
         )
         raise typer.Exit(2)
+    # The runtime benchmarks start teams of processes: SIGTERM must unwind to their cleanup.
+    exit_on_signals()
     result = b.RUNNERS[what](b.BenchOptions(trials=trials, runs=runs))
-    typer.echo(_json.dumps(result, indent=2))
+    typer.echo(json_text(result))
     if json_path is not None:
         write_json_atomic(json_path, result)
     b.update_benchmarks_file(markdown, what, b.markdown_section(what, result))
@@ -352,6 +353,7 @@ def world(
     rt_priority: RtPriorityOpt = 0,
 ) -> None:
     """The world process: physics of every vehicle, mocap at 150 Hz, safety, the report."""
+    from zform.cli.report import json_text
     from zform.runtime.transport import exit_on_signals
     from zform.runtime.world_process import WorldProcess
 
@@ -381,7 +383,7 @@ def world(
             wp.write_partial_report()
             raise
     s = doc["summary"]
-    typer.echo(json.dumps({"summary": s}, indent=2))
+    typer.echo(json_text({"summary": s}))
     if s["collisions"] > 0 or s["converged"] < s["trials"]:
         raise typer.Exit(1)
 
@@ -488,8 +490,12 @@ def up(
     from zform.errors import InvalidParameter
     from zform.runtime.launcher import Action, Launcher
     from zform.runtime.status import live_table
+    from zform.runtime.transport import exit_on_signals
 
     _check_clock(clock)
+    # SIGTERM, like Ctrl-C, unwinds through the launcher, which stops every process it
+    # started (the default action would end this process and leave the team flying).
+    exit_on_signals()
     sc = _load(scenario)
     n = agents or sc.robots
     if n != sc.robots:

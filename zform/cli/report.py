@@ -11,6 +11,7 @@ a file.
 from __future__ import annotations
 
 import json
+import math
 import os
 import tempfile
 from collections.abc import Callable
@@ -75,20 +76,38 @@ def write_npz_atomic(path: str | Path, arrays: dict[str, Any]) -> None:
 
 
 def write_json_atomic(path: str | Path, document: dict[str, Any]) -> None:
-    """Write a JSON document atomically (see :func:`write_text_atomic`)."""
-    text = json.dumps(document, indent=2, default=_json_default, allow_nan=True)
-    write_text_atomic(path, text + "\n")
+    """Write a JSON document atomically (see :func:`write_text_atomic`).
+
+    Strict JSON: a number that is not finite (a minimum over no sample, a figure that could
+    not be measured) is written as ``null``, since NaN and Infinity are not JSON and other
+    readers (jq, browsers, most JSON libraries) refuse the whole file.
+    """
+    write_text_atomic(path, json_text(document) + "\n")
 
 
-def _json_default(obj: object) -> object:
+def json_text(document: Any) -> str:
+    """Strict, indented JSON of a report document (see :func:`write_json_atomic`)."""
+    return json.dumps(json_ready(document), indent=2, allow_nan=False)
+
+
+def json_ready(obj: Any) -> Any:
+    """``obj`` with numpy scalars and arrays as Python values and non-finite floats as None."""
     import numpy as np
 
+    if isinstance(obj, dict):
+        return {k: json_ready(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_ready(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return json_ready(obj.tolist())
+    if isinstance(obj, bool | np.bool_):
+        return bool(obj)
     if isinstance(obj, np.integer):
         return int(obj)
-    if isinstance(obj, np.floating):
-        return float(obj)
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
+    if isinstance(obj, float | np.floating):
+        return float(obj) if math.isfinite(obj) else None
+    if obj is None or isinstance(obj, int | str):
+        return obj
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
@@ -103,10 +122,10 @@ def print_summary(scenario: str, summary: RunSummary, console: Console | None = 
         ("trials", f"{summary.trials}"),
         ("collisions (contact < physical diameter)", f"{summary.collisions}"),
         ("near misses (inside d_r sphere or downwash ellipsoid)", f"{summary.near_misses}"),
-        ("minimum separation", f"{summary.min_separation_m:.3f} m"),
+        ("minimum separation", _metres(summary.min_separation_m)),
         ("converged to the target shape", f"{summary.converged}/{summary.trials}"),
-        ("max final shape error", f"{summary.max_final_shape_error_m:.3f} m"),
-        ("RMS shape error", f"{summary.rms_shape_error_m:.3f} m"),
+        ("max final shape error", _metres(summary.max_final_shape_error_m)),
+        ("RMS shape error", _metres(summary.rms_shape_error_m)),
         ("max swaps in a trial", f"{summary.max_swaps}"),
         ("wall time", f"{summary.wall_s:.1f} s"),
         ("verdict", verdict),
@@ -148,6 +167,11 @@ def print_up_summary(doc: dict[str, Any], console: Console | None = None) -> Non
             f"new plan {_ms(f.get('new_plan_after_ms'))}",
         )
     console.print(table)
+
+
+def _metres(v: float | None) -> str:
+    """A length, or "-" where it could not be measured (null in a report read back)."""
+    return "-" if v is None or not math.isfinite(v) else f"{v:.3f} m"
 
 
 def _ms(v: float | None) -> str:

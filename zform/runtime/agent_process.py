@@ -201,12 +201,14 @@ class AgentProcess:
         self._latest: dict[int, PlanMessage] = {}
         self._alive: set[int] = set()
         self._landed: set[int] = set()
+        self._unpiloted: dict[int, np.ndarray] = {}  # id -> position the world last reported
         self._done = threading.Event()
         self._host_token: Handle | None = None
         self._vl_seq = 0
         self._cmd_seq = 0
         self._next_plan = 0.0
         self._replan_now = False
+        self._hold_logged = 0  # the safety hold level last logged
         self._planner: LatestRequestWorker[tuple[float, float]] | None = None
         # Robots send their 50 Hz commands on different mocap frames (robot i on frames
         # i - 1 mod 3): the team's command work is spread over the frames instead of all of
@@ -320,6 +322,7 @@ class AgentProcess:
             return
         with self._lock:
             self._landed = set(st.landed)
+            self._unpiloted = dict(zip(st.unpiloted, st.unpiloted_positions, strict=True))
         if st.done:
             self._done.set()
 
@@ -503,18 +506,24 @@ class AgentProcess:
                         del self._latest[k]
             latest = dict(self._latest)
             landed = set(self._landed)
+            unpiloted = dict(self._unpiloted)
         view = build_view(
             latest, alive, self.senders, self.config.order, now=t, stale_s=self.config.stale_s
         )
         # Dead robots whose vehicles the world still reports in the air are obstacles; a
         # robot silent for HAZARD_SILENCE_S counts before its lease runs out (a stopped peer
         # keeps flying its failsafe where it stopped, across the others' paths).
+        # Where they are now: the world's mocap position while it reports one, else their
+        # last broadcast (the world's 10 Hz status lags a fresh death by up to 0.1 s).
         flying_dead = np.zeros((1, self.senders), dtype=bool)
+        dead_at = np.full((1, self.senders, 3), np.nan)
         for k, m in latest.items():
             silent = t - m.t0 > HAZARD_SILENCE_S
             if 0 < k < self.senders and (k not in alive or silent) and k not in landed:
                 flying_dead[0, k] = True
-        out = self.core.plan(t, view, flying_dead)
+                if k in unpiloted:
+                    dead_at[0, k] = unpiloted[k]
+        out = self.core.plan(t, view, flying_dead, dead_at)
         yaw = float(yaw_of(self.core.attitude)[0])
         msg = plan_message(out, 0, self.config.horizon_s, yaw)
         if self.scoped:
@@ -524,5 +533,12 @@ class AgentProcess:
             key = keys.plan(self.swarm, self.robot_id)
         self.transport.put(key, encode(msg))
         self.stats.plans_sent += 1
+        if msg.hold != self._hold_logged:
+            self._hold_logged = msg.hold
+            near = sorted(int(k) for k in np.nonzero(flying_dead[0])[0])
+            _log_event(
+                f"agent {self.robot_id}: safety hold level {msg.hold} at t={t:.3f} s "
+                f"(flying dead: {near or 'none'})"
+            )
         if self.core.role[0] == 1 and self.stats.leader_since_wall is None:
             self.stats.leader_since_wall = time.time()

@@ -151,7 +151,8 @@ def valid_message(kind: str, robot_id: int, seq: int = 1) -> m.Message:
     if kind == "ack":
         return m.AckMessage(robot_id, seq)
     if kind == "world_status":
-        return m.WorldStatus(0.5, seq, "lockstep", (1, 2), (), 0, 0, False)
+        falling = np.array([[0.0, 0.0, 0.8]])
+        return m.WorldStatus(0.5, seq, "lockstep", (1, 2), (), 0, 0, False, (3,), falling)
     raise ValueError(f"unknown message kind {kind!r}")
 
 

@@ -447,6 +447,11 @@ class WorldStatus:
     collisions : number of contacts so far (below the physical diameter; PAPER-NOTES 9)
     near_misses : number of intrusions into d_r so far
     done : the run has ended
+    unpiloted : ids of vehicles in the air without their agent (its commands stopped: the
+        onboard failsafe flies them down), optional on the wire (absent: none)
+    unpiloted_positions : (len(unpiloted), 3) m — their mocap positions at ``time``. The
+        agents hold their shape near these obstacles (zform.team.agent_core); the last
+        position a dead robot broadcast goes stale as it descends.
     """
 
     time: float
@@ -457,10 +462,14 @@ class WorldStatus:
     collisions: int
     near_misses: int
     done: bool
+    unpiloted: tuple[int, ...] = ()
+    unpiloted_positions: Float64Array = field(default_factory=lambda: np.zeros((0, 3)))
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "alive", tuple(self.alive))
         object.__setattr__(self, "landed", tuple(self.landed))
+        object.__setattr__(self, "unpiloted", tuple(self.unpiloted))
+        _freeze(self, "unpiloted_positions", (len(self.unpiloted), 3))
 
 
 @dataclass(frozen=True)
@@ -537,6 +546,8 @@ def _status_dict(m: WorldStatus) -> dict[str, Any]:
         "collisions": m.collisions,
         "near_misses": m.near_misses,
         "done": m.done,
+        "unpiloted": list(m.unpiloted),
+        "unpiloted_positions": [_list(p) for p in m.unpiloted_positions],
     }
 
 
@@ -617,7 +628,23 @@ def _status_from(d: Mapping[str, Any], key_id: int | None) -> WorldStatus:
         collisions=_int(d, "collisions", 0),
         near_misses=_int(d, "near_misses", 0),
         done=_bool(d, "done"),
+        **_unpiloted(d),
     )
+
+
+def _unpiloted(d: Mapping[str, Any]) -> dict[str, Any]:
+    """The optional ``unpiloted`` ids and their positions (a v1 field added later)."""
+    if "unpiloted" not in d and "unpiloted_positions" not in d:
+        return {}
+    ids = _int_list(d, "unpiloted", 1, MAX_ROBOT_ID)
+    if len(set(ids)) != len(ids):
+        raise InvalidMessage("bad_value", "unpiloted: repeated id")
+    if not ids:
+        if _field(d, "unpiloted_positions") != []:
+            raise InvalidMessage("bad_shape", "unpiloted_positions: expected 0 rows")
+        return {"unpiloted": (), "unpiloted_positions": np.zeros((0, 3))}
+    positions = _matrix(d, "unpiloted_positions", len(ids), 3, 3)
+    return {"unpiloted": tuple(ids), "unpiloted_positions": positions}
 
 
 def _ack_from(d: Mapping[str, Any], key_id: int | None) -> AckMessage:

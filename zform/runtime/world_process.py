@@ -448,6 +448,10 @@ class WorldProcess:
         with self._lock:
             alive = sorted(self._alive)
         summ = self.safety.summary()
+        # In the air without their agent: the failsafe flies them (or, for up to the command
+        # timeout, their last command does). Obstacles the agents must know where they are.
+        gone = np.array([(r + 1) not in alive for r in range(self.n)])
+        unpiloted = np.nonzero(~self.world.landed & (gone | (self.world.failsafe != 0)))[0]
         msg = WorldStatus(
             time=t,
             frame=self.stats.frames,
@@ -457,6 +461,8 @@ class WorldProcess:
             collisions=int(summ.collisions[0]),
             near_misses=int(summ.near_misses[0]),
             done=done,
+            unpiloted=tuple(int(i) + 1 for i in unpiloted),
+            unpiloted_positions=self.world.state.position[unpiloted],
         )
         self.transport.put(keys.world_status(self.swarm), encode(msg))
 

@@ -217,7 +217,11 @@ class AgentBatch:
 
     # ------------------------------------------------------------------ planning
     def plan(
-        self, t: float, view: NeighbourView, flying_dead: BoolArray | None = None
+        self,
+        t: float,
+        view: NeighbourView,
+        flying_dead: BoolArray | None = None,
+        dead_position: FloatArray | None = None,
     ) -> PlanBroadcast:
         """One 40 Hz replan for every robot of the batch; returns the plan broadcasts.
 
@@ -225,8 +229,10 @@ class AgentBatch:
         air (failsafe hover and descent, reported by the world). A dead robot is an
         obstacle the formation knows nothing about: a robot within ``hazard_radius_m`` of
         one freezes its shape point where its plan is (no shape progress, no trade) and keeps
-        following the group, until the dead robot has landed; holds spread to robots near a
-        holding one (up to MAX_HOLD_HOPS), as a holding robot leaves the common schedule.
+        following the group, until the dead robot has landed or is out of that radius;
+        holds spread to robots near a holding one (up to MAX_HOLD_HOPS), as a holding robot
+        leaves the common schedule. ``dead_position`` (B, K, 3) is where each dead vehicle
+        is (the world's mocap); NaN rows, or None, fall back to its last broadcast position.
         """
         cfg = self.config
         sched = self.schedule
@@ -264,7 +270,12 @@ class AgentBatch:
             relayed = np.where(holding_near, latest.hold + 1, MAX_HOLD_HOPS + 1).min(axis=1)
             level = np.where(relayed <= MAX_HOLD_HOPS, relayed, 0)
         if flying_dead is not None and np.any(flying_dead):
-            level = np.where(np.any(flying_dead & near, axis=1), 1, level)
+            at = latest.position
+            if dead_position is not None:
+                at = np.where(np.isfinite(dead_position), dead_position, at)
+            dead_gap = np.linalg.norm(at - position[:, None, :], axis=-1)
+            dead_near = flying_dead & (dead_gap < cfg.hazard_radius_m)
+            level = np.where(np.any(dead_near, axis=1), 1, level)
         self.hold_level = level
         self.hazard = level > 0
         entering = self.hazard & ~was

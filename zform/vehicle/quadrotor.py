@@ -401,6 +401,8 @@ class _StepConstants:
     moment_p: FloatArray  # (3, 1) J kp, with the factor 2 of e_R = 2 w_e v_e folded in
     moment_d: FloatArray  # (3, 1) J kd
     mixer: FloatArray  # (4, 4) [T, M] -> omega^2
+    thrust_cmd_min: float  # collective thrust range every rotor can give alone, N
+    thrust_cmd_max: float
     wrench: FloatArray  # (4, 4) omega^2 -> [T, M]
     speed_sq_min: float
     speed_sq_max: float
@@ -424,6 +426,9 @@ def _constants(params: VehicleParams, dt: float) -> _StepConstants:
         moment_p=2.0 * inertia * np.asarray(params.attitude_kp)[:, None],
         moment_d=inertia * np.asarray(params.attitude_kd)[:, None],
         mixer=np.ascontiguousarray(params.mixer_matrix),
+        # The thrust column of the mixer is positive (every rotor pushes up).
+        thrust_cmd_min=float(np.max(params.rotor_speed_min_rad_s**2 / params.mixer_matrix[:, 0])),
+        thrust_cmd_max=float(np.min(params.rotor_speed_max_rad_s**2 / params.mixer_matrix[:, 0])),
         wrench=np.ascontiguousarray(params.k_thrust * params.allocation_matrix),
         speed_sq_min=params.rotor_speed_min_rad_s**2,
         speed_sq_max=params.rotor_speed_max_rad_s**2,
@@ -464,9 +469,13 @@ def step(
     (quaternion ``q_e = conj(q_d) ⊗ q``), ``e_R = vee(R_e - R_e^T) / 2 = 2 w_e v_e``,
     ``e_W = W - R_e^T W_d`` and ``M = J (-kp e_R - kd e_W) + W x J W``. The term
     ``-J (W x R_e^T W_d)`` of Lee et al. is left out: it vanishes when the rate is tracked, and
-    the command carries no desired angular acceleration. The mixer inverts the allocation matrix
-    and clips each rotor speed to ``[rotor_speed_min, rotor_speed_max]``, so saturation distorts
-    the wrench as on the real vehicle.
+    the command carries no desired angular acceleration. The mixer inverts the allocation matrix.
+    When a rotor would leave ``[rotor_speed_min, rotor_speed_max]`` it desaturates with thrust
+    priority, as flight firmware does (PX4's mixer, Crazyflie's power distribution): the
+    collective thrust is kept (clipped to what the rotors give), the yaw moment is scaled down
+    first, then the roll/pitch moment, until every rotor is in range (:func:`_desaturate`).
+    Clipping each rotor alone would turn a large moment demand into extra collective thrust:
+    a vehicle asked to flip its tilt quickly, at hover thrust, climbed at 1.9 m/s.
 
     Body drag ``-R D R^T v`` with ``D = diag(d_x, d_y, d_z)`` is evaluated as
     ``-d_y v - (d_x - d_y)(b1.v) b1 - (d_z - d_y)(b3.v) b3`` (``b_k`` the body axes in the world),
@@ -506,6 +515,9 @@ def step(
 
     # --- mixer and motors (first-order lag, exact for a command held over the tick)
     speed = c.mixer @ wrench_cmd
+    if speed.min() < c.speed_sq_min or speed.max() > c.speed_sq_max:
+        out = np.any((speed < c.speed_sq_min) | (speed > c.speed_sq_max), axis=0)
+        speed[:, out] = _desaturate(c, wrench_cmd[:, out])
     np.maximum(speed, c.speed_sq_min, out=speed)  # (np.clip is slower: NaN handling)
     np.minimum(speed, c.speed_sq_max, out=speed)
     np.sqrt(speed, out=speed)
@@ -561,6 +573,55 @@ def step(
         w_new[:, grounded] = 0.0
 
     return VehicleState(p_new.T, v_new.T, q_new, w_new.T, rotor_new.T)
+
+
+DESATURATION_SNAP = 1e-9  # of omega_max^2: a desaturated rotor this close to a limit is on it
+
+
+def _desaturate(c: _StepConstants, wrench_cmd: FloatArray) -> FloatArray:
+    """Squared rotor speeds (4, B) for wrench commands (4, B) some rotor cannot give.
+
+    Thrust priority: the collective thrust, clipped to ``[thrust_cmd_min, thrust_cmd_max]``,
+    is kept; the roll/pitch part of the mix is scaled by the largest factor in [0, 1] that
+    keeps every rotor in range, then the yaw part likewise in the room left. Rotors within
+    range on the unscaled mix come out unchanged (the factors are 1).
+    """
+    lo, hi = c.speed_sq_min, c.speed_sq_max
+    thrust = np.minimum(np.maximum(wrench_cmd[0], c.thrust_cmd_min), c.thrust_cmd_max)
+    out = c.mixer[:, :1] * thrust
+    # Products and sums written out (no matmul): the same rounding as _desaturate_one.
+    tilt = c.mixer[:, 1:2] * wrench_cmd[1] + c.mixer[:, 2:3] * wrench_cmd[2]
+    for part in (tilt, c.mixer[:, 3:] * wrench_cmd[3]):
+        # Room toward the limit the part pushes to (same sign as the part, or zero).
+        room = np.where(part > 0.0, hi - out, lo - out)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ratio = np.where(part != 0.0, room / part, np.inf)
+        out = out + np.minimum(np.maximum(ratio.min(axis=0), 0.0), 1.0) * part
+    # The limiting rotor lands on its limit up to rounding; put it there exactly, or the
+    # square root near a lower limit of 0 turns 1e-10 of rounding into 1e-5 rad/s.
+    snap = DESATURATION_SNAP * hi
+    out = np.where(out < lo + snap, lo, np.where(out > hi - snap, hi, out))
+    result: FloatArray = out
+    return result
+
+
+def _desaturate_one(c: _StepConstants, mixer: Any, wrench_cmd: list[float]) -> list[float]:
+    """:func:`_desaturate` for one vehicle on Python floats (same operations, same order)."""
+    lo, hi = c.speed_sq_min, c.speed_sq_max
+    thrust = min(max(wrench_cmd[0], c.thrust_cmd_min), c.thrust_cmd_max)
+    out = [mixer[i][0] * thrust for i in range(4)]
+    tilt = [mixer[i][1] * wrench_cmd[1] + mixer[i][2] * wrench_cmd[2] for i in range(4)]
+    yaw = [mixer[i][3] * wrench_cmd[3] for i in range(4)]
+    for part in (tilt, yaw):
+        ratio = math.inf
+        for i in range(4):
+            if part[i] != 0.0:
+                room = hi - out[i] if part[i] > 0.0 else lo - out[i]
+                ratio = min(ratio, room / part[i])
+        scale = min(max(ratio, 0.0), 1.0)
+        out = [out[i] + scale * part[i] for i in range(4)]
+    snap = DESATURATION_SNAP * hi
+    return [lo if x < lo + snap else hi if x > hi - snap else x for x in out]
 
 
 @lru_cache(maxsize=64)
@@ -622,16 +683,18 @@ def _step_one(
         wrench_cmd.append((gyro[k] - moment_p[k] * half_error[k]) - moment_d[k] * rate_error[k])
 
     # --- mixer and motors (first-order lag, exact for a command held over the tick)
+    squared = [
+        mixer[i][0] * wrench_cmd[0]
+        + mixer[i][1] * wrench_cmd[1]
+        + mixer[i][2] * wrench_cmd[2]
+        + mixer[i][3] * wrench_cmd[3]
+        for i in range(4)
+    ]
+    if min(squared) < c.speed_sq_min or max(squared) > c.speed_sq_max:
+        squared = _desaturate_one(c, mixer, wrench_cmd)
     rotor_new = []
     for i in range(4):
-        m = mixer[i]
-        sq = (
-            m[0] * wrench_cmd[0]
-            + m[1] * wrench_cmd[1]
-            + m[2] * wrench_cmd[2]
-            + m[3] * wrench_cmd[3]
-        )
-        sq = min(max(sq, c.speed_sq_min), c.speed_sq_max)
+        sq = min(max(squared[i], c.speed_sq_min), c.speed_sq_max)
         speed = math.sqrt(sq)
         rotor_new.append(rotor[i] + c.motor_blend * (speed - rotor[i]))
     r2 = [r * r for r in rotor_new]

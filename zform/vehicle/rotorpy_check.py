@@ -300,8 +300,9 @@ def firmware_rotor_speeds(
     A second formulation (rotation matrices instead of zform's complex quaternion algebra) of the
     law in :func:`zform.vehicle.quadrotor.step` (Lee, Leok & McClamroch 2010):
     ``e_R = vee(R_d^T R - R^T R_d) / 2``, ``e_W = W - R^T R_d W_d``,
-    ``M = J (-kp e_R - kd e_W) + W x J W``, then ``omega^2 = mixer [T, M]`` clipped to the
-    motor limits.
+    ``M = J (-kp e_R - kd e_W) + W x J W``, then the rotor forces of ``[T, M]``; if a rotor is
+    out of range, thrust priority (the firmware's desaturation): T clipped to what four equal
+    rotors give, the roll/pitch forces scaled to fit, then the yaw forces in what is left.
 
     Parameters
     ----------
@@ -324,13 +325,34 @@ def firmware_rotor_speeds(
         -np.asarray(params.attitude_kp) * attitude_error
         - np.asarray(params.attitude_kd) * rate_error
     ) + np.cross(rate, inertia * rate)
-    wrench = np.concatenate([[float(np.asarray(command.thrust_n)[0])], moment])
-    squared = np.clip(
-        params.mixer_matrix @ wrench,
-        params.rotor_speed_min_rad_s**2,
-        params.rotor_speed_max_rad_s**2,
+    thrust = float(np.asarray(command.thrust_n)[0])
+    allocation = params.k_thrust * params.allocation_matrix  # omega^2 -> [T, M]
+    lo, hi = params.rotor_speed_min_rad_s**2, params.rotor_speed_max_rad_s**2
+    squared = np.linalg.solve(allocation, np.concatenate([[thrust], moment]))
+    if np.any(squared < lo) or np.any(squared > hi):
+        squared = _thrust_priority(allocation, thrust, moment, lo, hi)
+    result: FloatArray = np.sqrt(np.clip(squared, lo, hi))
+    return result
+
+
+def _thrust_priority(
+    allocation: FloatArray, thrust: float, moment: FloatArray, lo: float, hi: float
+) -> FloatArray:
+    """Squared rotor speeds: T kept (clipped), roll/pitch then yaw scaled into [lo, hi]."""
+    each = np.linalg.solve(allocation, [1.0, 0.0, 0.0, 0.0])  # omega^2 per newton of thrust
+    base = np.linalg.solve(
+        allocation, [min(max(thrust, lo / each.min()), hi / each.max()), 0, 0, 0]
     )
-    result: FloatArray = np.sqrt(squared)
+    for axes in ((0, 1), (2,)):
+        wrench = np.zeros(4)
+        wrench[[1 + a for a in axes]] = moment[list(axes)]
+        part = np.linalg.solve(allocation, wrench)
+        # Each rotor allows a scale up to where it meets the limit it moves toward.
+        limits = [
+            (hi - b) / p if p > 0 else (lo - b) / p for b, p in zip(base, part, strict=True) if p
+        ]
+        base = base + min(1.0, max(0.0, min(limits, default=1.0))) * part
+    result: FloatArray = base
     return result
 
 

@@ -1,0 +1,115 @@
+"""Safety holds near a dead robot still in the air (AgentBatch.plan, zform.team.agent_core).
+
+A robot within the hazard radius of a dead, flying vehicle freezes its shape point; the hold
+spreads to robots near a holding one and ends when the vehicle has landed or is out of the
+radius. Where the vehicle is comes from the world's mocap when given, else from its last
+broadcast. The team here is leader-follow's V (spacing 1.2 m): robots 2 and 3 are 1.2 m
+from robot 1, robot 4 is 1.2 m behind robot 3 and 2.4 m from robot 1.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from zform.scenario import load_scenario
+from zform.sim.simulator import agent_config, initial_slots
+from zform.team.agent_core import AgentBatch
+from zform.team.broadcast import NeighbourView, PlanBroadcast
+from zform.team.schedule import ShapeSchedule, build_group_trajectory
+from zform.vehicle.params import load_vehicle
+
+DEAD = 1  # robot 1 (the leader) is dead
+
+
+@pytest.fixture
+def team() -> tuple[AgentBatch, PlanBroadcast]:
+    """Robots 2..4 of leader-follow in one batch, and every robot's first broadcast."""
+    sc = load_scenario("leader-follow")
+    cfg = agent_config(sc, load_vehicle(sc.vehicle_file))
+    schedule = ShapeSchedule.from_scenario(sc)
+    traj = build_group_trajectory(sc)
+    slots = initial_slots(sc, 0)
+    g0 = traj.evaluate(0.0)
+    positions = g0[None, :3] + schedule.offsets[0, slots, :3]
+    everyone = AgentBatch(cfg, schedule, traj, np.arange(1, 5), positions, slots, sc.robots + 1)
+    robots = AgentBatch(
+        cfg, schedule, traj, np.arange(2, 5), positions[1:], slots[1:], sc.robots + 1
+    )
+    return robots, everyone.broadcast()
+
+
+def _view(sent: PlanBroadcast, receivers: int) -> NeighbourView:
+    """Every receiver holds every robot's broadcast; the dead robot is not alive."""
+    k = sent.batch_shape[0] + 1
+    latest = PlanBroadcast.empty((receivers, k), sent.coefficients.shape[-1] - 1)
+    for r in range(receivers):
+        latest.put((np.full(k - 1, r), np.arange(1, k)), sent)
+    valid = np.ones((receivers, k), dtype=bool)
+    valid[:, 0] = False  # a robot-led team has no virtual leader
+    alive = valid.copy()
+    alive[:, DEAD] = False
+    return NeighbourView(latest=latest, valid=valid, alive=alive)
+
+
+def _flying_dead(receivers: int, k: int = 5) -> np.ndarray:
+    out = np.zeros((receivers, k), dtype=bool)
+    out[:, DEAD] = True
+    return out
+
+
+def test_robots_next_to_a_flying_dead_robot_hold_and_the_hold_spreads(team):
+    robots, sent = team
+    robots.plan(0.5, _view(sent, 3), _flying_dead(3))
+    # Robots 2 and 3 are 1.2 m from robot 1: level 1. Robot 4 is 2.4 m away but 1.2 m from
+    # robot 3, which broadcast no hold yet: it holds once it hears robot 3's hold.
+    assert robots.hold_level.tolist() == [1, 1, 0]
+    relayed = robots.broadcast()
+    sent2 = sent.copy()
+    sent2.put(np.arange(1, 4), relayed)
+    robots.plan(0.525, _view(sent2, 3), _flying_dead(3))
+    assert robots.hold_level.tolist() == [1, 1, 2]
+
+
+def test_no_hold_once_the_dead_robot_has_landed(team):
+    robots, sent = team
+    robots.plan(0.5, _view(sent, 3), np.zeros((3, 5), dtype=bool))
+    assert robots.hold_level.tolist() == [0, 0, 0]
+
+
+def test_the_hold_follows_the_vehicle_where_the_world_sees_it(team):
+    robots, sent = team
+    where = sent.position[DEAD - 1]
+    # Far below its last broadcast (descending): out of everyone's radius, no hold.
+    fallen = np.full((3, 5, 3), np.nan)
+    fallen[:, DEAD] = where - np.array([0.0, 0.0, 1.5])
+    robots.plan(0.5, _view(sent, 3), _flying_dead(3), fallen)
+    assert robots.hold_level.tolist() == [0, 0, 0]
+    # Drifted next to robot 4, far from where it last broadcast: robot 4 holds.
+    drifted = np.full((3, 5, 3), np.nan)
+    drifted[:, DEAD] = sent.position[3] + np.array([0.5, 0.0, 0.0])
+    robots.plan(0.525, _view(sent, 3), _flying_dead(3), drifted)
+    assert robots.hold_level[2] == 1
+
+
+def test_unknown_positions_fall_back_to_the_last_broadcast(team):
+    robots, sent = team
+    unknown = np.full((3, 5, 3), np.nan)
+    robots.plan(0.5, _view(sent, 3), _flying_dead(3), unknown)
+    assert robots.hold_level.tolist() == [1, 1, 0]
+
+
+def test_a_holding_robot_freezes_its_shape_point_through_a_shape_change(team):
+    robots, sent = team
+    sc = load_scenario("leader-follow")
+    start = sc.transitions[0].start_s
+    before = robots.shape_point.copy()
+    robots.plan(start + 1.0, _view(sent, 3), _flying_dead(3))
+    held = robots.hold_level > 0
+    assert held.tolist() == [True, True, False]
+    # The free robot moved toward the line; the held ones stayed where they were (relative
+    # to the group reference), though the transition is under way.
+    assert np.linalg.norm(robots.shape_point[2] - before[2]) > 0.1
+    np.testing.assert_allclose(
+        robots.shape_point[held], robots.broadcast().goal_point[held], atol=1e-12
+    )
