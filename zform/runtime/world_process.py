@@ -479,15 +479,22 @@ class WorldProcess:
             plans = dict(self._plans)
             alive = set(self._alive)
         changing = bool(self.schedule.in_transition(t))
+        active = int(self.schedule.active(t))
+        moving = []  # robots whose point is their broadcast one moved on by eq. (8)
         for r, m in plans.items():
             if 1 <= r <= self.n:
                 if changing or m.slot < 0:
-                    q = self.schedule.advance(
-                        np.asarray(m.shape_point), np.asarray(m.goal_point), m.t0, t
-                    )
+                    moving.append((r, m))
                 else:
-                    q = self.schedule.offsets[int(self.schedule.active(t)), m.slot]
-                des[r - 1] = g[:3] + q[:3]
+                    des[r - 1] = g[:3] + self.schedule.offsets[active, m.slot, :3]
+        if moving:
+            q = self.schedule.advance(
+                np.stack([m.shape_point for _, m in moving]),
+                np.stack([m.goal_point for _, m in moving]),
+                np.array([m.t0 for _, m in moving]),
+                t,
+            )
+            des[[r - 1 for r, _ in moving]] = g[None, :3] + q[:, :3]
         # In formation: alive on Zenoh and flying on its agent's commands (not in failsafe).
         flying = np.array([(r + 1) in alive for r in range(self.n)]) & (self.world.failsafe == 0)
         flying &= np.all(np.isfinite(des), axis=1)
