@@ -113,3 +113,45 @@ def test_a_holding_robot_freezes_its_shape_point_through_a_shape_change(team):
     np.testing.assert_allclose(
         robots.shape_point[held], robots.broadcast().goal_point[held], atol=1e-12
     )
+
+
+# ------------------------------------------------------------------ the world's measure of it
+def test_the_world_measures_a_holding_robot_against_where_its_schedule_is() -> None:
+    """In a shape change the world's desired point of a robot is its broadcast point moved on
+    by eq. (8); a holding robot's broadcast point is frozen, and the world must not follow it:
+    the shape error counts how far the hold has left it behind."""
+    from dataclasses import replace
+
+    from zform.runtime.fuzz import valid_message
+    from zform.runtime.messages import PlanMessage
+    from zform.runtime.transport import TransportConfig
+    from zform.runtime.world_process import WorldProcess
+
+    sc = load_scenario("leader-follow")
+    world = WorldProcess(sc, TransportConfig(swarm="hazard-test"))
+    sched = world.schedule
+    start = sc.transitions[0].start_s  # V -> line, 4 s
+    slot = 3
+    v_point, line_point = sched.offsets[0, slot], sched.offsets[1, slot]
+    base = valid_message("plan", 4)
+    assert isinstance(base, PlanMessage)
+
+    def plan(t0: float, point: np.ndarray, goal: np.ndarray, hold: int) -> PlanMessage:
+        return replace(base, t0=t0, slot=slot, shape_point=point, goal_point=goal, hold=hold)
+
+    g = world.trajectory.evaluate
+    # Before the change: the V slot.
+    world._plans = {4: plan(start - 0.5, v_point, v_point, 0)}
+    des, _ = world._desired(start - 0.5)
+    np.testing.assert_allclose(des[3], g(start - 0.5)[:3] + v_point[:3], atol=1e-12)
+    # One second in, not holding: the broadcast point moved on toward the line slot.
+    q1 = sched.advance(v_point, line_point, start, start + 1.0)
+    world._plans = {4: plan(start + 1.0, q1, line_point, 0)}
+    des, _ = world._desired(start + 1.0)
+    np.testing.assert_allclose(des[3], g(start + 1.0)[:3] + q1[:3], atol=1e-12)
+    # Then it holds for a second, broadcasting its frozen point as its goal.
+    world._plans = {4: plan(start + 2.0, q1, q1, 1)}
+    des, _ = world._desired(start + 2.0)
+    q2 = sched.advance(q1, line_point, start + 1.0, start + 2.0)
+    np.testing.assert_allclose(des[3], g(start + 2.0)[:3] + q2[:3], atol=1e-12)
+    assert np.linalg.norm(q2[:3] - q1[:3]) > 0.5  # well away from the frozen point

@@ -153,6 +153,9 @@ class WorldProcess:
         self._ever_alive: set[int] = set()
         self._hosts: set[int] = set()
         self._swaps = 0
+        # Each robot's shape point as the schedule would have it, and when: a holding robot
+        # broadcasts a frozen point (agent_core), and the shape error must not follow it.
+        self._unheld: dict[int, tuple[np.ndarray, float]] = {}
         self._cmd_filter = SequenceFilter(self.drops)
         self._plan_filter = SequenceFilter(self.drops)
         self._ack_filter = SequenceFilter(self.drops)  # a replayed or old ack is counted
@@ -471,7 +474,10 @@ class WorldProcess:
 
         Outside shape changes the desired point is the robot's slot in the scheduled shape,
         not the shape point it broadcasts: a robot holding its shape near a dead one
-        (agent_core) is off its shape, and the shape error must say so.
+        (agent_core) is off its shape, and the shape error must say so. During a shape change
+        it is the broadcast point moved on by eq. (8), except for a holding robot: its
+        broadcast point is frozen, so the world moves on the robot's last unheld point toward
+        its slot's goal instead, as the robot would have without the hold.
         """
         g = self.trajectory.evaluate(t)
         des = np.full((self.n, 3), np.nan)
@@ -480,21 +486,31 @@ class WorldProcess:
             alive = set(self._alive)
         changing = bool(self.schedule.in_transition(t))
         active = int(self.schedule.active(t))
-        moving = []  # robots whose point is their broadcast one moved on by eq. (8)
+        offsets = self.schedule.offsets
+        moving: list[int] = []  # robots whose desired point eq. (8) moves on to t
+        start, goal, since = [], [], []
         for r, m in plans.items():
-            if 1 <= r <= self.n:
-                if changing or m.slot < 0:
-                    moving.append((r, m))
-                else:
-                    des[r - 1] = g[:3] + self.schedule.offsets[active, m.slot, :3]
+            if not 1 <= r <= self.n:
+                continue
+            if not (changing or m.slot < 0):
+                des[r - 1] = g[:3] + offsets[active, m.slot, :3]
+                self._unheld[r] = (offsets[active, m.slot], t)
+                continue
+            moving.append(r)
+            if m.hold > 0 and m.slot >= 0 and r in self._unheld:
+                q_prev, t_prev = self._unheld[r]
+                start.append(q_prev)
+                goal.append(offsets[active, m.slot])
+                since.append(min(t_prev, t))
+            else:
+                start.append(np.asarray(m.shape_point))
+                goal.append(np.asarray(m.goal_point))
+                since.append(m.t0)
         if moving:
-            q = self.schedule.advance(
-                np.stack([m.shape_point for _, m in moving]),
-                np.stack([m.goal_point for _, m in moving]),
-                np.array([m.t0 for _, m in moving]),
-                t,
-            )
-            des[[r - 1 for r, _ in moving]] = g[None, :3] + q[:, :3]
+            q = self.schedule.advance(np.stack(start), np.stack(goal), np.array(since), t)
+            des[[r - 1 for r in moving]] = g[None, :3] + q[:, :3]
+            for r, q_r in zip(moving, q, strict=True):
+                self._unheld[r] = (q_r, t)
         # In formation: alive on Zenoh and flying on its agent's commands (not in failsafe).
         flying = np.array([(r + 1) in alive for r in range(self.n)]) & (self.world.failsafe == 0)
         flying &= np.all(np.isfinite(des), axis=1)
