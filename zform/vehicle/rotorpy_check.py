@@ -340,9 +340,7 @@ def _thrust_priority(
 ) -> FloatArray:
     """Squared rotor speeds: T kept (clipped), roll/pitch then yaw scaled into [lo, hi]."""
     each = np.linalg.solve(allocation, [1.0, 0.0, 0.0, 0.0])  # omega^2 per newton of thrust
-    base = np.linalg.solve(
-        allocation, [min(max(thrust, lo / each.min()), hi / each.max()), 0, 0, 0]
-    )
+    base = each * min(max(thrust, lo / each.min()), hi / each.max())
     for axes in ((0, 1), (2,)):
         wrench = np.zeros(4)
         wrench[[1 + a for a in axes]] = moment[list(axes)]
