@@ -160,6 +160,16 @@ def test_realtime_priority_runs_as_reported_and_replans_off_the_control_loop(
         assert a["plan_latency_us"]["p50"] > 0
         assert a["latency_us"]["samples"] == a["commands"] > 0
     assert doc["summary"]["collisions"] == 0
+    # The world timed the same loop from outside (zform.runtime.roundtrip): every command it
+    # received answered a frame it published, and each robot's worst round trip contains that
+    # agent's own worst pose-to-command time (one clock: CLOCK_MONOTONIC across processes).
+    world = rt["world"]
+    rtt = world["round_trip_us"]
+    assert rtt["samples"] == world["received"]["command"] > 0 and rtt["unmatched"] == 0
+    assert rtt["samples"] >= sum(a["commands"] for a in rt["agents"]) - 4 * len(rt["agents"])
+    for a in rt["agents"]:
+        assert rtt["worst_per_robot_us"][a["robot_id"] - 1] >= a["latency_us"]["max"]
+    assert rtt["p50"] > 0
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])

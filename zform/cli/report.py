@@ -156,6 +156,12 @@ def print_up_summary(doc: dict[str, Any], console: Console | None = None) -> Non
             "pose-to-command latency p50 / p99 (worst agent)",
             f"{lat.get('p50_max', 0):.0f} / {lat.get('p99_max', 0):.0f} µs",
         )
+    rtt = rt.get("world", {}).get("round_trip_us") or {}
+    if rtt.get("samples"):
+        table.add_row(
+            "pose-to-command round trip at the world p50 / p99, late",
+            f"{rtt['p50']:.0f} / {rtt['p99']:.0f} µs, {rtt['late']} of {rtt['samples']}",
+        )
     msgs = rt.get("messages", {})
     table.add_row("messages sent", json.dumps(msgs.get("sent", {})))
     table.add_row("messages received", json.dumps(msgs.get("received", {})))

@@ -58,6 +58,7 @@ from zform.runtime.realtime import (
     check_priority,
     lower_this_thread,
 )
+from zform.runtime.roundtrip import cpu_seconds
 from zform.runtime.transport import Handle, Transport, TransportConfig
 from zform.runtime.wire import build_view, plan_message
 from zform.runtime.worker import LatestRequestWorker
@@ -121,7 +122,7 @@ class AgentStats:
             "zone_subscribes": self.zone_subscribes,
             "scheduling": self.scheduling.to_json(),
             "slow_commands": self.slow,
-            "cpu_s": {k: v - self.cpu_at_run[k] for k, v in _cpu_seconds().items()},
+            "cpu_s": {k: v - self.cpu_at_run[k] for k, v in cpu_seconds().items()},
         }
 
 
@@ -138,14 +139,6 @@ def _percentiles(samples: list[float]) -> dict[str, float | int]:
 def _log_event(text: str) -> None:
     """One line on stderr with the wall clock (container logs and `zform up` logs keep it)."""
     print(f"{text} (wall {time.time():.3f})", file=sys.stderr, flush=True)
-
-
-def _cpu_seconds() -> dict[str, float]:
-    """User and system CPU time of this process so far, s."""
-    import resource
-
-    ru = resource.getrusage(resource.RUSAGE_SELF)
-    return {"user": ru.ru_utime, "system": ru.ru_stime}
 
 
 class AgentProcess:
@@ -353,7 +346,7 @@ class AgentProcess:
     def run(self, *, max_wall_s: float | None = None) -> None:
         """Serve mocap frames until the world says the run is done (or SIGTERM)."""
         start = time.monotonic()
-        self.stats.cpu_at_run = _cpu_seconds()
+        self.stats.cpu_at_run = cpu_seconds()
         # Everything allocated so far (modules, the core, the solver) lives for the whole
         # run: out of the collector's full passes, which otherwise paused the loop for ms.
         gc.freeze()

@@ -3,13 +3,14 @@
 For N = 4 the Study-1 scenario runs in realtime on the default scheduler and under SCHED_FIFO
 (zform.runtime.realtime), alternating; for the scale sweep a generated scenario (N robots on
 a ring, hovering, one shape change) runs under SCHED_FIFO at N = 4, 5, 6, 7, 8, 10, ... until
-the control or the planning deadline-miss rate reaches 1 %. Each row is one real run of
-world + N agent processes.
+the control deadline-miss rate (as the agents or as the world see it) or the planning one
+reaches 1 %. Each row is one real run of world + N agent processes.
 """
 
 from __future__ import annotations
 
 import math
+import os
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -73,6 +74,13 @@ def _run(scenario_arg: str, n: int, rt_priority: int) -> dict[str, Any]:
     plans = sum(int(a.get("sent", {}).get("plan", 0)) for a in agents)
     superseded = sum(int(a.get("plans_superseded", 0)) for a in agents)
     late_plans = int(rt.get("plan_deadline_misses", 0))
+    world = rt.get("world", {})
+    # The whole loop on the world's clock: pose handed to Zenoh -> its command in the world's
+    # inbox (zform.runtime.roundtrip); late = more than one mocap period.
+    rtt = world.get("round_trip_us") or {}
+    sim_s = max(float(rt.get("simulated_s") or 0.0), 1e-9)
+    agent_cpu = [_cpu_s(a) for a in agents]
+    world_cpu = _cpu_s(world)
     s = doc.get("summary", {})
     return {
         "robots": n,
@@ -88,9 +96,35 @@ def _run(scenario_arg: str, n: int, rt_priority: int) -> dict[str, Any]:
         # A superseded replan never went out: it missed its deadline too.
         "plan_miss_rate": (late_plans + superseded) / max(plans + superseded, 1),
         "plan_latency_p99_us": plan_p99,
+        "world_rtt_p50_us": rtt.get("p50"),
+        "world_rtt_p99_us": rtt.get("p99"),
+        "world_late_commands": rtt.get("late"),
+        "world_late_rate": rtt.get("late_rate"),
+        # CPU of the flight (user + system, all threads) per second of it, and the share of
+        # the machine the team took: the budget the scale sweep runs into.
+        "agent_cpu_ms_per_s": 1000.0 * sum(agent_cpu) / max(len(agent_cpu), 1) / sim_s,
+        "world_cpu_ms_per_s": 1000.0 * world_cpu / sim_s,
+        "cpu_share": (sum(agent_cpu) + world_cpu) / ((os.cpu_count() or 1) * sim_s),
         "collisions": s.get("collisions"),
         "converged": s.get("converged"),
     }
+
+
+def _cpu_s(process: dict[str, Any]) -> float:
+    cpu = process.get("cpu_s") or {}
+    return float(cpu.get("user", 0.0)) + float(cpu.get("system", 0.0))
+
+
+def _realtime(row: dict[str, Any]) -> bool:
+    """Both loops keep their deadlines: control (as the agents and as the world see it) and
+    the 40 Hz replan, each with fewer than MISS_LIMIT late."""
+    world_late = row["world_late_rate"]
+    return bool(
+        row["miss_rate"] < MISS_LIMIT
+        and row["plan_miss_rate"] < MISS_LIMIT
+        and world_late is not None
+        and world_late < MISS_LIMIT
+    )
 
 
 def _scheduling_label(sched: dict[str, Any]) -> str:
@@ -120,8 +154,7 @@ def bench_runtime(pairs: int = 2, sizes: tuple[int, ...] = SCALE_SIZES) -> dict[
             path.write_text(ring_scenario(n))
             row = _run(str(path), n, RT_PRIORITY) | {"scenario": f"ring-{n}"}
             rows.append(row)
-            # In realtime means both loops keep their deadlines: control and the 40 Hz replan.
-            if row["miss_rate"] < MISS_LIMIT and row["plan_miss_rate"] < MISS_LIMIT:
+            if _realtime(row):
                 largest_ok = n
             else:
                 break

@@ -48,6 +48,7 @@ from zform.runtime.realtime import (
     apply_realtime_priority,
     check_priority,
 )
+from zform.runtime.roundtrip import RoundTripMeter, cpu_seconds
 from zform.runtime.transport import Transport, TransportConfig
 from zform.scenario import Scenario
 from zform.sim.simulator import CONVERGED_TOLERANCE_M, RunSummary, TrialResult, initial_slots
@@ -167,6 +168,9 @@ class WorldProcess:
         self._rec_des: list[np.ndarray] = []
         self._rec_ref: list[np.ndarray] = []
         self._frame_seq = 0
+        # The whole pose-to-command loop on the world's clock (zform.runtime.roundtrip).
+        self.round_trips = RoundTripMeter(self.n, 1.0 / scenario.rates.mocap_hz)
+        self._cpu_at_run = cpu_seconds()
         self._writer: threading.Thread | None = None
         self.started_wall: float | None = None
 
@@ -208,7 +212,8 @@ class WorldProcess:
             self.drops.count("bad_key")
             return None
 
-    def _on_command(self, key: str, payload: bytes) -> None:
+    def _on_command(self, key: str, payload: bytes, arrived: float) -> None:
+        """One command, which reached this process at ``arrived`` (``time.perf_counter()``)."""
         rid = self._key_id(key)
         if rid is None:
             return
@@ -218,6 +223,7 @@ class WorldProcess:
         msg = decode_counted(decode_command, payload, rid, self.drops)
         if msg is None or not self._cmd_filter.accept(rid, msg.seq):
             return
+        self.round_trips.answered(rid, msg.frame, arrived)
         with self._lock:
             self._commands[rid] = msg
             self.stats.commands_received += 1
@@ -343,6 +349,7 @@ class WorldProcess:
         frame_dt = 1.0 / rates.mocap_hz
         duration = sc.duration_s
         self.started_wall = time.time()
+        self._cpu_at_run = cpu_seconds()
         start = time.monotonic()
         step = 0
         frame = 0
@@ -410,8 +417,8 @@ class WorldProcess:
             time.sleep(0.0002)
 
     def _apply_commands(self) -> None:
-        for key, payload in self._command_inbox.drain():
-            self._on_command(key, payload)
+        for key, payload, arrived in self._command_inbox.drain_stamped():
+            self._on_command(key, payload, arrived)
         with self._lock:
             cmds = {r: c for r, c in self._commands.items() if self._applied_seq.get(r) != c.seq}
         if not cmds:
@@ -444,7 +451,9 @@ class WorldProcess:
                 attitude=st.attitude[i],
                 frame=frame,
             )
-            self.transport.put(keys.mocap(self.swarm, i + 1), encode(msg))
+            payload = encode(msg)
+            self.round_trips.published(i + 1, frame, time.perf_counter())
+            self.transport.put(keys.mocap(self.swarm, i + 1), payload)
             self.stats.mocap_sent += 1
 
     def _publish_status(self, t: float, *, done: bool) -> None:
@@ -659,6 +668,9 @@ class WorldProcess:
                 "lockstep_timeouts": self.stats.lockstep_timeouts,
                 "partial_reports_skipped": self.stats.partial_reports_skipped,
                 "scheduling": self.scheduling.to_json(),
+                # Pose handed to Zenoh -> the command answering it in the world's inbox.
+                "round_trip_us": self.round_trips.to_json(),
+                "cpu_s": {k: v - self._cpu_at_run[k] for k, v in cpu_seconds().items()},
                 "sent": {"mocap": self.stats.mocap_sent},
                 "received": {
                     "command": self.stats.commands_received,

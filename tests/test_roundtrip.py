@@ -1,0 +1,78 @@
+"""The world's pose-to-command round-trip meter (zform.runtime.roundtrip)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from zform.errors import InvalidParameter
+from zform.runtime.roundtrip import FRAMES_KEPT, RoundTripMeter, cpu_seconds
+
+PERIOD = 1.0 / 150.0
+
+
+def test_each_command_is_timed_from_its_own_robots_pose_of_its_frame() -> None:
+    m = RoundTripMeter(3, PERIOD)
+    m.published(1, 10, at=100.000)
+    m.published(2, 10, at=100.001)  # robot 2's pose of the same frame left 1 ms later
+    m.published(1, 11, at=100.010)
+    assert m.answered(2, 10, at=100.003) == pytest.approx(0.002)
+    assert m.answered(1, 11, at=100.012) == pytest.approx(0.002)
+    assert m.answered(1, 10, at=100.009) == pytest.approx(0.009)  # late: > 6.7 ms
+    doc = m.to_json()
+    assert doc["samples"] == 3 and doc["late"] == 1 and doc["unmatched"] == 0
+    assert doc["late_rate"] == pytest.approx(1 / 3)
+    assert doc["worst_per_robot_us"] == pytest.approx([9000.0, 2000.0, 0.0])
+
+
+def test_percentiles_are_those_of_the_samples() -> None:
+    rng = np.random.default_rng(3)
+    rtt = rng.uniform(0.0002, 0.012, size=500)
+    m = RoundTripMeter(1, PERIOD)
+    for f, r in enumerate(rtt):
+        m.published(1, f, at=float(f))
+        m.answered(1, f, at=float(f) + float(r))
+    doc = m.to_json()
+    us = rtt * 1e6
+    assert doc["p50"] == pytest.approx(np.percentile(us, 50), rel=1e-6)
+    assert doc["p99"] == pytest.approx(np.percentile(us, 99), rel=1e-6)
+    assert doc["max"] == pytest.approx(us.max(), rel=1e-6)
+    assert doc["late"] == int(np.sum(rtt > PERIOD))
+
+
+def test_unknown_stale_and_repeated_answers_are_counted_not_timed() -> None:
+    m = RoundTripMeter(2, PERIOD)
+    m.published(1, 5, at=1.0)
+    assert m.answered(1, 6, at=1.1) is None  # never published
+    assert m.answered(2, 5, at=1.1) is None  # another robot's frame
+    assert m.answered(1, -1, at=1.1) is None  # a command answering no frame
+    assert m.answered(1, 5, at=1.002) is not None
+    assert m.answered(1, 5, at=1.003) is None  # the same frame answered twice
+    m.published(1, 7, at=2.0)
+    m.published(1, 7 + FRAMES_KEPT, at=3.0)  # frame 7's slot now holds a newer frame
+    assert m.answered(1, 7, at=3.001) is None
+    doc = m.to_json()
+    assert doc["samples"] == 1 and doc["unmatched"] == 5
+
+
+def test_an_empty_meter_reports_nulls_as_strict_json() -> None:
+    doc = RoundTripMeter(2, PERIOD).to_json()
+    assert doc["samples"] == 0 and doc["p99"] is None and doc["late_rate"] is None
+    json.dumps(doc, allow_nan=False)
+
+
+@pytest.mark.parametrize(("robots", "period"), [(0, PERIOD), (2, 0.0), (2, float("nan"))])
+def test_bad_parameters_are_refused(robots: int, period: float) -> None:
+    with pytest.raises(InvalidParameter):
+        RoundTripMeter(robots, period)
+
+
+def test_cpu_seconds_grow_with_work() -> None:
+    before = cpu_seconds()
+    x = 0
+    for i in range(2_000_000):
+        x += i * i
+    after = cpu_seconds()
+    assert after["user"] + after["system"] > before["user"] + before["system"]

@@ -1,0 +1,97 @@
+"""Pose-to-command round trips timed by the world, and the CPU time of a process.
+
+Why: an agent times its own pose-to-command latency from the moment the pose reaches its inbox
+to the moment its command has been handed to Zenoh. That leaves out the pose's way through
+Zenoh and the kernel into the agent (its receive thread may itself wait for a core), the
+command's way back, and any time the agent's clock-reading thread was preempted before it
+stamped the arrival. The world sees the whole loop on one clock: when it handed robot i's
+pose of frame f to Zenoh, and when robot i's command answering frame f reached its inbox.
+:class:`RoundTripMeter` keeps the first and matches the second (commands carry the frame
+they answer), so the agents' figure has an independent check, and a command that reaches the
+world later than one mocap period after its pose is counted as late by the world itself.
+"""
+
+from __future__ import annotations
+
+import math
+import resource
+from typing import Any, Final
+
+import numpy as np
+
+from zform.errors import InvalidParameter
+
+FRAMES_KEPT: Final = 64
+"""Publish times kept per robot: a command answering an older frame (more than 0.4 s at
+150 Hz) is not matched and is counted as unmatched."""
+
+
+class RoundTripMeter:
+    """Matches each robot's commands to the mocap frames they answer (world clock).
+
+    Parameters
+    ----------
+    robots : N, robot ids 1..N
+    period_s : one mocap period, s: a round trip longer than this is late
+    """
+
+    def __init__(self, robots: int, period_s: float) -> None:
+        if robots < 1:
+            raise InvalidParameter(f"robots must be >= 1, got {robots}")
+        if not (math.isfinite(period_s) and period_s > 0.0):
+            raise InvalidParameter(f"period_s must be finite and > 0, got {period_s}")
+        self.period_s = period_s
+        # Frame number and publish time per robot, in a ring indexed by frame mod FRAMES_KEPT.
+        self._frame = np.full((robots, FRAMES_KEPT), -1, dtype=np.int64)
+        self._sent = np.zeros((robots, FRAMES_KEPT))
+        self._samples_us: list[float] = []
+        self._worst_us = np.zeros(robots)
+        self.late = 0
+        self.unmatched = 0  # a frame too old, never published, or answered twice
+
+    def published(self, robot_id: int, frame: int, at: float) -> None:
+        """Robot ``robot_id``'s pose of ``frame`` was handed to the transport at ``at`` s."""
+        slot = frame % FRAMES_KEPT
+        self._frame[robot_id - 1, slot] = frame
+        self._sent[robot_id - 1, slot] = at
+
+    def answered(self, robot_id: int, frame: int, at: float) -> float | None:
+        """A command of ``robot_id`` answering ``frame`` arrived at ``at`` s (same clock).
+
+        Returns the round trip in s, or None if the frame is not (or no longer) known. Each
+        frame is matched once: a second command for it is unmatched (the agent sends one).
+        """
+        slot = frame % FRAMES_KEPT
+        if frame < 0 or self._frame[robot_id - 1, slot] != frame:
+            self.unmatched += 1
+            return None
+        self._frame[robot_id - 1, slot] = -1
+        rtt = at - float(self._sent[robot_id - 1, slot])
+        us = rtt * 1e6
+        self._samples_us.append(us)
+        if us > self._worst_us[robot_id - 1]:
+            self._worst_us[robot_id - 1] = us
+        if rtt > self.period_s:
+            self.late += 1
+        return rtt
+
+    def to_json(self) -> dict[str, Any]:
+        """Percentiles of the round trips (µs), the late and unmatched counts."""
+        s = np.asarray(self._samples_us) if self._samples_us else None
+        pct = (lambda q: float(np.percentile(s, q))) if s is not None else (lambda q: None)
+        return {
+            "samples": len(self._samples_us),
+            "p50": pct(50),
+            "p99": pct(99),
+            "max": float(s.max()) if s is not None else None,
+            "late": self.late,
+            "late_rate": self.late / len(self._samples_us) if self._samples_us else None,
+            "unmatched": self.unmatched,
+            "worst_per_robot_us": [float(v) for v in self._worst_us],
+        }
+
+
+def cpu_seconds() -> dict[str, float]:
+    """User and system CPU time of this process so far (all its threads), s."""
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return {"user": ru.ru_utime, "system": ru.ru_stime}
