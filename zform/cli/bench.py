@@ -257,13 +257,15 @@ DESCRIPTIONS = {
     "the same run: N = 4 on the default scheduler against SCHED_FIFO (`--rt-priority 10`: "
     "agents' control at 10, their replans at 9, the world at 11), alternating; the scale sweep "
     "runs under SCHED_FIFO. The scheduling column is what the processes report they got.",
-    "failover": "SIGKILL of the leader robot of `leader-follow` at t = 6 s, repeated; times from "
-    "the kill. Each run twice, alternating: on the default scheduler and under SCHED_FIFO "
-    "(`--rt-priority 10`), same seed. Targets: detected <= 50 ms, new leader's plan <= 100 ms, no "
-    "collision, back within 0.1 m of the shape within 3 s ('back' is the time from detection "
-    "after which the live robots' shape error stays below 0.1 m to the end of the run, shape "
-    "changes included). Robots within 1.4 m of the falling vehicle, where the world's mocap "
-    "sees it, hold their shape point until it is farther or has landed (zform.team.agent_core).",
+    "failover": "SIGKILL of the leader robot of `leader-follow`, repeated, at t = 6 s (holding "
+    "a V) and t = 9 s (in the middle of the V -> line change, 8-12 s) in turn; times from the "
+    "kill. Each run twice, alternating: on the default scheduler and under SCHED_FIFO "
+    "(`--rt-priority 10`), same seed and kill time. Targets: detected <= 50 ms, new leader's "
+    "plan <= 100 ms, no collision, back within 0.1 m of the shape within 3 s ('back' is the "
+    "time from detection after which the live robots' shape error stays below 0.1 m to the "
+    "end of the run, shape changes included). Robots within 1.4 m of the falling vehicle, "
+    "where the world's mocap sees it, hold their shape point until it is farther or has "
+    "landed (zform.team.agent_core).",
     "rotorpy": "zform's physics against RotorPy 3.0.0 (zform.vehicle.rotorpy_check): the same "
     "Hummingbird parameters (RotorPy's dictionary built from zform's) and the same commands "
     "(zform's 50 Hz SE(3) controller and 1 kHz attitude firmware; RotorPy gets the firmware's "

@@ -166,15 +166,25 @@ def bench_runtime_cli(opts: BenchOptions) -> dict[str, Any]:
     return bench_runtime()
 
 
-def bench_failover(runs: int = 20, kill_at_s: float = 6.0) -> dict[str, Any]:
+FAILOVER_KILL_TIMES_S = (6.0, 9.0)
+"""When the bench kills the leader of ``leader-follow``, run after run: holding a shape (6 s),
+and in the middle of its first shape change (8-12 s), where the robots next to the falling
+vehicle must hold while the others move on."""
+
+
+def bench_failover(
+    runs: int = 20, kill_times_s: tuple[float, ...] = FAILOVER_KILL_TIMES_S
+) -> dict[str, Any]:
     """SIGKILL of the leader robot in ``leader-follow``, ``runs`` times on the default scheduler
     and ``runs`` times under SCHED_FIFO (realtime clock), alternating: run i of both uses seed
-    i, so the two columns fly the same missions."""
+    i and kills at ``kill_times_s[i % len(kill_times_s)]``, so the two columns fly the same
+    missions."""
     from zform.runtime.launcher import Action
 
     sc = load_scenario("leader-follow")
     rows = []
     for i in range(runs):
+        kill_at_s = kill_times_s[i % len(kill_times_s)]
         for prio in (0, RT_PRIORITY):
             launcher = Launcher(
                 "leader-follow",
@@ -193,11 +203,13 @@ def bench_failover(runs: int = 20, kill_at_s: float = 6.0) -> dict[str, Any]:
             rows.append(
                 {
                     "run": i,
+                    "kill_at_s": kill_at_s,
                     "scheduling": _scheduling_label(rt.get("scheduling", {})),
                     "new_leader_id": fo.get("new_leader_id"),
                     "detected_after_ms": fo.get("detected_after_ms"),
                     "new_plan_after_ms": fo.get("new_plan_after_ms"),
                     "back_within_0_1m_after_s": rec.get("back_within_0_1m_after_s"),
+                    "worst_error_after_kill_m": rec.get("worst_error_m"),
                     "collisions": s.get("collisions"),
                     "slot_conflicts": rt.get("slot_conflicts"),
                 }
