@@ -529,7 +529,7 @@ def up(
     )
     console.print(
         f"zform up: world + {n} agents, swarm {launcher.swarm}, seed peer {launcher.endpoint}, "
-        f"logs in {launcher.workdir}"
+        f"logs in {launcher.workdir}" + (" (kept only if the run fails)" if workdir is None else "")
     )
     doc = live_table(launcher, quiet=quiet, console=console)
     from zform.cli.report import print_up_summary
@@ -546,7 +546,10 @@ def up(
     print_up_summary(doc, Console())
     s = doc.get("summary", {})
     if not s or s.get("collisions", 1) > 0 or s.get("converged", 0) < s.get("trials", 1):
+        if launcher.temporary_workdir:
+            console.print(f"logs kept in {launcher.workdir}")
         raise typer.Exit(1)
+    launcher.discard_workdir()  # the report and the plots are written
 
 
 @app.command()

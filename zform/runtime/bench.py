@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any
@@ -59,7 +60,7 @@ def _run(scenario_arg: str, n: int, rt_priority: int) -> dict[str, Any]:
     launcher = Launcher(
         scenario_arg, sc, agents=n, clock="realtime", actions=[], rt_priority=rt_priority
     )
-    doc = launcher.run()
+    doc = _run_and_discard(launcher)
     rt = doc.get("runtime", {})
     agents = rt.get("agents", [])
     # Control deadlines: each command sent within one mocap period of its pose's arrival
@@ -108,6 +109,21 @@ def _run(scenario_arg: str, n: int, rt_priority: int) -> dict[str, Any]:
         "collisions": s.get("collisions"),
         "converged": s.get("converged"),
     }
+
+
+def _run_and_discard(launcher: Launcher) -> dict[str, Any]:
+    """One run; its temporary folder is removed unless the world wrote no report (then the
+    logs say why, and the folder's path is printed)."""
+    doc = launcher.run()
+    if doc.get("summary"):
+        launcher.discard_workdir()
+    else:
+        print(
+            f"zform bench: run without a report, logs kept in {launcher.workdir}",
+            file=sys.stderr,
+            flush=True,
+        )
+    return doc
 
 
 def _cpu_s(process: dict[str, Any]) -> float:
@@ -195,7 +211,7 @@ def bench_failover(
                 seed=i,
                 rt_priority=prio,
             )
-            doc = launcher.run()
+            doc = _run_and_discard(launcher)
             rt = doc.get("runtime", {})
             fo = (rt.get("failovers") or [{}])[0]
             rec = (rt.get("recovery") or [{}])[0]
@@ -248,9 +264,9 @@ def _traffic(path: str, n: int, scoped: bool, duration_s: float) -> dict[str, An
     sc = load_scenario(path)
     # Lockstep with 33 processes on two cores runs well below real time: bound it generously.
     timeout = 120.0 + 20.0 * n * duration_s / 8.0
-    doc = Launcher(
-        path, sc, agents=n, clock="lockstep", actions=[], scoped=scoped, timeout_s=timeout
-    ).run()
+    doc = _run_and_discard(
+        Launcher(path, sc, agents=n, clock="lockstep", actions=[], scoped=scoped, timeout_s=timeout)
+    )
     rt = doc.get("runtime", {})
     agents = rt.get("agents", [])
     sim_s = float(rt.get("simulated_s") or duration_s)

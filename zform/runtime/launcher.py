@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -125,6 +126,9 @@ class Launcher:
         if self.team is not None and agents > self.team.agents:
             raise InvalidParameter(f"{agents} agents: the credentials hold {self.team.agents}")
         self.swarm = self.team.swarm if self.team else swarm or f"up-{uuid.uuid4().hex[:8]}"
+        # Without a folder of the caller's, logs and per-process files go to a temporary one,
+        # which :meth:`discard_workdir` removes once the caller no longer needs it.
+        self.temporary_workdir = workdir is None
         self.workdir = Path(workdir or tempfile.mkdtemp(prefix="zform-up-"))
         self.workdir.mkdir(parents=True, exist_ok=True)
         self.port = free_tcp_port()
@@ -363,6 +367,19 @@ class Launcher:
         finally:
             self.stop_all()
         return self._report()
+
+    def discard_workdir(self) -> bool:
+        """Remove the work folder if this launcher made it (no ``workdir`` was given).
+
+        Call it after :meth:`run` once the report and the recording have been read: the folder
+        of a passing run is of no further use, and every run would otherwise leave one in the
+        temporary directory. Keep it after a failed run (its logs say why). Returns True if the
+        folder was removed; a folder the caller gave is never touched.
+        """
+        if not self.temporary_workdir:
+            return False
+        shutil.rmtree(self.workdir, ignore_errors=True)
+        return not self.workdir.exists()
 
     def _wait_agents(self, timeout_s: float) -> None:
         deadline = time.monotonic() + timeout_s

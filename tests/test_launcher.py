@@ -1,0 +1,67 @@
+"""The launcher's work folder: a temporary one is removed after a passing run, kept otherwise."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from short_scenarios import short_study1
+from testkit import assert_all_gone
+
+from zform.runtime.launcher import Launcher
+from zform.scenario import load_scenario
+
+
+def _launcher(workdir: Path | None) -> Launcher:
+    return Launcher(
+        "square-to-line",
+        load_scenario("square-to-line"),
+        agents=4,
+        clock="lockstep",
+        actions=[],
+        workdir=workdir,
+    )
+
+
+def test_a_temporary_work_folder_is_removed_on_request() -> None:
+    launcher = _launcher(None)
+    assert launcher.temporary_workdir and launcher.workdir.is_dir()
+    (launcher.workdir / "world.log").write_text("log")
+    assert launcher.discard_workdir()
+    assert not launcher.workdir.exists()
+
+
+def test_a_folder_the_caller_gave_is_never_removed(tmp_path: Path) -> None:
+    launcher = _launcher(tmp_path / "run")
+    (launcher.workdir / "world.log").write_text("log")
+    assert not launcher.temporary_workdir
+    assert not launcher.discard_workdir()
+    assert (tmp_path / "run" / "world.log").read_text() == "log"
+
+
+@pytest.mark.slow
+def test_a_passing_zform_up_leaves_no_folder_behind_and_writes_its_outputs(
+    tmp_path: Path,
+) -> None:
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(short_study1("up-short", duration_s=6.0))
+    tmp = tmp_path / "tmp"  # the run's temporary directory (TMPDIR), empty before
+    tmp.mkdir()
+    report, plots = tmp_path / "report.json", tmp_path / "plots"
+    args = ["up", str(scenario), "--clock", "lockstep", "--quiet", "--json", str(report)]
+    proc = subprocess.run(
+        [sys.executable, "-m", "zform", *args, "--plots", str(plots)],
+        env={**os.environ, "TMPDIR": str(tmp)},
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    doc = json.loads(report.read_text())
+    assert_all_gone(doc["runtime"]["pids"].values())
+    assert any(plots.glob("*.png"))  # the recording was read before the folder went
+    assert not [p.name for p in tmp.iterdir() if p.name.startswith("zform-up-")]
