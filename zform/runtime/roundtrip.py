@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 import resource
+from array import array
 from typing import Any, Final
 
 import numpy as np
@@ -44,7 +45,8 @@ class RoundTripMeter:
         # Frame number and publish time per robot, in a ring indexed by frame mod FRAMES_KEPT.
         self._frame = np.full((robots, FRAMES_KEPT), -1, dtype=np.int64)
         self._sent = np.zeros((robots, FRAMES_KEPT))
-        self._samples_us: list[float] = []
+        # 8 bytes a sample (50 Hz per robot: 23 MB for 16 robots over an hour, not 90 as floats).
+        self._samples_us = array("d")
         self._worst_us = np.zeros(robots)
         self.late = 0
         self.unmatched = 0  # a frame too old, never published, or answered twice
@@ -77,7 +79,7 @@ class RoundTripMeter:
 
     def to_json(self) -> dict[str, Any]:
         """Percentiles of the round trips (µs), the late and unmatched counts."""
-        s = np.asarray(self._samples_us) if self._samples_us else None
+        s = np.frombuffer(self._samples_us, dtype=np.float64) if self._samples_us else None
         pct = (lambda q: float(np.percentile(s, q))) if s is not None else (lambda q: None)
         return {
             "samples": len(self._samples_us),
