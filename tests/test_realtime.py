@@ -15,6 +15,7 @@ import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 from testkit import fifo_granted
@@ -104,20 +105,32 @@ def test_the_report_matches_what_the_kernel_granted() -> None:
         assert "not set" in str(child["stderr"])
 
 
-def test_the_launcher_runs_the_world_one_level_above_the_agents() -> None:
+def test_the_launcher_runs_the_world_one_level_above_the_agents(tmp_path: Path) -> None:
     from zform.runtime.launcher import Launcher
     from zform.scenario import load_scenario
 
     sc = load_scenario("square-to-line")
-    lch = Launcher("square-to-line", sc, agents=4, clock="realtime", actions=[], rt_priority=10)
+
+    def launcher(name: str, **kw: int) -> Launcher:
+        return Launcher(
+            "square-to-line",
+            sc,
+            agents=4,
+            clock="realtime",
+            actions=[],
+            workdir=tmp_path / name,
+            **kw,
+        )
+
+    lch = launcher("a", rt_priority=10)
     assert lch._priority_args(realtime.WORLD_PRIORITY_OFFSET) == ["--rt-priority", "11"]
     assert lch._priority_args(0) == ["--rt-priority", "10"]
-    top = Launcher("square-to-line", sc, agents=4, clock="realtime", actions=[], rt_priority=98)
+    top = launcher("b", rt_priority=98)
     assert top._priority_args(realtime.WORLD_PRIORITY_OFFSET) == ["--rt-priority", "98"]
-    off = Launcher("square-to-line", sc, agents=4, clock="realtime", actions=[])
+    off = launcher("c")
     assert off._priority_args(realtime.WORLD_PRIORITY_OFFSET) == []
     with pytest.raises(InvalidParameter):
-        Launcher("square-to-line", sc, agents=4, clock="realtime", actions=[], rt_priority=-3)
+        launcher("d", rt_priority=-3)
 
 
 # ----------------------------------------------------------------------------- the worker
