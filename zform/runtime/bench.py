@@ -105,25 +105,47 @@ def _run(scenario_arg: str, n: int, rt_priority: int) -> dict[str, Any]:
         # the machine the team took: the budget the scale sweep runs into.
         "agent_cpu_ms_per_s": 1000.0 * sum(agent_cpu) / max(len(agent_cpu), 1) / sim_s,
         "world_cpu_ms_per_s": 1000.0 * world_cpu / sim_s,
-        "cpu_share": (sum(agent_cpu) + world_cpu) / ((os.cpu_count() or 1) * sim_s),
+        "cpu_share": (sum(agent_cpu) + world_cpu) / (_usable_cpus() * sim_s),
         "collisions": s.get("collisions"),
         "converged": s.get("converged"),
     }
 
 
 def _run_and_discard(launcher: Launcher) -> dict[str, Any]:
-    """One run; its temporary folder is removed unless the world wrote no report (then the
-    logs say why, and the folder's path is printed)."""
+    """One run; its temporary folder is removed unless the world wrote no report."""
     doc = launcher.run()
-    if doc.get("summary"):
+    _discard_unless(launcher, bool(doc.get("summary")))
+    return doc
+
+
+def _discard_unless(launcher: Launcher, fine: bool) -> None:
+    """Remove the run's temporary folder if the run went as it should; else keep its logs and
+    say where they are."""
+    if fine:
         launcher.discard_workdir()
     else:
-        print(
-            f"zform bench: run without a report, logs kept in {launcher.workdir}",
-            file=sys.stderr,
-            flush=True,
-        )
-    return doc
+        print(f"zform bench: logs of that run kept in {launcher.workdir}", file=sys.stderr)
+
+
+def _meets_failover_targets(r: dict[str, Any]) -> bool:
+    """The issue's figures for one leader kill: detected <= 50 ms, new plan <= 100 ms, no
+    collision, back within 0.1 m of the shape within 3 s."""
+    return bool(
+        r["detected_after_ms"] is not None
+        and r["detected_after_ms"] <= 50.0
+        and r["new_plan_after_ms"] is not None
+        and r["new_plan_after_ms"] <= 100.0
+        and r["collisions"] == 0
+        and r["back_within_0_1m_after_s"] is not None
+        and r["back_within_0_1m_after_s"] <= 3.0
+    )
+
+
+def _usable_cpus() -> int:
+    """CPUs this process (and the team it starts) may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
 
 
 def _cpu_s(process: dict[str, Any]) -> float:
@@ -211,7 +233,7 @@ def bench_failover(
                 seed=i,
                 rt_priority=prio,
             )
-            doc = _run_and_discard(launcher)
+            doc = launcher.run()
             rt = doc.get("runtime", {})
             fo = (rt.get("failovers") or [{}])[0]
             rec = (rt.get("recovery") or [{}])[0]
@@ -230,20 +252,10 @@ def bench_failover(
                     "slot_conflicts": rt.get("slot_conflicts"),
                 }
             )
+            rows[-1]["meets_all_targets"] = _meets_failover_targets(rows[-1])
+            # A run that misses a target keeps its logs (the path goes to stderr).
+            _discard_unless(launcher, rows[-1]["meets_all_targets"])
 
-    def ok(r: dict[str, Any]) -> bool:
-        return bool(
-            r["detected_after_ms"] is not None
-            and r["detected_after_ms"] <= 50.0
-            and r["new_plan_after_ms"] is not None
-            and r["new_plan_after_ms"] <= 100.0
-            and r["collisions"] == 0
-            and r["back_within_0_1m_after_s"] is not None
-            and r["back_within_0_1m_after_s"] <= 3.0
-        )
-
-    for r in rows:
-        r["meets_all_targets"] = ok(r)
     out: dict[str, Any] = {"rows": rows, "runs_per_scheduling": runs}
     for label in dict.fromkeys(r["scheduling"] for r in rows):
         out[f"passed ({label})"] = sum(
