@@ -49,6 +49,12 @@ def _bad_input() -> Iterator[None]:
         raise typer.Exit(2) from exc
 
 
+def _passed(summary: dict[str, Any]) -> bool:
+    """A run summary with no collision and every trial converged (a missing one fails)."""
+    s = summary
+    return bool(s) and s.get("collisions", 1) == 0 and s.get("converged", 0) >= s.get("trials", 1)
+
+
 def _load(scenario: str, **overrides: Any) -> Scenario:
     from zform.scenario import load_scenario
 
@@ -384,7 +390,7 @@ def world(
             raise
     s = doc["summary"]
     typer.echo(json_text({"summary": s}))
-    if s["collisions"] > 0 or s["converged"] < s["trials"]:
+    if not _passed(s):
         raise typer.Exit(1)
 
 
@@ -545,7 +551,7 @@ def up(
             console.print(f"plot written: {p}")
     print_up_summary(doc, Console())
     s = doc.get("summary", {})
-    if not s or s.get("collisions", 1) > 0 or s.get("converged", 0) < s.get("trials", 1):
+    if not _passed(s):
         if launcher.temporary_workdir:
             console.print(f"logs kept in {launcher.workdir}")
         raise typer.Exit(1)

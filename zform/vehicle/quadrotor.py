@@ -624,6 +624,11 @@ def _desaturate_one(c: _StepConstants, mixer: Any, wrench_cmd: list[float]) -> l
     return [lo if x < lo + snap else hi if x > hi - snap else x for x in out]
 
 
+def _mat4_vec(m: Any, v: list[float]) -> list[float]:
+    """``m @ v`` for a 4x4 nested tuple and 4 floats, summed left to right as numpy's rows."""
+    return [m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2] + m[i][3] * v[3] for i in range(4)]
+
+
 @lru_cache(maxsize=64)
 def _scalar_constants(params: VehicleParams, dt: float) -> tuple[Any, ...]:
     """:func:`_constants` as Python floats and tuples, for :func:`_step_one`."""
@@ -683,13 +688,7 @@ def _step_one(
         wrench_cmd.append((gyro[k] - moment_p[k] * half_error[k]) - moment_d[k] * rate_error[k])
 
     # --- mixer and motors (first-order lag, exact for a command held over the tick)
-    squared = [
-        mixer[i][0] * wrench_cmd[0]
-        + mixer[i][1] * wrench_cmd[1]
-        + mixer[i][2] * wrench_cmd[2]
-        + mixer[i][3] * wrench_cmd[3]
-        for i in range(4)
-    ]
+    squared = _mat4_vec(mixer, wrench_cmd)
     if min(squared) < c.speed_sq_min or max(squared) > c.speed_sq_max:
         squared = _desaturate_one(c, mixer, wrench_cmd)
     rotor_new = []
@@ -697,14 +696,7 @@ def _step_one(
         sq = min(max(squared[i], c.speed_sq_min), c.speed_sq_max)
         speed = math.sqrt(sq)
         rotor_new.append(rotor[i] + c.motor_blend * (speed - rotor[i]))
-    r2 = [r * r for r in rotor_new]
-    wrench = [
-        wrench_m[i][0] * r2[0]
-        + wrench_m[i][1] * r2[1]
-        + wrench_m[i][2] * r2[2]
-        + wrench_m[i][3] * r2[3]
-        for i in range(4)
-    ]
+    wrench = _mat4_vec(wrench_m, [r * r for r in rotor_new])
 
     # --- translational dynamics, semi-implicit Euler
     a_b = a * b.conjugate()
