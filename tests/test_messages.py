@@ -149,6 +149,42 @@ def test_mocap_round_trip(msg: m.MocapMessage) -> None:
 
 
 @settings(max_examples=150, deadline=None)
+@given(mocaps())
+def test_encode_mocap_gives_the_bytes_of_encode(msg: m.MocapMessage) -> None:
+    """The world's fast path (encode_mocap, no dataclass) against encode(MocapMessage)."""
+    fast = m.encode_mocap(
+        msg.robot_id, msg.seq, msg.time, msg.position.tolist(), msg.attitude.tolist(), msg.frame
+    )
+    assert fast == m.encode(msg)
+
+
+def test_encode_mocap_refuses_what_decode_would_reject() -> None:
+    good: dict[str, Any] = {
+        "robot_id": 2,
+        "seq": 5,
+        "time": 1.5,
+        "position": [0.0, 1.0, 2.0],
+        "attitude": [1.0, 0.0, 0.0, 0.0],
+        "frame": 7,
+    }
+    m.decode_mocap(m.encode_mocap(**good), 2)
+    cases: list[tuple[dict[str, Any], str]] = [
+        ({"robot_id": -1}, "bad_value"),
+        ({"seq": 1.0}, "bad_type"),
+        ({"time": math.inf}, "not_finite"),
+        ({"position": [0.0, math.nan, 1.0]}, "not_finite"),
+        ({"position": [0.0, 1.0]}, "bad_shape"),
+        ({"attitude": [1.0, 0.0, 0.0, 1]}, "bad_type"),
+        ({"attitude": [0.9, 0.0, 0.0, 0.0]}, "bad_value"),
+        ({"frame": -3}, "bad_value"),
+    ]
+    for change, reason in cases:
+        with pytest.raises(InvalidMessage) as info:
+            m.encode_mocap(**(good | change))
+        assert info.value.reason == reason, change
+
+
+@settings(max_examples=150, deadline=None)
 @given(commands())
 def test_command_round_trip(msg: m.CommandMessage) -> None:
     _assert_same(msg, m.decode_command(m.encode(msg), msg.robot_id))

@@ -13,7 +13,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from zform.errors import InvalidScenario
+from zform.errors import InvalidParameter, InvalidScenario
+from zform.vehicle import compiled
 from zform.vehicle import quadrotor as quad
 from zform.vehicle.params import GRAVITY_M_S2, VehicleParams, load_vehicle
 
@@ -412,16 +413,16 @@ def _random_batch(rng: np.random.Generator, n: int, params: VehicleParams) -> tu
 
 
 def test_single_vehicle_step_matches_the_batched_step() -> None:
-    """step() runs one vehicle on Python scalars (_step_one) and a batch on numpy: the same
-    physics, checked against each other on random states and commands (ground contact and
-    rotor saturation included) and over a long closed run."""
+    """step() (the compiled kernel when numba is there) one vehicle at a time, against the numpy
+    step on the whole batch: the same physics, on random states and commands (ground contact
+    and rotor saturation included) and over a long closed run."""
     from zform.vehicle.params import load_vehicle
-    from zform.vehicle.quadrotor import AttitudeCommand, VehicleState, step
+    from zform.vehicle.quadrotor import AttitudeCommand, VehicleState, step, step_numpy
 
     params = load_vehicle()
     rng = np.random.default_rng(7)
     state, cmd = _random_batch(rng, 64, params)
-    batched = step(state, cmd, params)
+    batched = step_numpy(state, cmd, params)
     fields = ("position", "velocity", "attitude", "angular_velocity", "rotor_speed")
     for i in range(64):
         one = step(
@@ -439,7 +440,7 @@ def test_single_vehicle_step_matches_the_batched_step() -> None:
     c2 = AttitudeCommand(*(np.repeat(x, 2, axis=0) for x in (c1.thrust_n, c1.attitude,
                                                                 c1.angular_velocity)))  # fmt: skip
     for _ in range(3000):
-        s1, s2 = step(s1, c1, params), step(s2, c2, params)
+        s1, s2 = step(s1, c1, params), step_numpy(s2, c2, params)
     for f in fields:
         assert np.allclose(getattr(s1, f)[0], getattr(s2, f)[0], rtol=1e-9, atol=1e-9), f
 
@@ -471,3 +472,70 @@ def test_a_saturating_moment_demand_keeps_the_collective_thrust() -> None:
         state = quad.step(state, command, params, DT)
         top = max(top, float(state.position[0, 2]))
     assert top < 1.0 + 1e-3
+
+
+@pytest.mark.skipif(not compiled.AVAILABLE, reason="numba not available")
+def test_compiled_held_ticks_match_the_numpy_step() -> None:
+    """compiled.step_held (numba, the world's physics) against the numpy step it ports: random
+    states and commands (ground contact and rotor saturation included), 300 ticks with the
+    command held, every tick's position in the trace and the final state."""
+    from zform.vehicle.params import load_vehicle
+    from zform.vehicle.quadrotor import step_numpy
+
+    params = load_vehicle()
+    state, cmd = _random_batch(np.random.default_rng(11), 128, params)
+    before = state.position.copy()
+    held, trace = compiled.step_held(state, cmd, params, DT, 300)
+    assert np.array_equal(state.position, before)  # the input state is not modified
+    assert trace.shape == (300, 128, 3)
+    reference = state
+    for k in range(300):
+        np.testing.assert_allclose(trace[k], reference.position, rtol=0, atol=1e-10)
+        reference = step_numpy(reference, cmd, params, DT)
+    for f in ("position", "velocity", "attitude", "angular_velocity", "rotor_speed"):
+        scale = max(1.0, float(np.max(np.abs(getattr(reference, f)))))
+        np.testing.assert_allclose(
+            getattr(held, f), getattr(reference, f), rtol=0, atol=1e-10 * scale, err_msg=f
+        )
+    with pytest.raises(InvalidParameter):
+        compiled.step_held(state, cmd, params, DT, -1)
+
+
+@pytest.mark.skipif(not compiled.AVAILABLE, reason="numba not available")
+def test_world_batch_fast_path_agrees_with_the_per_step_loop(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """WorldBatch.advance runs a frame's ticks in one compiled call while no failsafe can start,
+    and tick by tick (numpy) otherwise: the two give the same flight, through a command loss
+    that sends one vehicle into its failsafe (hover, descent, landing) in the middle of a frame."""
+    from zform.team.world_core import FAILSAFE_LANDED, WorldBatch
+    from zform.vehicle.params import load_vehicle
+
+    params = load_vehicle()
+    start = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.5], [0.0, 1.0, 0.8]])
+
+    def fly(fast: bool) -> tuple[WorldBatch, list[np.ndarray]]:
+        monkeypatch.setattr(compiled, "AVAILABLE", fast)
+        world = WorldBatch(params, start)
+        traces = []
+        cmd = quad.hover_command(world.state, params)
+        tilt = quad.AttitudeCommand(
+            thrust_n=cmd.thrust_n * 1.05,
+            attitude=quad.quaternion_from_rotation_vector(np.array([[0.05, -0.03, 0.2]] * 3)),
+            angular_velocity=np.zeros((3, 3)),
+        )
+        for frame in range(450):  # 3 s at 150 Hz; robot 3's commands stop after 0.5 s
+            mask = np.array([True, True, frame < 75])
+            world.apply(tilt if frame % 2 else cmd, mask)
+            positions, flying = world.advance(7 if frame % 3 else 6)
+            traces.append(positions.copy())
+            assert flying.shape == positions.shape[:2]
+        return world, traces
+
+    fast_world, fast_traces = fly(True)
+    slow_world, slow_traces = fly(False)
+    assert fast_world.failsafe[2] == slow_world.failsafe[2] == FAILSAFE_LANDED
+    assert fast_world.time == slow_world.time
+    for a, b in zip(fast_traces, slow_traces, strict=True):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(fast_world.state.attitude, slow_world.state.attitude, atol=1e-9)

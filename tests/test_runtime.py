@@ -22,6 +22,7 @@ from testkit import assert_all_gone, children_of, fifo_granted, run_launcher, wa
 from zform.runtime.launcher import Action, Launcher
 from zform.scenario import load_scenario
 from zform.sim.simulator import run_batch
+from zform.vehicle import compiled
 
 pytestmark = pytest.mark.slow
 
@@ -138,6 +139,11 @@ def test_lockstep_matches_the_in_process_simulator(tmp_path: Path) -> None:
     assert s["converged"] == 1 and ref.converged
     assert abs(s["max_final_shape_error_m"] - ref.final_shape_error_m) <= LOCKSTEP_VS_SIM_M
     assert doc["runtime"]["world"]["lockstep_timeouts"] <= 5
+    # What ran where, as the processes report it: the world's compiled physics (numba) when
+    # available, and the launcher's own CPU while the team flew (part of the team's budget).
+    assert doc["runtime"]["world"]["physics"] == ("compiled" if compiled.AVAILABLE else "numpy")
+    launcher_cpu = doc["runtime"]["launcher"]["cpu_s"]
+    assert launcher_cpu["user"] + launcher_cpu["system"] > 0.0
 
 
 def test_realtime_priority_runs_as_reported_and_replans_off_the_control_loop(

@@ -92,17 +92,22 @@ def bench_planner() -> dict[str, Any]:
 
 
 def bench_physics() -> dict[str, Any]:
-    """Physics step time vs N (attitude firmware, motors, rigid body), per step and vehicle."""
+    """Physics step time vs N (attitude firmware, motors, rigid body), per step and vehicle:
+    the numpy step (one call per tick) against the compiled kernel the world and the simulator
+    use (the ticks of one 150 Hz mocap frame, 7, in one call), in the same run."""
+    from zform.vehicle import compiled
     from zform.vehicle.params import load_vehicle
     from zform.vehicle.quadrotor import (
         AttitudeCommand,
         VehicleState,
         hover_command,
         hover_state,
-        step,
+        step_numpy,
     )
 
     params = load_vehicle()
+    compiled.warm_up(params, 1e-3)
+    ticks = 7
     rows = []
     for n in (1, 4, 16, 64, 256, 1024, 4096):
         pos = np.zeros((n, 3))
@@ -112,19 +117,24 @@ def bench_physics() -> dict[str, Any]:
         number = max(20, 2000 // max(1, n // 16))
 
         def one_step(s: VehicleState = state, c: AttitudeCommand = cmd) -> object:
-            return step(s, c, params, 1e-3)
+            return step_numpy(s, c, params, 1e-3)
 
-        ts = _timeit(one_step, repeat=5, number=number)
-        t = statistics.median(ts)
-        rows.append(
-            {
-                "vehicles": n,
-                "step_us": t * 1e6,
-                "per_vehicle_us": t * 1e6 / n,
-                "realtime_factor_at_1kHz": 1e-3 / t,
-            }
-        )
-    return {"rows": rows}
+        def one_frame(s: VehicleState = state, c: AttitudeCommand = cmd) -> object:
+            return compiled.step_held(s, c, params, 1e-3, ticks)
+
+        t = statistics.median(_timeit(one_step, repeat=5, number=number))
+        row: dict[str, Any] = {
+            "vehicles": n,
+            "step_us": t * 1e6,
+            "per_vehicle_us": t * 1e6 / n,
+            "realtime_factor_at_1kHz": 1e-3 / t,
+        }
+        if compiled.AVAILABLE:
+            frame = statistics.median(_timeit(one_frame, repeat=5, number=max(5, number // 4)))
+            row["compiled_step_us"] = frame / ticks * 1e6
+            row["compiled_speedup"] = t / (frame / ticks)
+        rows.append(row)
+    return {"rows": rows, "compiled_kernel": compiled.AVAILABLE}
 
 
 def bench_study2() -> dict[str, Any]:
@@ -235,7 +245,10 @@ DESCRIPTIONS = {
     "formula evaluated naively in float64 each call (it is also ~1e-4 m wrong, PAPER-NOTES §4). "
     "Budget: the 25 ms planning period.",
     "physics": "One 1 kHz physics step (onboard attitude firmware, motors, rigid body) for N "
-    "vehicles in one batch; the per-vehicle cost against N = 1 in the same run.",
+    "vehicles in one batch; the per-vehicle cost against N = 1 in the same run. Baseline in the "
+    "same run: step_us is the numpy step, one call per tick; compiled_step_us is the compiled "
+    "kernel (zform.vehicle.compiled, numba) that the world and the simulator run, per tick, "
+    "timed over the 7 ticks of one mocap frame in one call.",
     "sim": "Study 1 closed loop with full dynamics: one trial alone (real-time factor) against "
     "the batched Monte Carlo in the same run.",
     "study1-settings": "Study 1, 1000 trials per setting (seeds 0-999): near misses (centre "
@@ -252,11 +265,16 @@ DESCRIPTIONS = {
     "(zform.runtime.roundtrip): both transport hops and every wait the agents' own stamps "
     "cannot see; a command is late (world_late_*) if that takes more than one mocap period. "
     "CPU: user + system time of the flight, all threads, per second; cpu_share is the team's "
-    "share of all cores. Largest N: control miss rates (agents' and world's) and the planning "
+    "share of all cores, the launcher (`zform up`'s own process, which hears every plan) "
+    "included. Largest N: control miss rates (agents' and world's) and the planning "
     "miss rate all under 1 %. Baseline in "
     "the same run: N = 4 on the default scheduler against SCHED_FIFO (`--rt-priority 10`: "
     "agents' control at 10, their replans at 9, the world at 11), alternating; the scale sweep "
-    "runs under SCHED_FIFO. The scheduling column is what the processes report they got.",
+    "runs under SCHED_FIFO. The scheduling column is what the processes report they got. "
+    "Second baseline in the same run, at N = 6 under SCHED_FIFO: the world's 1 kHz physics as "
+    "numpy calls (ZFORM_NO_JIT=1) against the compiled frame kernel (zform.vehicle.compiled); "
+    "world_physics is what the world reports it ran. Robots replan on 40 Hz ticks staggered "
+    "by one mocap frame per robot (i - 1 mod 3) in realtime.",
     "failover": "SIGKILL of the leader robot of `leader-follow`, repeated, at t = 6 s (holding "
     "a V) and t = 9 s (in the middle of the V -> line change, 8-12 s) in turn; times from the "
     "kill. Each run twice, alternating: on the default scheduler and under SCHED_FIFO "

@@ -126,6 +126,20 @@ class AgentStats:
         }
 
 
+def frame_phase_s(robot_id: int, rate_hz: float, mocap_hz: float) -> float:
+    """Robot ``robot_id``'s offset from the ticks of a ``rate_hz`` loop driven by mocap frames:
+    ``(robot_id - 1) mod k`` frames, ``k`` the whole frames in one period (3 for 50 Hz and
+    for 40 Hz at 150 Hz), so that the team's work spreads over the frames of a period."""
+    frames_per_period = max(1, math.floor(mocap_hz / rate_hz + 1e-9))
+    return ((robot_id - 1) % frames_per_period) / mocap_hz
+
+
+def next_tick_s(t: float, rate_hz: float, phase_s: float) -> float:
+    """The first tick ``k / rate_hz + phase_s`` after the one due at time ``t`` (s)."""
+    ticks = math.floor((t - phase_s) * rate_hz + 1e-6) + 1
+    return ticks / rate_hz + phase_s
+
+
 def _percentiles(samples: list[float]) -> dict[str, float | int]:
     lat = np.asarray(samples) if samples else np.zeros(1)
     return {
@@ -199,7 +213,6 @@ class AgentProcess:
         self._host_token: Handle | None = None
         self._vl_seq = 0
         self._cmd_seq = 0
-        self._next_plan = 0.0
         self._replan_now = False
         self._hold_logged = 0  # the safety hold level last logged
         self._planner: LatestRequestWorker[tuple[float, float]] | None = None
@@ -207,9 +220,18 @@ class AgentProcess:
         # i - 1 mod 3): the team's command work is spread over the frames instead of all of
         # it landing on every third one, where it queued on the two cores.
         rates = scenario.rates
-        frames_per_command = max(1, round(rates.mocap_hz / rates.command_hz))
-        self._command_phase_s = ((robot_id - 1) % frames_per_command) / rates.mocap_hz
+        self._command_phase_s = frame_phase_s(robot_id, rates.command_hz, rates.mocap_hz)
         self._next_command = self._command_phase_s
+        # Replans likewise, in realtime: at 40 Hz every robot's tick fell on the same mocap
+        # frame, and the team's replans queued together on the two cores (at N = 7, 3 % of
+        # them more than a period late). Robot i replans on frames i - 1 mod 3 past each tick,
+        # 0-13 ms after it; its plan says when it was made (t0), and every robot evaluates a
+        # neighbour's plan at its own time (PAPER-NOTES 5). Lockstep keeps the ticks aligned, as
+        # `zform sim` does, so that the two give the same flight.
+        self._plan_phase_s = (
+            0.0 if lockstep else frame_phase_s(robot_id, rates.plan_hz, rates.mocap_hz)
+        )
+        self._next_plan = self._plan_phase_s
         self.scoped = scoped
         # Listen as far as the planner (h) and the safety holds (hazard radius) look.
         hear = max(scenario.formation.range_m, self.config.hazard_radius_m)
@@ -391,9 +413,7 @@ class AgentProcess:
             # Control deadline: the command answering a pose leaves before the next pose.
             if latency > 1.0 / rates.mocap_hz:
                 self.stats.deadline_misses += 1
-            phase = self._command_phase_s
-            ticks = math.floor((t - phase) * rates.command_hz + 1e-6) + 1
-            self._next_command = ticks / rates.command_hz + phase
+            self._next_command = next_tick_s(t, rates.command_hz, self._command_phase_s)
         # The replan comes after the command: the command is the latency-critical output, the
         # new plan is used from the next command on.
         if t + EPS_S >= self._next_plan or self._replan_now:
@@ -402,7 +422,7 @@ class AgentProcess:
                 self._timed_plan((t, received))
             else:
                 self._planner.request((t, received))
-            self._next_plan = (math.floor(t * rates.plan_hz + 1e-6) + 1) / rates.plan_hz
+            self._next_plan = next_tick_s(t, rates.plan_hz, self._plan_phase_s)
         if self._planner is not None:
             self._planner.check()  # a replan that raised stops the agent, as inline
         if self.lockstep:

@@ -9,10 +9,12 @@ reaches 1 %. Each row is one real run of world + N agent processes.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import sys
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -55,6 +57,27 @@ RT_PRIORITY = 10
 SCALE_SIZES = (4, 5, 6, 7, 8, 10, 12, 16, 20, 24)
 
 
+PHYSICS_BASELINE_N = 6
+"""Team size of the physics baseline pair (numpy against compiled world physics)."""
+
+
+@contextlib.contextmanager
+def _numpy_physics(on: bool) -> Iterator[None]:
+    """Processes started inside run the numpy physics (ZFORM_NO_JIT=1) if ``on``."""
+    before = os.environ.get("ZFORM_NO_JIT")
+    if on:
+        os.environ["ZFORM_NO_JIT"] = "1"
+    else:
+        os.environ.pop("ZFORM_NO_JIT", None)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop("ZFORM_NO_JIT", None)
+        else:
+            os.environ["ZFORM_NO_JIT"] = before
+
+
 def _run(scenario_arg: str, n: int, rt_priority: int) -> dict[str, Any]:
     sc = load_scenario(scenario_arg)
     launcher = Launcher(
@@ -82,10 +105,12 @@ def _run(scenario_arg: str, n: int, rt_priority: int) -> dict[str, Any]:
     sim_s = max(float(rt.get("simulated_s") or 0.0), 1e-9)
     agent_cpu = [_cpu_s(a) for a in agents]
     world_cpu = _cpu_s(world)
+    launcher_cpu = _cpu_s(rt.get("launcher", {}))
     s = doc.get("summary", {})
     return {
         "robots": n,
         "scheduling": _scheduling_label(rt.get("scheduling", {})),
+        "world_physics": world.get("physics"),
         "frames": frames,
         "deadline_misses": misses,
         "miss_rate": misses / max(frames, 1),
@@ -105,7 +130,8 @@ def _run(scenario_arg: str, n: int, rt_priority: int) -> dict[str, Any]:
         # the machine the team took: the budget the scale sweep runs into.
         "agent_cpu_ms_per_s": 1000.0 * sum(agent_cpu) / max(len(agent_cpu), 1) / sim_s,
         "world_cpu_ms_per_s": 1000.0 * world_cpu / sim_s,
-        "cpu_share": (sum(agent_cpu) + world_cpu) / (_usable_cpus() * sim_s),
+        "launcher_cpu_ms_per_s": 1000.0 * launcher_cpu / sim_s,
+        "cpu_share": (sum(agent_cpu) + world_cpu + launcher_cpu) / (_usable_cpus() * sim_s),
         "collisions": s.get("collisions"),
         "converged": s.get("converged"),
     }
@@ -187,6 +213,14 @@ def bench_runtime(pairs: int = 2, sizes: tuple[int, ...] = SCALE_SIZES) -> dict[
             rows.append(_run("square-to-line", 4, prio) | {"scenario": "square-to-line"})
     largest_ok = 0
     with tempfile.TemporaryDirectory() as tmp:
+        # The world's physics, numpy (one call per 1 kHz tick) against the compiled frame
+        # kernel, in turn: what the kernel takes off the world's CPU (zform.vehicle.compiled).
+        path = Path(tmp) / f"ring-{PHYSICS_BASELINE_N}.toml"
+        path.write_text(ring_scenario(PHYSICS_BASELINE_N))
+        for numpy_world in (True, False):
+            with _numpy_physics(numpy_world):
+                row = _run(str(path), PHYSICS_BASELINE_N, RT_PRIORITY)
+            rows.append(row | {"scenario": f"ring-{PHYSICS_BASELINE_N} (physics baseline)"})
         for n in sizes:
             path = Path(tmp) / f"ring-{n}.toml"
             path.write_text(ring_scenario(n))

@@ -32,6 +32,7 @@ from zform.runtime.messages import (
     decode_world_status,
 )
 from zform.runtime.realtime import MAX_PRIORITY, WORLD_PRIORITY_OFFSET, check_priority
+from zform.runtime.roundtrip import cpu_seconds
 from zform.runtime.security import MONITOR, load_credentials, load_team, transport_settings
 from zform.runtime.transport import (
     NO_FAULTS,
@@ -145,6 +146,8 @@ class Launcher:
         self._raw_plans: dict[int, bytes] = {}
         self.transport: Transport | None = None
         self.started_wall = time.time()
+        self._cpu_at_start: dict[str, float] | None = None
+        self._cpu_at_world_exit: dict[str, float] | None = None
 
     # ------------------------------------------------------------------ processes
     def _spawn(self, name: str, args: list[str]) -> None:
@@ -208,6 +211,10 @@ class Launcher:
                 ],
             )
         cfg = TransportConfig(swarm=self.swarm, connect=(self.endpoint,), **self._monitor())
+        # The launcher hears every plan too (roles and slots for the table and for
+        # --kill-leader-at): the small Zenoh runtime of its children suits it as well (52 ->
+        # 36 ms of CPU per second at N = 7). Read when this process's first session opens.
+        os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME_SMALL)
         self.transport = Transport(cfg)
         # The world may not listen yet: retry the session for a few seconds.
         deadline = time.monotonic() + 10.0
@@ -345,6 +352,7 @@ class Launcher:
     def run(self, on_tick: Any = None) -> dict[str, Any]:
         try:
             self.start()
+            self._cpu_at_start = cpu_seconds()
             start = time.monotonic()
             pending = list(self.actions)
             world = self.procs["world"]
@@ -362,6 +370,7 @@ class Launcher:
                 if on_tick is not None:
                     on_tick(self)
                 time.sleep(0.005)
+            self._cpu_at_world_exit = cpu_seconds()
             # Agents leave on the world's "done" and write their counters as they close.
             self._wait_agents(AGENT_EXIT_S)
         finally:
@@ -456,6 +465,12 @@ class Launcher:
             "agents": [a.get("scheduling") for a in agents],
         }
         runtime["failovers"] = self._failovers(runtime.get("failover_events", []))
+        if self._cpu_at_start is not None and self._cpu_at_world_exit is not None:
+            # This process's own share of the machine while the team flew (zform up, the
+            # benches): it hears every plan, so it is part of the team's CPU budget.
+            runtime["launcher"] = {
+                "cpu_s": {k: v - self._cpu_at_start[k] for k, v in self._cpu_at_world_exit.items()}
+            }
         doc["runtime"] = runtime
         return doc
 

@@ -260,14 +260,18 @@ def _int_list(d: Mapping[str, Any], name: str, lo: int, hi: int) -> list[int]:
 
 def _unit_quaternion(d: Mapping[str, Any], name: str) -> Float64Array:
     q = _vector(d, name, 4)
-    values = q.tolist()
+    _check_unit(q.tolist(), name)
+    return q
+
+
+def _check_unit(values: list[float], name: str) -> None:
+    """Raise InvalidMessage unless the 4 finite floats are a unit quaternion (to the tolerance)."""
     if max(map(abs, values)) > 2.0:
         # Checked first so the norm below cannot overflow on huge entries.
         raise InvalidMessage("bad_value", f"{name}: entries of a unit quaternion exceed 1")
     norm = math.sqrt(math.fsum(v * v for v in values))
     if abs(norm - 1.0) > QUATERNION_NORM_TOL:
         raise InvalidMessage("bad_value", f"{name}: norm {norm} is not 1")
-    return q
 
 
 def _check_sender(robot_id: int, key_id: int | None) -> None:
@@ -710,6 +714,44 @@ def encode(msg: Message) -> bytes:
     payload: bytes = msgpack.packb(envelope, use_bin_type=True)
     if len(payload) > MAX_PAYLOAD_BYTES[kind]:
         raise InvalidMessage("too_large", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES[kind]}")
+    return payload
+
+
+def encode_mocap(
+    robot_id: int, seq: int, time: float, position: list[float], attitude: list[float], frame: int
+) -> bytes:
+    """``encode(MocapMessage(...))`` without building the message: the same checks, the same
+    bytes.
+
+    Why: the world encodes one pose per robot per frame (150 Hz each); building the frozen
+    dataclass and running the decoder's checks on it cost about 16 µs a pose, most of the
+    world's messaging time. ``position`` and ``attitude`` are lists of floats (``tolist()``).
+
+    Raises
+    ------
+    InvalidMessage
+        For the values :func:`decode_mocap` would reject (type, range, not finite, not a unit
+        quaternion).
+    """
+    body = {
+        "robot_id": robot_id,
+        "seq": seq,
+        "time": time,
+        "position": position,
+        "attitude": attitude,
+        "frame": frame,
+    }
+    _int(body, "robot_id", 0, MAX_ROBOT_ID)
+    _int(body, "seq", 0)
+    _float(body, "time")
+    for name, length in (("position", 3), ("attitude", 4)):
+        if not all(map(math.isfinite, _float_list(body[name], name, length))):
+            raise InvalidMessage("not_finite", name)
+    _check_unit(attitude, "attitude")
+    _int(body, "frame", 0)
+    payload: bytes = msgpack.packb({"v": VERSION, "t": "mocap", **body}, use_bin_type=True)
+    if len(payload) > MAX_PAYLOAD_BYTES["mocap"]:
+        raise InvalidMessage("too_large", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES['mocap']}")
     return payload
 
 

@@ -32,7 +32,6 @@ from zform.runtime import keys
 from zform.runtime.health import Heartbeat
 from zform.runtime.messages import (
     CommandMessage,
-    MocapMessage,
     PlanMessage,
     SequenceFilter,
     WorldStatus,
@@ -41,6 +40,7 @@ from zform.runtime.messages import (
     decode_counted,
     decode_plan,
     encode,
+    encode_mocap,
 )
 from zform.runtime.realtime import (
     GIL_SWITCH_INTERVAL_S,
@@ -54,6 +54,7 @@ from zform.scenario import Scenario
 from zform.sim.simulator import CONVERGED_TOLERANCE_M, RunSummary, TrialResult, initial_slots
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.team.world_core import FailsafeConfig, WorldBatch
+from zform.vehicle import compiled
 from zform.vehicle.params import load_vehicle
 from zform.vehicle.quadrotor import AttitudeCommand
 from zform.vehicle.safety import SafetyMonitor
@@ -361,16 +362,12 @@ class WorldProcess:
             target_step = round(t_frame / dt)
             self._drain_plans()
             self._apply_commands()
-            positions, flying = [], []
-            while step < target_step:
+            if step < target_step:
                 # A vehicle stays in collision checks until it has landed. Every physics step
                 # is checked; the frame's steps in one call (SafetyMonitor.update_many).
-                positions.append(self.world.state.position)
-                flying.append(~self.world.landed)
-                self.world.step()
-                step += 1
-            if positions:
-                self.safety.update_many(np.stack(positions)[:, None], np.stack(flying)[:, None])
+                positions, flying = self.world.advance(target_step - step)
+                step = target_step
+                self.safety.update_many(positions[:, None], flying[:, None])
             t = step * dt
             self._publish_mocap(t, frame)
             self._heartbeat.beat()
@@ -442,16 +439,9 @@ class WorldProcess:
     def _publish_mocap(self, t: float, frame: int) -> None:
         st = self.world.state
         self._frame_seq += 1
+        positions, attitudes = st.position.tolist(), st.attitude.tolist()
         for i in range(self.n):
-            msg = MocapMessage(
-                robot_id=i + 1,
-                seq=self._frame_seq,
-                time=t,
-                position=st.position[i],
-                attitude=st.attitude[i],
-                frame=frame,
-            )
-            payload = encode(msg)
+            payload = encode_mocap(i + 1, self._frame_seq, t, positions[i], attitudes[i], frame)
             self.round_trips.published(i + 1, frame, time.perf_counter())
             self.transport.put(keys.mocap(self.swarm, i + 1), payload)
             self.stats.mocap_sent += 1
@@ -671,6 +661,8 @@ class WorldProcess:
                 # Pose handed to Zenoh -> the command answering it in the world's inbox.
                 "round_trip_us": self.round_trips.to_json(),
                 "cpu_s": {k: v - self._cpu_at_run[k] for k, v in cpu_seconds().items()},
+                # The 1 kHz tick: compiled (zform.vehicle.compiled) or numpy (ZFORM_NO_JIT=1).
+                "physics": "compiled" if compiled.AVAILABLE else "numpy",
                 "sent": {"mocap": self.stats.mocap_sent},
                 "received": {
                     "command": self.stats.commands_received,

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from zform.vehicle import compiled
 from zform.vehicle.params import VehicleParams
 from zform.vehicle.quadrotor import AttitudeCommand, VehicleState, hover_state, step
 
@@ -81,6 +82,7 @@ class WorldBatch:
         self.failsafe = np.zeros(b, dtype=np.int64)
         self.failsafe_since = np.zeros(b)
         self.time = start_time
+        compiled.warm_up(params, dt)  # before any clock runs (once per process)
 
     def apply(self, command: AttitudeCommand, mask: BoolArray | None = None) -> None:
         """A command arrives for the vehicles in ``mask`` (all if None)."""
@@ -129,28 +131,70 @@ class WorldBatch:
 
     def step(self, n_steps: int = 1) -> None:
         """Advance physics by ``n_steps`` fixed steps of ``dt``."""
+        self.advance(n_steps)
+
+    def advance(self, n_steps: int) -> tuple[FloatArray, BoolArray]:
+        """Advance physics by ``n_steps`` fixed steps of ``dt``.
+
+        Returns
+        -------
+        (ndarray, ndarray)
+            Positions (n_steps, B, 3) m and the not-landed flags (n_steps, B) before each step:
+            what the safety monitor checks at every physics step.
+        """
+        if n_steps > 0 and compiled.AVAILABLE and self._failsafe_quiet(n_steps):
+            # No vehicle is or goes into failsafe during these steps: the held commands are
+            # the inputs of every step, so all of them run in one compiled call.
+            flying = np.broadcast_to(~self.landed, (n_steps, self.size))
+            self.state, positions = compiled.step_held(
+                self.state, self.command, self.params, self.dt, n_steps
+            )
+            for _ in range(n_steps):  # the same float sum of dt as the per-step loop
+                self.time += self.dt
+            return positions, flying
+        positions = np.empty((n_steps, self.size, 3))
+        flying_steps = np.empty((n_steps, self.size), dtype=bool)
+        for k in range(n_steps):
+            positions[k] = self.state.position
+            flying_steps[k] = ~self.landed
+            self._step_with_failsafe()
+        return positions, flying_steps
+
+    def _failsafe_quiet(self, n_steps: int) -> bool:
+        """No failsafe is active, and none starts within the next ``n_steps`` steps."""
+        if self.failsafe.any():
+            return False
+        last_start = self.time
+        for _ in range(n_steps - 1):
+            last_start += self.dt
+        return (
+            last_start - float(self.last_command_time.min())
+            <= self.failsafe_config.command_timeout_s
+        )
+
+    def _step_with_failsafe(self) -> None:
+        """One physics step, the onboard failsafe updated first (numpy)."""
         cfg = self.failsafe_config
-        for _ in range(n_steps):
-            # Scalar pre-checks first: at 1 kHz the array tests cost more than the step's
-            # arithmetic for a handful of vehicles, and they are almost always false.
-            if self.time - float(self.last_command_time.min()) > cfg.command_timeout_s:
-                stale = (self.time - self.last_command_time) > cfg.command_timeout_s
-                enter = stale & (self.failsafe == FAILSAFE_NONE)
-                if np.any(enter):
-                    self.failsafe = np.where(enter, FAILSAFE_HOVER, self.failsafe)
-                    self.failsafe_since = np.where(enter, self.time, self.failsafe_since)
-            if self.failsafe.any():  # FAILSAFE_NONE is 0
-                to_descend = (self.failsafe == FAILSAFE_HOVER) & (
-                    self.time - self.failsafe_since > cfg.hover_s
-                )
-                self.failsafe = np.where(to_descend, FAILSAFE_DESCEND, self.failsafe)
-                landed = (self.failsafe == FAILSAFE_DESCEND) & (self.state.position[:, 2] <= 0.02)
-                self.failsafe = np.where(landed, FAILSAFE_LANDED, self.failsafe)
-                command = self._failsafe_command(self.failsafe != FAILSAFE_NONE)
-            else:
-                command = self.command
-            self.state = step(self.state, command, self.params, self.dt)
-            self.time += self.dt
+        # Scalar pre-checks first: at 1 kHz the array tests cost more than the step's
+        # arithmetic for a handful of vehicles, and they are almost always false.
+        if self.time - float(self.last_command_time.min()) > cfg.command_timeout_s:
+            stale = (self.time - self.last_command_time) > cfg.command_timeout_s
+            enter = stale & (self.failsafe == FAILSAFE_NONE)
+            if np.any(enter):
+                self.failsafe = np.where(enter, FAILSAFE_HOVER, self.failsafe)
+                self.failsafe_since = np.where(enter, self.time, self.failsafe_since)
+        if self.failsafe.any():  # FAILSAFE_NONE is 0
+            to_descend = (self.failsafe == FAILSAFE_HOVER) & (
+                self.time - self.failsafe_since > cfg.hover_s
+            )
+            self.failsafe = np.where(to_descend, FAILSAFE_DESCEND, self.failsafe)
+            landed = (self.failsafe == FAILSAFE_DESCEND) & (self.state.position[:, 2] <= 0.02)
+            self.failsafe = np.where(landed, FAILSAFE_LANDED, self.failsafe)
+            command = self._failsafe_command(self.failsafe != FAILSAFE_NONE)
+        else:
+            command = self.command
+        self.state = step(self.state, command, self.params, self.dt)
+        self.time += self.dt
 
     @property
     def landed(self) -> BoolArray:

@@ -18,9 +18,11 @@ stiffest element, the 5 ms motor lag, is discretised exactly (``1 - exp(-dt/tau)
 ``dt``); the attitude uses the exact exponential map for the body rate held over the step and is
 renormalised each step, so the quaternion stays unit to rounding.
 
-The hot path is written for few numpy calls over contiguous length-B arrays (see the layout note
-above :func:`step`); the general-shape helpers (``quaternion_multiply`` ...) evaluate the bilinear
-maps as one outer product and one small matrix product with a constant tensor.
+:func:`step` runs the compiled kernel of :mod:`zform.vehicle.compiled` (numba) when it can, and
+:func:`step_numpy` otherwise; the numpy path is written for few calls over contiguous length-B
+arrays and is the reference the kernel is tested against. The general-shape helpers
+(``quaternion_multiply`` ...) evaluate the bilinear maps as one outer product and one small
+matrix product with a constant tensor.
 """
 
 from __future__ import annotations
@@ -28,7 +30,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -51,6 +52,7 @@ __all__ = [
     "rotation_matrix_to_quaternion",
     "step",
     "step_many",
+    "step_numpy",
     "yaw_from_quaternion",
 ]
 
@@ -485,8 +487,24 @@ def step(
     angular velocity are zeroed (sticking contact, attitude kept); thrust above the weight lifts
     it off again on the next tick.
     """
-    if state.position.shape[0] == 1:
-        return _step_one(state, command, params, dt)
+    # The compiled kernel when numba is there: numpy's per-call overhead (about 100 calls of
+    # ~1 µs) is most of a tick below a few hundred vehicles, and the kernel is faster at every
+    # size measured (`zform bench physics`: 37-75x for 4-16 vehicles, 4x for 4096).
+    from zform.vehicle import compiled  # it imports this module
+
+    if compiled.AVAILABLE:
+        return compiled.step_held(state, command, params, dt, 1)[0]
+    return step_numpy(state, command, params, dt)
+
+
+def step_numpy(
+    state: VehicleState,
+    command: AttitudeCommand,
+    params: VehicleParams,
+    dt: float = DEFAULT_DT_S,
+) -> VehicleState:
+    """:func:`step` as numpy calls over the batch, whatever its size: the reference the compiled
+    kernel (:mod:`zform.vehicle.compiled`) is tested against, and the path without numba."""
     c = _constants(params, dt)
     p, v = _rows(state.position), _rows(state.velocity)
     w, rotor = _rows(state.angular_velocity), _rows(state.rotor_speed)
@@ -589,7 +607,7 @@ def _desaturate(c: _StepConstants, wrench_cmd: FloatArray) -> FloatArray:
     lo, hi = c.speed_sq_min, c.speed_sq_max
     thrust = np.minimum(np.maximum(wrench_cmd[0], c.thrust_cmd_min), c.thrust_cmd_max)
     out = c.mixer[:, :1] * thrust
-    # Products and sums written out (no matmul): the same rounding as _desaturate_one.
+    # Products and sums written out (no matmul): the same rounding as the compiled kernel.
     tilt = c.mixer[:, 1:2] * wrench_cmd[1] + c.mixer[:, 2:3] * wrench_cmd[2]
     for part in (tilt, c.mixer[:, 3:] * wrench_cmd[3]):
         # Room toward the limit the part pushes to (same sign as the part, or zero).
@@ -603,142 +621,6 @@ def _desaturate(c: _StepConstants, wrench_cmd: FloatArray) -> FloatArray:
     out = np.where(out < lo + snap, lo, np.where(out > hi - snap, hi, out))
     result: FloatArray = out
     return result
-
-
-def _desaturate_one(c: _StepConstants, mixer: Any, wrench_cmd: list[float]) -> list[float]:
-    """:func:`_desaturate` for one vehicle on Python floats (same operations, same order)."""
-    lo, hi = c.speed_sq_min, c.speed_sq_max
-    thrust = min(max(wrench_cmd[0], c.thrust_cmd_min), c.thrust_cmd_max)
-    out = [mixer[i][0] * thrust for i in range(4)]
-    tilt = [mixer[i][1] * wrench_cmd[1] + mixer[i][2] * wrench_cmd[2] for i in range(4)]
-    yaw = [mixer[i][3] * wrench_cmd[3] for i in range(4)]
-    for part in (tilt, yaw):
-        ratio = math.inf
-        for i in range(4):
-            if part[i] != 0.0:
-                room = hi - out[i] if part[i] > 0.0 else lo - out[i]
-                ratio = min(ratio, room / part[i])
-        scale = min(max(ratio, 0.0), 1.0)
-        out = [out[i] + scale * part[i] for i in range(4)]
-    snap = DESATURATION_SNAP * hi
-    return [lo if x < lo + snap else hi if x > hi - snap else x for x in out]
-
-
-def _mat4_vec(m: Any, v: list[float]) -> list[float]:
-    """``m @ v`` for a 4x4 nested tuple and 4 floats, summed left to right as numpy's rows."""
-    return [m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2] + m[i][3] * v[3] for i in range(4)]
-
-
-@lru_cache(maxsize=64)
-def _scalar_constants(params: VehicleParams, dt: float) -> tuple[Any, ...]:
-    """:func:`_constants` as Python floats and tuples, for :func:`_step_one`."""
-    c = _constants(params, dt)
-    return (
-        tuple(c.inertia[:, 0].tolist()),
-        tuple(c.moment_p[:, 0].tolist()),
-        tuple(c.moment_d[:, 0].tolist()),
-        tuple(tuple(r) for r in c.mixer.tolist()),
-        tuple(tuple(r) for r in c.wrench.tolist()),
-        tuple(c.inverse_inertia_step[:, 0].tolist()),
-        c,
-    )
-
-
-def _step_one(
-    state: VehicleState, command: AttitudeCommand, params: VehicleParams, dt: float
-) -> VehicleState:
-    """:func:`step` for a single vehicle, the same operations on Python scalars.
-
-    Why: for one vehicle, numpy's per-call overhead (about 100 calls of ~1 µs) is the whole
-    cost of a step; Python's complex and float arithmetic does the same tick several times
-    faster. It follows :func:`step` line by line (same Cayley-Dickson quaternion form, same
-    order of operations); tests/test_quadrotor.py checks both agree to 1e-12 over long runs.
-    """
-    inertia, moment_p, moment_d, mixer, wrench_m, inv_inertia_step, c = _scalar_constants(
-        params, dt
-    )
-    ((px, py, pz),) = state.position.tolist()
-    ((vx, vy, vz),) = state.velocity.tolist()
-    ((qw, qx, qy, qz),) = state.attitude.tolist()
-    ((wx, wy, wz),) = state.angular_velocity.tolist()
-    (rotor,) = state.rotor_speed.tolist()
-    ((dw, dx, dy, dz),) = command.attitude.tolist()
-    ((cwx, cwy, cwz),) = command.angular_velocity.tolist()
-    thrust_cmd = float(command.thrust_n[0])
-    a, b = complex(qw, qx), complex(qy, qz)
-    a_cmd, b_cmd = complex(dw, dx), complex(dy, dz)
-
-    def mul(p: complex, q: complex, r: complex, s: complex) -> tuple[complex, complex]:
-        return p * r - q * s.conjugate(), p * s + q * r.conjugate()
-
-    # --- attitude firmware: PD on SO(3)
-    conj_a_cmd = a_cmd.conjugate()
-    err_a = conj_a_cmd * a + b_cmd * b.conjugate()
-    err_b = conj_a_cmd * b - b_cmd * a.conjugate()
-    ra_, rb_ = err_a.conjugate(), -err_b  # rotate the commanded rate by conj(q_e)
-    ma, mb = mul(ra_, rb_, 1j * cwx, cwy + 1j * cwz)
-    ra, rb = mul(ma, mb, ra_.conjugate(), -rb_)
-    rate_error = (wx - ra.imag, wy - rb.real, wz - rb.imag)
-    w = (wx, wy, wz)
-    jw = (wx * inertia[0], wy * inertia[1], wz * inertia[2])
-    gyro = (wy * jw[2] - wz * jw[1], wz * jw[0] - wx * jw[2], wx * jw[1] - wy * jw[0])
-    half_error = (err_a.real * err_a.imag, err_a.real * err_b.real, err_a.real * err_b.imag)
-    wrench_cmd = [thrust_cmd]
-    for k in range(3):
-        wrench_cmd.append((gyro[k] - moment_p[k] * half_error[k]) - moment_d[k] * rate_error[k])
-
-    # --- mixer and motors (first-order lag, exact for a command held over the tick)
-    squared = _mat4_vec(mixer, wrench_cmd)
-    if min(squared) < c.speed_sq_min or max(squared) > c.speed_sq_max:
-        squared = _desaturate_one(c, mixer, wrench_cmd)
-    rotor_new = []
-    for i in range(4):
-        sq = min(max(squared[i], c.speed_sq_min), c.speed_sq_max)
-        speed = math.sqrt(sq)
-        rotor_new.append(rotor[i] + c.motor_blend * (speed - rotor[i]))
-    wrench = _mat4_vec(wrench_m, [r * r for r in rotor_new])
-
-    # --- translational dynamics, semi-implicit Euler
-    a_b = a * b.conjugate()
-    a2_b2 = a * a - b * b
-    zx, zy, zz = 2.0 * a_b.real, -a2_b2.imag, a2_b2.real
-    thrust_step = wrench[0] * c.thrust_step - c.drag_z_step * (zx * vx + zy * vy + zz * vz)
-    nvx = vx * c.velocity_retain + thrust_step * zx
-    nvy = vy * c.velocity_retain + thrust_step * zy
-    nvz = vz * c.velocity_retain + thrust_step * zz
-    if c.drag_x_step != 0.0:
-        ab = a * b
-        xx = (a * a.conjugate()).real - (b * b.conjugate()).real
-        xy, xz = ab.imag * 2.0, ab.real * -2.0
-        k = c.drag_x_step * (xx * vx + xy * vy + xz * vz)
-        nvx, nvy, nvz = nvx - k * xx, nvy - k * xy, nvz - k * xz
-    nvz -= c.gravity_step
-    npx, npy, npz = px + nvx * dt, py + nvy * dt, pz + nvz * dt
-
-    # --- rotational dynamics and attitude increment (as in step)
-    nw = [w[k] + (wrench[k + 1] - gyro[k]) * inv_inertia_step[k] for k in range(3)]
-    hx, hy, hz = nw[0] * c.half_dt, nw[1] * c.half_dt, nw[2] * c.half_dt
-    x2 = hx * hx + hy * hy + hz * hz
-    cos_half = 1.0 + x2 * (-1.0 / 2.0 + x2 * (1.0 / 24.0 + x2 * (-1.0 / 720.0 + x2 / 40320.0)))
-    sinc_half = 1.0 + x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0 + x2 * (-1.0 / 5040.0 + x2 / 362880.0)))
-    hx, hy, hz = hx * sinc_half, hy * sinc_half, hz * sinc_half
-    raw_a, raw_b = mul(a, b, cos_half + 1j * hx, hy + 1j * hz)
-    norm_sq = (raw_a * raw_a.conjugate()).real + (raw_b * raw_b.conjugate()).real
-    scale = 1.0 / math.sqrt(norm_sq)
-    new_a, new_b = raw_a * scale, raw_b * scale
-
-    # --- ground contact at z = 0
-    if not npz > 0.0:
-        npz = 0.0
-        nvx = nvy = nvz = 0.0
-        nw = [0.0, 0.0, 0.0]
-    return VehicleState(
-        np.array([[npx, npy, npz]]),
-        np.array([[nvx, nvy, nvz]]),
-        np.array([[new_a.real, new_a.imag, new_b.real, new_b.imag]]),
-        np.array([nw]),
-        np.array([rotor_new]),
-    )
 
 
 def step_many(
