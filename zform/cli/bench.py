@@ -273,8 +273,10 @@ DESCRIPTIONS = {
     "runs under SCHED_FIFO. The scheduling column is what the processes report they got. "
     "Second baseline in the same run, at N = 6 under SCHED_FIFO: the world's 1 kHz physics as "
     "numpy calls (ZFORM_NO_JIT=1) against the compiled frame kernel (zform.vehicle.compiled); "
-    "world_physics is what the world reports it ran. Robots replan on 40 Hz ticks staggered "
-    "by one mocap frame per robot (i - 1 mod 3) in realtime.",
+    "world_physics is what the world reports it ran. Third baseline in the same run, N = 4 on "
+    "the default scheduler: replans aligned on the 40 Hz ticks (ZFORM_ALIGNED_REPLANS=1, as "
+    "`zform sim` and lockstep) against staggered by one mocap frame per robot (i - 1 mod 3, "
+    "realtime's default), alternating; replans is what the agents report.",
     "failover": "SIGKILL of the leader robot of `leader-follow`, repeated, at t = 6 s (holding "
     "a V) and t = 9 s (in the middle of the V -> line change, 8-12 s) in turn; times from the "
     "kill. Each run twice, alternating: on the default scheduler and under SCHED_FIFO "

@@ -99,6 +99,7 @@ class AgentStats:
     leader_since_wall: float | None = None
     host_since_wall: float | None = None
     zone_subscribes: int = 0  # zone subscriptions declared (neighbour-scoped traffic)
+    replan_phase_s: float = 0.0  # offset of this robot's 40 Hz replans from the ticks, s
     # CPU time at the start of the flight loop: the report counts the flight, not the imports.
     cpu_at_run: dict[str, float] = field(default_factory=lambda: {"user": 0.0, "system": 0.0})
     scheduling: Scheduling = field(default_factory=lambda: Scheduling(0, "other", 0))
@@ -120,6 +121,7 @@ class AgentStats:
             "leader_since_wall": self.leader_since_wall,
             "host_since_wall": self.host_since_wall,
             "zone_subscribes": self.zone_subscribes,
+            "replan_phase_s": self.replan_phase_s,
             "scheduling": self.scheduling.to_json(),
             "slow_commands": self.slow,
             "cpu_s": {k: v - self.cpu_at_run[k] for k, v in cpu_seconds().items()},
@@ -223,15 +225,20 @@ class AgentProcess:
         self._command_phase_s = frame_phase_s(robot_id, rates.command_hz, rates.mocap_hz)
         self._next_command = self._command_phase_s
         # Replans likewise, in realtime: at 40 Hz every robot's tick fell on the same mocap
-        # frame, and the team's replans queued together on the two cores (at N = 7, 3 % of
-        # them more than a period late). Robot i replans on frames i - 1 mod 3 past each tick,
-        # 0-13 ms after it; its plan says when it was made (t0), and every robot evaluates a
-        # neighbour's plan at its own time (PAPER-NOTES 5). Lockstep keeps the ticks aligned, as
-        # `zform sim` does, so that the two give the same flight.
+        # frame, and the team's replans queued together on the two cores, delaying the control
+        # loops behind them (N = 4, default scheduler, 5 alternating pairs: 4.9-9.9 % of the
+        # commands late at the world aligned, 0.07-1.3 % staggered; `zform bench runtime`).
+        # Robot i replans on frames i - 1 mod 3 past each tick, 0-13 ms after it; its plan
+        # says when it was made (t0), and every robot evaluates a neighbour's plan at its own
+        # time (PAPER-NOTES 5). Lockstep keeps the ticks aligned, as `zform sim` does, so that
+        # the two give the same flight; ZFORM_ALIGNED_REPLANS=1 aligns them in realtime too
+        # (the benchmark's baseline).
+        aligned = lockstep or os.environ.get("ZFORM_ALIGNED_REPLANS", "") not in ("", "0")
         self._plan_phase_s = (
-            0.0 if lockstep else frame_phase_s(robot_id, rates.plan_hz, rates.mocap_hz)
+            0.0 if aligned else frame_phase_s(robot_id, rates.plan_hz, rates.mocap_hz)
         )
         self._next_plan = self._plan_phase_s
+        self.stats.replan_phase_s = self._plan_phase_s
         self.scoped = scoped
         # Listen as far as the planner (h) and the safety holds (hazard radius) look.
         hear = max(scenario.formation.range_m, self.config.hazard_radius_m)

@@ -62,20 +62,20 @@ PHYSICS_BASELINE_N = 6
 
 
 @contextlib.contextmanager
-def _numpy_physics(on: bool) -> Iterator[None]:
-    """Processes started inside run the numpy physics (ZFORM_NO_JIT=1) if ``on``."""
-    before = os.environ.get("ZFORM_NO_JIT")
-    if on:
-        os.environ["ZFORM_NO_JIT"] = "1"
+def _env(name: str, value: str | None) -> Iterator[None]:
+    """Processes started inside see ``name=value`` (``None``: unset); restored after."""
+    before = os.environ.get(name)
+    if value is None:
+        os.environ.pop(name, None)
     else:
-        os.environ.pop("ZFORM_NO_JIT", None)
+        os.environ[name] = value
     try:
         yield
     finally:
         if before is None:
-            os.environ.pop("ZFORM_NO_JIT", None)
+            os.environ.pop(name, None)
         else:
-            os.environ["ZFORM_NO_JIT"] = before
+            os.environ[name] = before
 
 
 def _run(scenario_arg: str, n: int, rt_priority: int) -> dict[str, Any]:
@@ -111,6 +111,10 @@ def _run(scenario_arg: str, n: int, rt_priority: int) -> dict[str, Any]:
         "robots": n,
         "scheduling": _scheduling_label(rt.get("scheduling", {})),
         "world_physics": world.get("physics"),
+        # Replans staggered by one mocap frame per robot, or all on the 40 Hz ticks.
+        "replans": (
+            "staggered" if any(a.get("replan_phase_s", 0.0) > 0.0 for a in agents) else "aligned"
+        ),
         "frames": frames,
         "deadline_misses": misses,
         "miss_rate": misses / max(frames, 1),
@@ -211,6 +215,13 @@ def bench_runtime(pairs: int = 2, sizes: tuple[int, ...] = SCALE_SIZES) -> dict[
     for _ in range(pairs):
         for prio in (0, RT_PRIORITY):
             rows.append(_run("square-to-line", 4, prio) | {"scenario": "square-to-line"})
+    # Replans aligned on the 40 Hz ticks (as `zform sim` and lockstep) against staggered by one
+    # mocap frame per robot (realtime's default), default scheduler, in turn.
+    for _ in range(pairs):
+        for aligned in (True, False):
+            with _env("ZFORM_ALIGNED_REPLANS", "1" if aligned else None):
+                row = _run("square-to-line", 4, 0)
+            rows.append(row | {"scenario": "square-to-line (replan baseline)"})
     largest_ok = 0
     with tempfile.TemporaryDirectory() as tmp:
         # The world's physics, numpy (one call per 1 kHz tick) against the compiled frame
@@ -218,7 +229,8 @@ def bench_runtime(pairs: int = 2, sizes: tuple[int, ...] = SCALE_SIZES) -> dict[
         path = Path(tmp) / f"ring-{PHYSICS_BASELINE_N}.toml"
         path.write_text(ring_scenario(PHYSICS_BASELINE_N))
         for numpy_world in (True, False):
-            with _numpy_physics(numpy_world):
+            # The world's physics: numpy (ZFORM_NO_JIT=1) or compiled.
+            with _env("ZFORM_NO_JIT", "1" if numpy_world else None):
                 row = _run(str(path), PHYSICS_BASELINE_N, RT_PRIORITY)
             rows.append(row | {"scenario": f"ring-{PHYSICS_BASELINE_N} (physics baseline)"})
         for n in sizes:

@@ -173,7 +173,7 @@ class WorldBatch:
         )
 
     def _step_with_failsafe(self) -> None:
-        """One physics step, the onboard failsafe updated first (numpy)."""
+        """One physics step, the onboard failsafe (its commands computed each step) first."""
         cfg = self.failsafe_config
         # Scalar pre-checks first: at 1 kHz the array tests cost more than the step's
         # arithmetic for a handful of vehicles, and they are almost always false.
