@@ -539,3 +539,30 @@ def test_world_batch_fast_path_agrees_with_the_per_step_loop(
     for a, b in zip(fast_traces, slow_traces, strict=True):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-9)
     np.testing.assert_allclose(fast_world.state.attitude, slow_world.state.attitude, atol=1e-9)
+
+
+@pytest.mark.skipif(not compiled.AVAILABLE, reason="numba not available")
+def test_a_kernel_that_cannot_compile_falls_back_to_numpy(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """numba present but unable to compile: the process says so and runs the numpy physics."""
+    from zform.team.world_core import WorldBatch
+    from zform.vehicle.params import load_vehicle
+
+    def broken(*args: object) -> None:
+        raise RuntimeError("LLVM failed")
+
+    monkeypatch.setattr(compiled, "_held", broken)
+    monkeypatch.setattr(compiled, "AVAILABLE", True)
+    params = load_vehicle()
+    compiled.warm_up.cache_clear()
+    try:
+        world = WorldBatch(params, np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0]]), dt=DT)
+        assert compiled.AVAILABLE is False
+        assert "compiled physics unavailable (RuntimeError: LLVM failed)" in capsys.readouterr().err
+        world.apply(quad.hover_command(world.state, params))
+        positions, _ = world.advance(7)  # the numpy path, tick by tick
+        assert positions.shape == (7, 2, 3)
+        np.testing.assert_allclose(world.state.position[:, 2], 1.0, atol=1e-3)
+    finally:
+        compiled.warm_up.cache_clear()  # the next WorldBatch compiles (or loads) for real

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import math
 import os
+import sys
 from functools import lru_cache
 from typing import Any
 
@@ -318,10 +319,24 @@ def warm_up(params: VehicleParams, dt: float) -> None:
 
     The first call in a process takes 0.1-0.5 s from the cache and about 2 s without it: a
     world must pay that before its clock starts, not in the middle of a frame.
+
+    If compiling fails (numba installed but unable to compile here), the process says so on
+    stderr and runs the numpy physics instead: :data:`AVAILABLE` becomes False, and the world
+    reports ``physics: numpy``.
     """
+    global AVAILABLE
     if not AVAILABLE:
         return
     from zform.vehicle.quadrotor import hover_command, hover_state
 
     state = hover_state(np.zeros((1, 3)), params)
-    step_held(state, hover_command(state, params), params, dt, 1)
+    try:
+        step_held(state, hover_command(state, params), params, dt, 1)
+    except Exception as exc:  # numba's errors, or LLVM's, have no common base class
+        AVAILABLE = False
+        print(
+            f"zform: compiled physics unavailable ({type(exc).__name__}: {exc}); "
+            "using the numpy physics",
+            file=sys.stderr,
+            flush=True,
+        )
