@@ -474,7 +474,7 @@ def test_a_saturating_moment_demand_keeps_the_collective_thrust() -> None:
     assert top < 1.0 + 1e-3
 
 
-@pytest.mark.skipif(not compiled.AVAILABLE, reason="numba not available")
+# numba is a dependency (pyproject.toml): without it the compiled-kernel tests fail, not skip.
 def test_compiled_held_ticks_match_the_numpy_step() -> None:
     """compiled.step_held (numba, the world's physics) against the numpy step it ports: random
     states and commands (ground contact and rotor saturation included), 300 ticks with the
@@ -501,7 +501,6 @@ def test_compiled_held_ticks_match_the_numpy_step() -> None:
         compiled.step_held(state, cmd, params, DT, -1)
 
 
-@pytest.mark.skipif(not compiled.AVAILABLE, reason="numba not available")
 def test_world_batch_fast_path_agrees_with_the_per_step_loop(
     monkeypatch: pytest.MonkeyPatch,
 ) -> None:
@@ -541,7 +540,6 @@ def test_world_batch_fast_path_agrees_with_the_per_step_loop(
     np.testing.assert_allclose(fast_world.state.attitude, slow_world.state.attitude, atol=1e-9)
 
 
-@pytest.mark.skipif(not compiled.AVAILABLE, reason="numba not available")
 def test_a_kernel_that_cannot_compile_falls_back_to_numpy(
     monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:

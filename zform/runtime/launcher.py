@@ -146,8 +146,7 @@ class Launcher:
         self._raw_plans: dict[int, bytes] = {}
         self.transport: Transport | None = None
         self.started_wall = time.time()
-        self._cpu_at_start: dict[str, float] | None = None
-        self._cpu_at_world_exit: dict[str, float] | None = None
+        self._flight_cpu_s: dict[str, float] | None = None  # this process's, world start-exit
 
     # ------------------------------------------------------------------ processes
     def _spawn(self, name: str, args: list[str]) -> None:
@@ -352,7 +351,7 @@ class Launcher:
     def run(self, on_tick: Any = None) -> dict[str, Any]:
         try:
             self.start()
-            self._cpu_at_start = cpu_seconds()
+            cpu_at_start = cpu_seconds()
             start = time.monotonic()
             pending = list(self.actions)
             world = self.procs["world"]
@@ -370,7 +369,7 @@ class Launcher:
                 if on_tick is not None:
                     on_tick(self)
                 time.sleep(0.005)
-            self._cpu_at_world_exit = cpu_seconds()
+            self._flight_cpu_s = {k: v - cpu_at_start[k] for k, v in cpu_seconds().items()}
             # Agents leave on the world's "done" and write their counters as they close.
             self._wait_agents(AGENT_EXIT_S)
         finally:
@@ -465,12 +464,10 @@ class Launcher:
             "agents": [a.get("scheduling") for a in agents],
         }
         runtime["failovers"] = self._failovers(runtime.get("failover_events", []))
-        if self._cpu_at_start is not None and self._cpu_at_world_exit is not None:
+        if self._flight_cpu_s is not None:
             # This process's own share of the machine while the team flew (zform up, the
             # benches): it hears every plan, so it is part of the team's CPU budget.
-            runtime["launcher"] = {
-                "cpu_s": {k: v - self._cpu_at_start[k] for k, v in self._cpu_at_world_exit.items()}
-            }
+            runtime["launcher"] = {"cpu_s": self._flight_cpu_s}
         doc["runtime"] = runtime
         return doc
 

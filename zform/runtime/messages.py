@@ -210,12 +210,16 @@ def _float_list(value: Any, name: str, length: int | None) -> list[float]:
     return value
 
 
-def _vector(d: Mapping[str, Any], name: str, length: int) -> Float64Array:
-    values = _float_list(_field(d, name), name, length)
+def _finite_floats(value: Any, name: str, length: int) -> list[float]:
+    values = _float_list(value, name, length)
     # Checked on the floats: for a handful of values numpy's calls cost more than the test.
     if not all(map(math.isfinite, values)):
         raise InvalidMessage("not_finite", name)
-    array = np.array(values, dtype=np.float64)
+    return values
+
+
+def _vector(d: Mapping[str, Any], name: str, length: int) -> Float64Array:
+    array = np.array(_finite_floats(_field(d, name), name, length), dtype=np.float64)
     array.setflags(write=False)
     return array
 
@@ -744,10 +748,8 @@ def encode_mocap(
     _int(body, "robot_id", 0, MAX_ROBOT_ID)
     _int(body, "seq", 0)
     _float(body, "time")
-    for name, length in (("position", 3), ("attitude", 4)):
-        if not all(map(math.isfinite, _float_list(body[name], name, length))):
-            raise InvalidMessage("not_finite", name)
-    _check_unit(attitude, "attitude")
+    _finite_floats(position, "position", 3)
+    _check_unit(_finite_floats(attitude, "attitude", 4), "attitude")
     _int(body, "frame", 0)
     payload: bytes = msgpack.packb({"v": VERSION, "t": "mocap", **body}, use_bin_type=True)
     if len(payload) > MAX_PAYLOAD_BYTES["mocap"]:

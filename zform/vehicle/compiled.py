@@ -67,6 +67,20 @@ def _mul(p: complex, q: complex, r: complex, s: complex) -> tuple[complex, compl
 
 
 @_jit
+def _add_what_fits(out: FloatArray, part: FloatArray, lo: float, hi: float) -> None:
+    """``out += k part`` with the largest k in [0, 1] that keeps every rotor in [lo, hi]
+    (one stage of ``quadrotor._desaturate``, same operations)."""
+    ratio = math.inf
+    for i in range(4):
+        if part[i] != 0.0:
+            room = hi - out[i] if part[i] > 0.0 else lo - out[i]
+            ratio = min(ratio, room / part[i])
+    scale = min(max(ratio, 0.0), 1.0)
+    for i in range(4):
+        out[i] = out[i] + scale * part[i]
+
+
+@_jit
 def _held(
     pos: FloatArray,
     vel: FloatArray,
@@ -90,7 +104,6 @@ def _held(
     blend = scalars[_MOTOR_BLEND]
     squared = np.empty(4)
     m = np.empty(3)
-    rotor_new = np.empty(4)
     out = np.empty(4)
     part = np.empty(4)
     wrench_cmd = np.empty(4)
@@ -141,29 +154,20 @@ def _held(
                 thrust = min(max(wrench_cmd[0], scalars[_THRUST_MIN]), scalars[_THRUST_MAX])
                 for i in range(4):
                     out[i] = mixer[i, 0] * thrust
-                for which in range(2):
-                    for i in range(4):
-                        if which == 0:
-                            part[i] = mixer[i, 1] * wrench_cmd[1] + mixer[i, 2] * wrench_cmd[2]
-                        else:
-                            part[i] = mixer[i, 3] * wrench_cmd[3]
-                    ratio = math.inf
-                    for i in range(4):
-                        if part[i] != 0.0:
-                            room = hi - out[i] if part[i] > 0.0 else lo - out[i]
-                            ratio = min(ratio, room / part[i])
-                    scale = min(max(ratio, 0.0), 1.0)
-                    for i in range(4):
-                        out[i] = out[i] + scale * part[i]
+                for i in range(4):  # the roll/pitch part first ...
+                    part[i] = mixer[i, 1] * wrench_cmd[1] + mixer[i, 2] * wrench_cmd[2]
+                _add_what_fits(out, part, lo, hi)
+                for i in range(4):  # ... then the yaw part, in the room left
+                    part[i] = mixer[i, 3] * wrench_cmd[3]
+                _add_what_fits(out, part, lo, hi)
                 for i in range(4):
                     x = out[i]
                     squared[i] = lo if x < lo + snap else (hi if x > hi - snap else x)
-            for i in range(4):
+            for i in range(4):  # the motors' lag, then the squared speeds they give
                 sq = min(max(squared[i], lo), hi)
-                rotor_new[i] = rotor[v, i] + blend * (math.sqrt(sq) - rotor[v, i])
-                rotor[v, i] = rotor_new[i]
-            for i in range(4):
-                squared[i] = rotor_new[i] * rotor_new[i]
+                speed = rotor[v, i] + blend * (math.sqrt(sq) - rotor[v, i])
+                rotor[v, i] = speed
+                squared[i] = speed * speed
             f0 = (
                 wrench_m[0, 0] * squared[0]
                 + wrench_m[0, 1] * squared[1]
