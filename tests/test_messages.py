@@ -516,6 +516,25 @@ def test_sequence_filter_rejects_replay_and_reordering() -> None:
     assert counter.get(m.REPLAYED) == 2
 
 
+def test_sequence_filter_tells_a_second_copy_from_a_replay() -> None:
+    counter = m.DropCounter()
+    f = m.SequenceFilter(counter)
+    assert f.accept(0, 10, b"group reference at 10 ms")
+    # The same message again (a second host, same frame): not new, but no drop.
+    assert not f.accept(0, 10, b"group reference at 10 ms")
+    assert (f.duplicates, counter.get(m.REPLAYED)) == (1, 0)
+    # Same number, other bytes: a forgery or a stale copy, counted as a replay.
+    assert not f.accept(0, 10, b"something else")
+    assert not f.accept(0, 10)  # no payload to compare: a replay too
+    # An older message, even byte for byte an earlier one, is a replay.
+    assert f.accept(0, 11, b"group reference at 11 ms")
+    assert not f.accept(0, 10, b"group reference at 10 ms")
+    assert (f.duplicates, counter.get(m.REPLAYED)) == (1, 3)
+    f.reset(0)  # forgets the payload too
+    assert f.accept(0, 11, b"group reference at 11 ms")
+    assert f.duplicates == 1
+
+
 # --------------------------------------------------------------------- keys
 
 

@@ -125,7 +125,11 @@ def test_team_acl_grants_each_robot_only_its_own_keys() -> None:
         for k in rules[rid]["key_exprs"]
         if rules[rid]["flows"] == ["ingress"] and "liveliness_token" in rules[rid]["messages"]
     }
-    assert tokens == {keys.presence(SWARM, "agent", 2), keys.presence(SWARM, "leader-host", 2)}
+    assert tokens == {
+        keys.presence(SWARM, "agent", 2),
+        keys.presence(SWARM, "leader-host", 2),
+        keys.presence(SWARM, "ready", 2),
+    }
     assert all(r["permission"] == "allow" for r in acl["rules"])
 
 

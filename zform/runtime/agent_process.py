@@ -93,6 +93,7 @@ class AgentStats:
     deadline_misses: int = 0  # commands sent later than one mocap period after their pose
     plan_deadline_misses: int = 0  # replans out later than one plan period after their pose
     plans_superseded: int = 0  # replans never run: a newer one was asked for first (overload)
+    plan_duplicates: int = 0  # second copies of an accepted plan (not drops: SequenceFilter)
     plan_us: list[float] = field(default_factory=list)  # pose arrival to replan published
     latencies_us: list[float] = field(default_factory=list)
     slow: list[tuple[float, float]] = field(default_factory=list)  # (t s, latency ms)
@@ -110,7 +111,11 @@ class AgentStats:
             "pid": self.pid,
             "frames": self.frames,
             "sent": {"plan": self.plans_sent, "command": self.commands_sent},
-            "received": {"plan": self.plans_received, "mocap": self.frames},
+            "received": {
+                "plan": self.plans_received,
+                "mocap": self.frames,
+                "plan_duplicates": self.plan_duplicates,
+            },
             "dropped": drops,
             "deadline_misses": self.deadline_misses,
             "plan_deadline_misses": self.plan_deadline_misses,
@@ -206,6 +211,7 @@ class AgentProcess:
             scenario.robots + 1,
         )
         self.senders = scenario.robots + 1
+        self._team = set(range(1, scenario.robots + 1))
         self._lock = threading.Lock()
         self._latest: dict[int, PlanMessage] = {}
         self._alive: set[int] = set()
@@ -213,6 +219,11 @@ class AgentProcess:
         self._unpiloted: dict[int, np.ndarray] = {}  # id -> position the world last reported
         self._done = threading.Event()
         self._host_token: Handle | None = None
+        # Declared once this agent has seen every agent of the team present: the world starts
+        # the clock on these tokens, so that no agent plans its first frame without knowing
+        # its peers (and two robots never both host the virtual leader at t = 0).
+        self._ready_token: Handle | None = None
+        self._team_seen = threading.Event()
         self._vl_seq = 0
         self._cmd_seq = 0
         self._replan_now = False
@@ -314,6 +325,7 @@ class AgentProcess:
         if self.stats_path is not None:
             from zform.cli.report import write_json_atomic
 
+            self.stats.plan_duplicates = self.plan_filter.duplicates
             doc = self.stats.to_json(self.drops.snapshot())
             doc["faults"] = self.transport.fault_stats()
             # Best effort at exit: a full disk must not turn a clean stop into a crash.
@@ -332,7 +344,7 @@ class AgentProcess:
             self.drops.count(OWN_KEY)
             return
         msg = decode_counted(decode_plan, payload, sender, self.drops, known=self._known)
-        if msg is None or not self.plan_filter.accept(sender, msg.seq):
+        if msg is None or not self.plan_filter.accept(sender, msg.seq, payload):
             return
         with self._lock:
             self._latest[sender] = msg
@@ -362,6 +374,8 @@ class AgentProcess:
         with self._lock:
             if present:
                 self._alive.add(rid)
+                if self._team <= self._alive | {self.robot_id}:
+                    self._team_seen.set()
             else:
                 self._alive.discard(rid)
                 # A restarted peer starts its sequence numbers again.
@@ -383,7 +397,13 @@ class AgentProcess:
             if max_wall_s is not None and time.monotonic() - start > max_wall_s:
                 break
             self._heartbeat.beat(self._world_seen)
-            item = self._mocap.recv_stamped(0.2)
+            if self._ready_token is None and self._team_seen.is_set():
+                self._ready_token = self.transport.declare_presence(
+                    keys.presence(self.swarm, "ready", self.robot_id)
+                )
+            # Until ready, wake often: the world waits for this token before its first frame.
+            started = self._ready_token is not None or self.stats.frames > 0
+            item = self._mocap.recv_stamped(0.2 if started else 0.005)
             if item is None:
                 continue
             # Latency counts from the pose's arrival in this process, so time spent queued
@@ -502,8 +522,9 @@ class AgentProcess:
             vl_msg = plan_message(vl, 0, self.config.horizon_s)
             # Our own puts do not come back: move the filter on ourselves, or a replayed old
             # group reference would pass it and replace ours.
-            self.plan_filter.accept(0, vl_msg.seq)
-            self.transport.put(keys.plan(self.swarm, 0), encode(vl_msg))
+            payload = encode(vl_msg)
+            self.plan_filter.accept(0, vl_msg.seq, payload)
+            self.transport.put(keys.plan(self.swarm, 0), payload)
             with self._lock:
                 self._latest[0] = vl_msg
 

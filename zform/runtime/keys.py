@@ -30,8 +30,9 @@ from zform.errors import InvalidMessage, InvalidParameter
 PREFIX = "zform"
 """First chunk of every key."""
 
-ROLES = ("agent", "world", "leader-host")
-"""Roles a process may announce with a presence token."""
+ROLES = ("agent", "world", "leader-host", "ready")
+"""Roles a process may announce with a presence token. ``ready/<id>``: agent ``id`` has seen
+every agent of the team present (the world starts the clock on these, not on ``agent``)."""
 
 MAX_ROBOT_ID = 2**31 - 1
 """Largest robot id a key may carry (fits an int32 on every platform)."""

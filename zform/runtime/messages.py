@@ -830,30 +830,51 @@ class SequenceFilter:
     accepted one from the same sender; otherwise it is counted as
     ``"replayed"`` in ``counter``. Call :meth:`reset` when a peer restarts
     (presence lost and regained): its sequence numbers start again from 0.
+
+    A second copy of the last accepted message (same ``seq``, byte for byte the same
+    ``payload``) is not accepted either, but it is no drop: nothing it says is lost. It is
+    counted in :attr:`duplicates`. Two robots that both host the virtual leader for a moment
+    (their presence views disagree) send exactly that in lockstep: the same group reference
+    for the same frame, under the same sequence number.
     """
 
     def __init__(self, counter: DropCounter | None = None) -> None:
         self.counter = counter if counter is not None else DropCounter()
         self._last: dict[int, int] = {}
+        self._last_payload: dict[int, bytes | None] = {}
+        self._duplicates = 0
         self._lock = threading.Lock()
 
-    def accept(self, sender: int, seq: int) -> bool:
-        """True if ``seq`` is new for ``sender`` (and remember it)."""
+    def accept(self, sender: int, seq: int, payload: bytes | None = None) -> bool:
+        """True if ``seq`` is new for ``sender`` (and remember it, with ``payload``)."""
+        duplicate = False
         with self._lock:
             last = self._last.get(sender)
             if last is not None and seq <= last:
                 accepted = False
+                if seq == last and payload is not None:
+                    duplicate = payload == self._last_payload.get(sender)
+                    if duplicate:
+                        self._duplicates += 1
             else:
                 self._last[sender] = seq
+                self._last_payload[sender] = payload
                 accepted = True
-        if not accepted:
+        if not accepted and not duplicate:
             self.counter.count(REPLAYED)
         return accepted
+
+    @property
+    def duplicates(self) -> int:
+        """Second copies of an accepted message seen so far (not drops)."""
+        with self._lock:
+            return self._duplicates
 
     def reset(self, sender: int) -> None:
         """Forget ``sender``'s last sequence number."""
         with self._lock:
             self._last.pop(sender, None)
+            self._last_payload.pop(sender, None)
 
     def last(self, sender: int) -> int | None:
         """Last accepted sequence number of ``sender``, or None."""

@@ -252,9 +252,9 @@ def team_acl(swarm: str, agents: int) -> dict[str, Any]:
     Default deny. Robot ``i`` may publish only its own command, lockstep ack, trade and plan
     keys (and ``plan/0``, the virtual leader's plan, which whichever robot hosts the virtual
     leader publishes), may hold only its own presence tokens (``agent/i``,
-    ``leader-host/i``), and reads its own mocap, every plan and trade, and the world status.
-    The world publishes mocap and the status and reads commands, acks and plans; the monitor
-    only reads plans, the status and presence.
+    ``leader-host/i``, ``ready/i``), and reads its own mocap, every plan and trade, and the
+    world status. The world publishes mocap and the status and reads commands, acks and plans;
+    the monitor only reads plans, the status and presence.
     """
     keys.validate_swarm(swarm)
     if isinstance(agents, bool) or not isinstance(agents, int) or not 1 <= agents <= MAX_AGENTS:
@@ -287,7 +287,11 @@ def team_acl(swarm: str, agents: int) -> dict[str, Any]:
                 keys.trades_all(swarm),
                 keys.world_status(swarm),
             ],
-            tokens=[keys.presence(swarm, "agent", i), keys.presence(swarm, "leader-host", i)],
+            tokens=[
+                keys.presence(swarm, "agent", i),
+                keys.presence(swarm, "leader-host", i),
+                keys.presence(swarm, "ready", i),
+            ],
         )
     rules: list[Any] = []
     subjects: list[Any] = []

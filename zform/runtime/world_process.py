@@ -8,7 +8,8 @@ a frame that cannot be computed in time is a counted deadline miss and the world
 current frame, or after ``lockstep_timeout_s`` (a dead or stopped agent cannot stall the world
 for longer than that, and only until its presence lapses).
 
-The world starts the clock when all N agents are present (or after ``startup_timeout_s``)
+The world starts the clock when all N agents are present and each has seen all the others
+(their ``ready`` tokens; or after ``startup_timeout_s``)
 and writes its report atomically: a partial report every second while running (marked
 ``"partial": true``) and the final one at the end, so a run cut short still leaves a
 readable report.
@@ -151,6 +152,7 @@ class WorldProcess:
         self._plan_wall: dict[int, float] = {}
         self._acks: dict[int, int] = {}
         self._alive: set[int] = set()
+        self._ready: set[int] = set()  # agents that have seen the whole team present
         self._heartbeat = Heartbeat.from_env()
         self._ever_alive: set[int] = set()
         self._hosts: set[int] = set()
@@ -241,7 +243,7 @@ class WorldProcess:
         if rid is None:
             return
         msg = decode_counted(decode_plan, payload, rid, self.drops, known=range(0, self.n + 1))
-        if msg is None or not self._plan_filter.accept(rid, msg.seq):
+        if msg is None or not self._plan_filter.accept(rid, msg.seq, payload):
             return
         with self._lock:
             prev = self._plans.get(rid)
@@ -298,6 +300,10 @@ class WorldProcess:
                 else:
                     self._hosts.discard(rid)
                 return
+            if role == "ready":
+                if 1 <= rid <= self.n:
+                    (self._ready.add if present else self._ready.discard)(rid)
+                return
             if role != "agent":
                 return
             if present:
@@ -335,10 +341,22 @@ class WorldProcess:
             self._heartbeat.beat()
             self._drain_plans()
             with self._lock:
-                if len(self._alive) >= self.n:
+                # Every agent must have seen every other one, not only the world them all:
+                # an agent that had not yet heard robot 1 at t = 0 would host the virtual
+                # leader alongside it (two group references with the same sequence numbers).
+                if len(self._ready & self._alive) >= self.n:
                     return
             self._publish_status(0.0, done=False)
             time.sleep(0.05)
+        with self._lock:
+            absent = sorted(set(range(1, self.n + 1)) - self._alive)
+            unready = sorted(self._alive - self._ready)
+        print(
+            f"world: starting after {self.startup_timeout_s:g} s without all agents "
+            f"(absent: {absent or 'none'}; not yet seeing the whole team: {unready or 'none'})",
+            file=sys.stderr,
+            flush=True,
+        )
 
     def run(self) -> dict[str, Any]:
         """Fly the scenario; returns the final report document."""
@@ -667,6 +685,7 @@ class WorldProcess:
                 "received": {
                     "command": self.stats.commands_received,
                     "plan": self.stats.plans_received,
+                    "plan_duplicates": self._plan_filter.duplicates,
                 },
                 "dropped": self.drops.snapshot(),
             },
