@@ -426,6 +426,8 @@ def test_secure_profile_flies_in_compose(compose_project: ComposeProject, tmp_pa
     assert report["partial"] is False, logs
     assert report["summary"]["collisions"] == 0, logs
     assert sorted(report["runtime"]["alive"]) == [1, 2, 3, 4], logs  # all four logged in
+    start = report["runtime"]["world"]["start"]  # on the ready tokens the ACL lets through
+    assert start["timed_out"] is False and start["ready"] == [1, 2, 3, 4], logs
     s = report["summary"]
     assert verdict == (WORLD_PASS_EXIT if s["converged"] == s["trials"] else 1), logs
 

@@ -439,6 +439,8 @@ def test_zform_up_flies_in_the_secure_profile(tmp_path: Path) -> None:
     assert s["collisions"] == 0 and s["converged"] == 1, f"logs in {tmp_path / 'run'}"
     world = doc["runtime"]["world"]
     assert world["lockstep_timeouts"] <= 5  # every agent's acks got through the ACL
+    # ... and its ready token: the clock started on them, not on the startup timeout.
+    assert world["start"]["timed_out"] is False and world["start"]["ready"] == [1, 2, 3, 4]
     assert world["received"]["command"] > 0 and world["received"]["plan"] > 0
 
 

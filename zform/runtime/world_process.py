@@ -94,6 +94,8 @@ class WorldStats:
     slot_conflicts: int = 0
     partial_reports_skipped: int = 0  # a partial report still being written a second later
     failovers: list[FailoverEvent] = field(default_factory=list)
+    # {"waited_s", "timed_out", "ready"}: how the clock started (wait_for_agents)
+    start: dict[str, Any] = field(default_factory=dict)
 
 
 class WorldProcess:
@@ -336,7 +338,8 @@ class WorldProcess:
 
     # ------------------------------------------------------------------ main loop
     def wait_for_agents(self) -> None:
-        deadline = time.monotonic() + self.startup_timeout_s
+        began = time.monotonic()
+        deadline = began + self.startup_timeout_s
         while time.monotonic() < deadline:
             self._heartbeat.beat()
             self._drain_plans()
@@ -345,12 +348,22 @@ class WorldProcess:
                 # an agent that had not yet heard robot 1 at t = 0 would host the virtual
                 # leader alongside it (two group references with the same sequence numbers).
                 if len(self._ready & self._alive) >= self.n:
+                    self.stats.start = {
+                        "waited_s": time.monotonic() - began,
+                        "timed_out": False,
+                        "ready": sorted(self._ready),
+                    }
                     return
             self._publish_status(0.0, done=False)
             time.sleep(0.05)
         with self._lock:
             absent = sorted(set(range(1, self.n + 1)) - self._alive)
             unready = sorted(self._alive - self._ready)
+            self.stats.start = {
+                "waited_s": time.monotonic() - began,
+                "timed_out": True,
+                "ready": sorted(self._ready),
+            }
         print(
             f"world: starting after {self.startup_timeout_s:g} s without all agents "
             f"(absent: {absent or 'none'}; not yet seeing the whole team: {unready or 'none'})",
@@ -681,6 +694,8 @@ class WorldProcess:
                 "cpu_s": {k: v - self._cpu_at_run[k] for k, v in cpu_seconds().items()},
                 # The 1 kHz tick: compiled (zform.vehicle.compiled) or numpy (ZFORM_NO_JIT=1).
                 "physics": "compiled" if compiled.AVAILABLE else "numpy",
+                # How the clock started: on every agent's ready token, or on the timeout.
+                "start": self.stats.start,
                 "sent": {"mocap": self.stats.mocap_sent},
                 "received": {
                     "command": self.stats.commands_received,
