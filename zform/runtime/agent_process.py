@@ -58,13 +58,13 @@ from zform.runtime.realtime import (
     check_priority,
     lower_this_thread,
 )
-from zform.runtime.roundtrip import cpu_seconds
+from zform.runtime.roundtrip import cpu_seconds, peak_memory_mb
 from zform.runtime.transport import Handle, Transport, TransportConfig
 from zform.runtime.wire import build_view, plan_message
 from zform.runtime.worker import LatestRequestWorker
 from zform.scenario import Scenario
-from zform.sim.simulator import agent_config, initial_slots
 from zform.team.agent_core import AgentBatch, virtual_leader_broadcast, yaw_of
+from zform.team.config import agent_config, initial_slots
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.team.zones import Zone, ZoneGrid, update_zones
 from zform.vehicle.params import load_vehicle
@@ -130,6 +130,7 @@ class AgentStats:
             "scheduling": self.scheduling.to_json(),
             "slow_commands": self.slow,
             "cpu_s": {k: v - self.cpu_at_run[k] for k, v in cpu_seconds().items()},
+            "peak_memory_mb": peak_memory_mb(),
         }
 
 

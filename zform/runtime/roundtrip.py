@@ -97,3 +97,8 @@ def cpu_seconds() -> dict[str, float]:
     """User and system CPU time of this process so far (all its threads), s."""
     ru = resource.getrusage(resource.RUSAGE_SELF)
     return {"user": ru.ru_utime, "system": ru.ru_stime}
+
+
+def peak_memory_mb() -> float:
+    """Peak resident memory of this process so far, MB (Linux reports ``ru_maxrss`` in kB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

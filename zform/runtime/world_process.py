@@ -49,10 +49,11 @@ from zform.runtime.realtime import (
     apply_realtime_priority,
     check_priority,
 )
-from zform.runtime.roundtrip import RoundTripMeter, cpu_seconds
+from zform.runtime.roundtrip import RoundTripMeter, cpu_seconds, peak_memory_mb
 from zform.runtime.transport import Transport, TransportConfig
 from zform.scenario import Scenario
-from zform.sim.simulator import CONVERGED_TOLERANCE_M, RunSummary, TrialResult, initial_slots
+from zform.sim.simulator import CONVERGED_TOLERANCE_M, RunSummary, TrialResult
+from zform.team.config import initial_slots
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.team.world_core import FailsafeConfig, WorldBatch
 from zform.vehicle import compiled
@@ -692,6 +693,7 @@ class WorldProcess:
                 # Pose handed to Zenoh -> the command answering it in the world's inbox.
                 "round_trip_us": self.round_trips.to_json(),
                 "cpu_s": {k: v - self._cpu_at_run[k] for k, v in cpu_seconds().items()},
+                "peak_memory_mb": peak_memory_mb(),
                 # The 1 kHz tick: compiled (zform.vehicle.compiled) or numpy (ZFORM_NO_JIT=1).
                 "physics": "compiled" if compiled.AVAILABLE else "numpy",
                 # How the clock started: on every agent's ready token, or on the timeout.
