@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 
 from zform.scenario import load_scenario
+from zform.sim.simulator import agent_config, initial_slots
 from zform.team.agent_core import AgentBatch
 from zform.team.broadcast import NeighbourView, PlanBroadcast
-from zform.team.config import agent_config, initial_slots
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.vehicle.params import load_vehicle
 

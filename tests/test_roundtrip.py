@@ -76,3 +76,32 @@ def test_cpu_seconds_grow_with_work() -> None:
         x += i * i
     after = cpu_seconds()
     assert after["user"] + after["system"] > before["user"] + before["system"]
+
+
+_PEAK_CHILD = """
+import sys
+import numpy as np
+from zform.runtime.roundtrip import peak_memory_mb
+before = peak_memory_mb()
+block = np.ones(int(sys.argv[1]) * 2**20 // 8)  # touched: resident
+print(before, peak_memory_mb())
+"""
+
+
+def test_peak_memory_is_the_processs_own() -> None:
+    """A child spawned by a parent holding 300 MB reports its own peak, not the parent's
+    (``ru_maxrss`` survives ``exec``), and it grows by what the child touches."""
+    import subprocess
+    import sys
+
+    hold = np.ones(300 * 2**20 // 8)  # the parent's 300 MB, resident
+    out = subprocess.run(
+        [sys.executable, "-c", _PEAK_CHILD, "150"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
+    before, after = (float(x) for x in out.stdout.split())
+    assert before < 250.0 < 300.0 <= hold.nbytes / 2**20  # not the parent's
+    assert after - before >= 140.0  # the child's own 150 MB

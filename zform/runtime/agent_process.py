@@ -63,8 +63,8 @@ from zform.runtime.transport import Handle, Transport, TransportConfig
 from zform.runtime.wire import build_view, plan_message
 from zform.runtime.worker import LatestRequestWorker
 from zform.scenario import Scenario
+from zform.sim.simulator import agent_config, initial_slots
 from zform.team.agent_core import AgentBatch, virtual_leader_broadcast, yaw_of
-from zform.team.config import agent_config, initial_slots
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.team.zones import Zone, ZoneGrid, update_zones
 from zform.vehicle.params import load_vehicle

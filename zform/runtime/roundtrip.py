@@ -100,5 +100,17 @@ def cpu_seconds() -> dict[str, float]:
 
 
 def peak_memory_mb() -> float:
-    """Peak resident memory of this process so far, MB (Linux reports ``ru_maxrss`` in kB)."""
+    """Peak resident memory of this process so far, MB.
+
+    ``VmHWM`` from ``/proc/self/status``: Linux keeps ``getrusage``'s ``ru_maxrss`` across
+    ``exec``, so a process spawned by a larger one (the agents by ``zform up``) would report its
+    parent's peak. ``ru_maxrss`` only where there is no ``/proc``.
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii") as f:
+            for line in f:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024.0  # kB
+    except (OSError, ValueError, IndexError):
+        pass
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0

@@ -52,8 +52,7 @@ from zform.runtime.realtime import (
 from zform.runtime.roundtrip import RoundTripMeter, cpu_seconds, peak_memory_mb
 from zform.runtime.transport import Transport, TransportConfig
 from zform.scenario import Scenario
-from zform.sim.simulator import CONVERGED_TOLERANCE_M, RunSummary, TrialResult
-from zform.team.config import initial_slots
+from zform.sim.simulator import CONVERGED_TOLERANCE_M, RunSummary, TrialResult, initial_slots
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.team.world_core import FailsafeConfig, WorldBatch
 from zform.vehicle import compiled

@@ -19,15 +19,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from zform.control.se3 import PositionGains
+from zform.planner import PlanBounds
 from zform.scenario import Scenario
 from zform.sim.bus import MemoryBus, TrialStreams
 from zform.sim.handshake import HandshakeMonitor
-from zform.team.agent_core import AgentBatch, virtual_leader_broadcast
+from zform.team.agent_core import AgentBatch, AgentConfig, virtual_leader_broadcast
 from zform.team.broadcast import PlanBroadcast
-from zform.team.config import agent_config, initial_slots
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.team.world_core import FailsafeConfig, WorldBatch
-from zform.vehicle.params import load_vehicle
+from zform.vehicle.params import VehicleParams, load_vehicle
 from zform.vehicle.safety import SafetyMonitor
 
 FloatArray = NDArray[np.float64]
@@ -80,6 +81,54 @@ class Recording:
             "desired": np.asarray(self.desired),
             "reference": np.asarray(self.reference),
         }
+
+
+def agent_config(scenario: Scenario, vehicle: VehicleParams) -> AgentConfig:
+    """The agents' shared configuration from a scenario."""
+    pl = scenario.planner
+    return AgentConfig(
+        order=pl.order,
+        horizon_s=pl.horizon_s,
+        kappa=pl.kappa,
+        continuity=pl.continuity,
+        continuity_source=pl.continuity_source,
+        range_m=scenario.formation.range_m,
+        confidence=scenario.formation.confidence,
+        leader_mode=scenario.leader,
+        trade_timeout_s=scenario.control.trade_timeout_s,
+        plan_period_s=1.0 / scenario.rates.plan_hz,
+        vehicle=vehicle,
+        gains=_scaled_gains(scenario.control.position_gain_scale),
+        bounds=None
+        if scenario.bounds is None
+        else PlanBounds(
+            position_min=np.asarray(scenario.bounds.position_min),
+            position_max=np.asarray(scenario.bounds.position_max),
+            velocity_max=np.asarray(scenario.bounds.velocity_max),
+            acceleration_max=np.asarray(scenario.bounds.acceleration_max),
+        ),
+    )
+
+
+def _scaled_gains(scale: float) -> PositionGains:
+    """Default SE(3) gains with stiffness scaled by ``scale`` and damping by sqrt(scale)
+    (the damping ratio is kept, the bandwidth grows by sqrt(scale))."""
+    base = PositionGains()
+    if scale == 1.0:
+        return base
+    from dataclasses import replace
+
+    kx = tuple(float(k) * scale for k in base.kx)
+    kv = tuple(float(k) * math.sqrt(scale) for k in base.kv)
+    return replace(base, kx=kx, kv=kv)  # type: ignore[arg-type]
+
+
+def initial_slots(scenario: Scenario, seed: int) -> NDArray[np.int64]:
+    """Robot r (0-based) starts in slot slots[r]: random corners (Study 1) or in order."""
+    n = scenario.robots
+    if scenario.initial_assignment == "ordered":
+        return np.arange(n, dtype=np.int64)
+    return np.random.default_rng([int(seed), 0xC0FFEE]).permutation(n).astype(np.int64)
 
 
 def run_batch(
