@@ -169,6 +169,13 @@ def test_accounting_counts_a_plan_once_per_receiver() -> None:
     # Agent 2 drops the plan on its own key before decoding it: a forgery.
     assert acc.expected["agent2"] == Counter(not_msgpack=1, own_key=1)
     assert acc.expected["agent1"] == Counter(not_msgpack=2)
+    # A replayed command counts on the world's command stream, a replayed plan on each
+    # receiver's plan stream but its sender's (an own-key forgery there).
+    acc.add(f.FuzzMessage(keys.command(SWARM, 3), b"", "replayed", m.REPLAYED), SWARM, 4)
+    acc.add(f.FuzzMessage(keys.plan(SWARM, 2), b"", "replayed", m.REPLAYED), SWARM, 4)
+    assert acc.expected_replays["world"] == Counter(cmd=1, plan=1)
+    assert acc.expected_replays["agent1"] == Counter(plan=1)
+    assert "agent2" not in acc.expected_replays
 
 
 # ----------------------------------------------------------------------------- live
@@ -196,6 +203,7 @@ def test_live_team_under_fuzz_counts_every_message(tmp_path: Path) -> None:
     for name, row in rows.items():
         # Exact, reason by reason: what the harness sent there is what the process counted.
         assert row["counted_by_reason"] == row["expected_by_reason"], (name, row)
+        assert row["counted_replays_by_stream"] == row["expected_replays_by_stream"], (name, row)
         assert row["fuzz_received"] > 0
     # Every kind of attack went out, and replays were counted (by the world and the agents).
     assert set(result["sent_by_generator"]) >= {*f.GENERATORS, "replayed", "bad_key"}

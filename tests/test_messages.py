@@ -530,6 +530,10 @@ def test_sequence_filter_tells_a_second_copy_from_a_replay() -> None:
     assert f.accept(0, 11, b"group reference at 11 ms")
     assert not f.accept(0, 10, b"group reference at 10 ms")
     assert (f.duplicates, counter.get(m.REPLAYED)) == (1, 3)
+    # Two streams, one counter: each filter knows its own share of the replays.
+    other = m.SequenceFilter(counter)
+    assert other.accept(5, 7) and not other.accept(5, 7)
+    assert (f.replayed, other.replayed, counter.get(m.REPLAYED)) == (3, 1, 4)
     f.reset(0)  # forgets the payload too
     assert f.accept(0, 11, b"group reference at 11 ms")
     assert f.duplicates == 1

@@ -236,7 +236,9 @@ DESCRIPTIONS = {
     "wrong shapes, oversized arrays, unknown versions, sender ids that do not match the key, bad "
     "keys, commands for unknown robots, replays of captured messages). Per receiver: the fuzz "
     "messages it received (a plan reaches the world and 3 agents, a status every agent) and the "
-    "drops its own counters report; `match` is reason-by-reason equality.",
+    "drops its own counters report; `match` is reason-by-reason equality, and for the replays "
+    "stream-by-stream equality too (replays_by_stream: which sequence filter counted them, by "
+    "key topic).",
     "scoped": "Plan traffic per agent, flat (every plan to every agent) against neighbour-scoped "
     "(plans keyed by zone, agents subscribed to the zones within max(h, hazard radius) + 0.25 m): "
     "ring scenario, lockstep clock, one run per N and design. CPU is the agent's user + system "

@@ -94,6 +94,7 @@ class AgentStats:
     plan_deadline_misses: int = 0  # replans out later than one plan period after their pose
     plans_superseded: int = 0  # replans never run: a newer one was asked for first (overload)
     plan_duplicates: int = 0  # second copies of an accepted plan (not drops: SequenceFilter)
+    replayed_by_stream: dict[str, int] = field(default_factory=dict)  # key topic -> replays
     plan_us: list[float] = field(default_factory=list)  # pose arrival to replan published
     latencies_us: list[float] = field(default_factory=list)
     slow: list[tuple[float, float]] = field(default_factory=list)  # (t s, latency ms)
@@ -117,6 +118,7 @@ class AgentStats:
                 "plan_duplicates": self.plan_duplicates,
             },
             "dropped": drops,
+            "replayed_by_stream": self.replayed_by_stream,
             "deadline_misses": self.deadline_misses,
             "plan_deadline_misses": self.plan_deadline_misses,
             "plans_superseded": self.plans_superseded,
@@ -327,6 +329,10 @@ class AgentProcess:
             from zform.cli.report import write_json_atomic
 
             self.stats.plan_duplicates = self.plan_filter.duplicates
+            self.stats.replayed_by_stream = {
+                "plan": self.plan_filter.replayed,
+                "mocap": self.mocap_filter.replayed,
+            }
             doc = self.stats.to_json(self.drops.snapshot())
             doc["faults"] = self.transport.fault_stats()
             # Best effort at exit: a full disk must not turn a clean stop into a crash.

@@ -663,6 +663,8 @@ class Accounting:
     sent_by_topic: Counter[str] = field(default_factory=Counter)
     expected: dict[str, Counter[str]] = field(default_factory=dict)
     expected_by_topic: dict[str, Counter[str]] = field(default_factory=dict)
+    # receiver -> topic -> replays it must have counted on that stream
+    expected_replays: dict[str, Counter[str]] = field(default_factory=dict)
 
     def add(self, msg: FuzzMessage, swarm: str, robots: int) -> None:
         topic = _topic(msg.key)
@@ -671,8 +673,11 @@ class Accounting:
         self.sent_by_topic[topic] += 1
         who = _receivers(msg.key, swarm, robots)
         for r in who:
-            self.expected.setdefault(r, Counter())[expected_reason(msg, r, topic)] += 1
+            reason = expected_reason(msg, r, topic)
+            self.expected.setdefault(r, Counter())[reason] += 1
             self.expected_by_topic.setdefault(r, Counter())[topic] += 1
+            if reason == m.REPLAYED:
+                self.expected_replays.setdefault(r, Counter())[topic] += 1
 
 
 class _Capture:
@@ -932,11 +937,12 @@ def _margin(report: Path, last_burst_wall: float | None) -> float | None:
     return report.stat().st_mtime - last_burst_wall
 
 
-def _dropped(doc: dict[str, Any]) -> dict[str, dict[str, int]]:
+def _per_process(doc: dict[str, Any], section: str) -> dict[str, dict[str, int]]:
+    """``section`` of each process's report (the world's and each agent's), by process name."""
     rt = doc.get("runtime", {})
-    out = {"world": dict(rt.get("world", {}).get("dropped", {}))}
+    out = {"world": dict(rt.get("world", {}).get(section, {}))}
     for a in rt.get("agents", []):
-        out[f"agent{a['robot_id']}"] = dict(a.get("dropped", {}))
+        out[f"agent{a['robot_id']}"] = dict(a.get(section, {}))
     return out
 
 
@@ -1002,14 +1008,18 @@ def run_fuzz(
         fuzzer.stop()
     wall = time.monotonic() - started
     acc = fuzzer.accounting
-    counted = _dropped(doc)
+    counted = _per_process(doc, "dropped")
+    replays = _per_process(doc, "replayed_by_stream")
     names = ["world", *(f"agent{i}" for i in range(1, sc.robots + 1))]
     rows = []
     exact = True
     for name in names:
         want = {k: v for k, v in acc.expected.get(name, Counter()).items() if v}
         got = {k: int(v) for k, v in counted.get(name, {}).items() if v}
-        match = name in counted and want == got
+        # Replays stream by stream too: a legitimate message taken for a replay names its stream.
+        want_replays = {k: v for k, v in acc.expected_replays.get(name, Counter()).items() if v}
+        got_replays = {k: int(v) for k, v in replays.get(name, {}).items() if v}
+        match = name in counted and want == got and want_replays == got_replays
         exact &= match
         rows.append(
             {
@@ -1021,6 +1031,8 @@ def run_fuzz(
                 "fuzz_received_by_topic": dict(sorted(acc.expected_by_topic.get(name, {}).items())),
                 "expected_by_reason": dict(sorted(want.items())),
                 "counted_by_reason": dict(sorted(got.items())),
+                "expected_replays_by_stream": dict(sorted(want_replays.items())),
+                "counted_replays_by_stream": dict(sorted(got_replays.items())),
             }
         )
     codes = {name: p.returncode for name, p in launcher.procs.items()}
@@ -1077,6 +1089,9 @@ def bench_fuzz_cli(opts: Any) -> dict[str, Any]:
             "drops_counted": r["drops_counted"],
             "match": r["match"],
             "by_reason": ", ".join(f"{k} {v}" for k, v in r["counted_by_reason"].items()),
+            "replays_by_stream": ", ".join(
+                f"{k} {v}" for k, v in r["counted_replays_by_stream"].items()
+            ),
         }
         for r in result["rows"]
     ]

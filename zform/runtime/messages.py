@@ -843,6 +843,7 @@ class SequenceFilter:
         self._last: dict[int, int] = {}
         self._last_payload: dict[int, bytes | None] = {}
         self._duplicates = 0
+        self._replayed = 0
         self._lock = threading.Lock()
 
     def accept(self, sender: int, seq: int, payload: bytes | None = None) -> bool:
@@ -860,9 +861,19 @@ class SequenceFilter:
                 self._last[sender] = seq
                 self._last_payload[sender] = payload
                 accepted = True
-        if not accepted and not duplicate:
+            replay = not accepted and not duplicate
+            if replay:
+                self._replayed += 1
+        if replay:
             self.counter.count(REPLAYED)
         return accepted
+
+    @property
+    def replayed(self) -> int:
+        """Messages this filter counted as ``"replayed"`` (the counter may be shared by several
+        filters: this tells which stream they came on)."""
+        with self._lock:
+            return self._replayed
 
     @property
     def duplicates(self) -> int:

@@ -704,6 +704,12 @@ class WorldProcess:
                     "plan_duplicates": self._plan_filter.duplicates,
                 },
                 "dropped": self.drops.snapshot(),
+                # Which stream the "replayed" drops came on (key topics).
+                "replayed_by_stream": {
+                    "cmd": self._cmd_filter.replayed,
+                    "plan": self._plan_filter.replayed,
+                    "ack": self._ack_filter.replayed,
+                },
             },
             "failover_events": [e.to_json() for e in self.stats.failovers],
             "slot_conflicts": self.stats.slot_conflicts,
