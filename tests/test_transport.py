@@ -437,3 +437,30 @@ def test_leaving_main_without_close_does_not_hang(
         assert rc == 0
     finally:
         _kill(proc)
+
+
+def test_free_ports_are_distinct_bindable_and_outside_the_ephemeral_range() -> None:
+    """The launcher's ports for the world and each agent: no two alike, each free to listen on,
+    none where an outgoing connection could take it first (below the ephemeral range)."""
+    import socket
+
+    from zform.runtime.transport import free_tcp_ports
+
+    ports = free_tcp_ports(64)
+    assert len(set(ports)) == 64
+    with open("/proc/sys/net/ipv4/ip_local_port_range") as f:
+        ephemeral_lo = int(f.read().split()[0])
+    assert all(1024 <= p < ephemeral_lo for p in ports)
+    socks = []
+    try:
+        for p in ports:
+            s = socket.socket()
+            socks.append(s)
+            s.bind(("127.0.0.1", p))  # released on return: each one can be listened on
+            s.listen()
+    finally:
+        for s in socks:
+            s.close()
+    with pytest.raises(InvalidParameter):
+        free_tcp_ports(-1)
+    assert free_tcp_ports(0) == []

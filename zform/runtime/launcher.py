@@ -39,7 +39,7 @@ from zform.runtime.transport import (
     FaultConfig,
     Transport,
     TransportConfig,
-    free_tcp_port,
+    free_tcp_ports,
 )
 from zform.scenario import Scenario
 
@@ -132,7 +132,8 @@ class Launcher:
         self.temporary_workdir = workdir is None
         self.workdir = Path(workdir or tempfile.mkdtemp(prefix="zform-up-"))
         self.workdir.mkdir(parents=True, exist_ok=True)
-        self.port = free_tcp_port()
+        # The world's port and every agent's listening port, distinct (zform.runtime.transport).
+        self.port, *self._agent_ports = free_tcp_ports(1 + agents)
         self.endpoint = f"tcp/127.0.0.1:{self.port}"
         # Lockstep may run slower than real time under load: bound generously.
         self.timeout_s = timeout_s or (
@@ -197,7 +198,7 @@ class Launcher:
                     str(i),
                     "--endpoint",
                     self.endpoint,
-                    *self._listen_args(),
+                    *self._listen_args(i),
                     "--clock",
                     self.clock,
                     "--stats",
@@ -237,9 +238,10 @@ class Launcher:
             return []
         return ["--rt-priority", str(min(self.rt_priority + offset, MAX_PRIORITY))]
 
-    def _listen_args(self) -> list[str]:
+    def _listen_args(self, robot_id: int) -> list[str]:
         # A secure agent is a client of the world's router and listens on nothing.
-        return [] if self.team else ["--listen", f"tcp/127.0.0.1:{free_tcp_port()}"]
+        port = self._agent_ports[robot_id - 1]
+        return [] if self.team else ["--listen", f"tcp/127.0.0.1:{port}"]
 
     def _credential_args(self, principal: str) -> list[str]:
         return ["--credentials", str(self.team.path_of(principal))] if self.team else []

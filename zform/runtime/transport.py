@@ -333,12 +333,63 @@ def build_config(cfg: TransportConfig) -> zenoh.Config:
     return config
 
 
+# Ports handed out for listening: below the kernel's ephemeral range, so that no outgoing
+# connection (the team's sessions connecting to each other while a process is still starting)
+# can take one before its process binds it.
+_LISTEN_PORTS: Final = (20000, 32768)
+_EPHEMERAL_RANGE_FILE: Final = "/proc/sys/net/ipv4/ip_local_port_range"
+
+
+def _listen_port_range() -> tuple[int, int]:
+    """``[lo, hi)`` to pick listening ports from: under the ephemeral range where it has room."""
+    lo, hi = _LISTEN_PORTS
+    try:
+        with open(_EPHEMERAL_RANGE_FILE, encoding="ascii") as f:
+            first = int(f.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return lo, hi
+    if first - 1024 >= 2000:
+        return max(1024, min(lo, first - 2000)), first
+    return lo, hi  # an unusual range: take ours and let the bind check decide
+
+
+def free_tcp_ports(count: int) -> list[int]:
+    """``count`` distinct TCP ports on 127.0.0.1, each free a moment ago.
+
+    Each candidate is bound (no SO_REUSEADDR) and held until all are found, so that the
+    ports differ from each other; they are released on return, for the processes that will
+    listen on them. Candidates are drawn at random below the kernel's ephemeral range: a port
+    bind(0) returns comes from that range, where an outgoing connection may take it again
+    before its process binds it (seen in `zform bench failover`: 1 world of 40 could not
+    listen).
+    """
+    if count < 0:
+        raise InvalidParameter(f"count must be >= 0, got {count!r}")
+    lo, hi = _listen_port_range()
+    rng = random.SystemRandom()
+    held: list[socket.socket] = []
+    attempts = 100 * count + 100
+    try:
+        while len(held) < count:
+            if attempts == 0:
+                raise TransportError(f"no {count} free TCP ports in [{lo}, {hi}) on 127.0.0.1")
+            attempts -= 1
+            sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+            try:
+                sock.bind(("127.0.0.1", rng.randrange(lo, hi)))
+            except OSError:
+                sock.close()
+                continue
+            held.append(sock)
+        return [int(s.getsockname()[1]) for s in held]
+    finally:
+        for sock in held:
+            sock.close()
+
+
 def free_tcp_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago (bind to port 0 and release)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        port: int = sock.getsockname()[1]
-    return port
+    """A TCP port on 127.0.0.1 that was free a moment ago (see :func:`free_tcp_ports`)."""
+    return free_tcp_ports(1)[0]
 
 
 @dataclass(frozen=True)
