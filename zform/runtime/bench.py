@@ -137,7 +137,9 @@ def _run(scenario_arg: str, n: int, rt_priority: int) -> dict[str, Any]:
         "launcher_cpu_ms_per_s": 1000.0 * launcher_cpu / sim_s,
         "cpu_share": (sum(agent_cpu) + world_cpu + launcher_cpu) / (_usable_cpus() * sim_s),
         # Peak resident memory: the largest agent's and the world's, MB.
-        "agent_peak_mb": max((float(a.get("peak_memory_mb", "nan")) for a in agents), default=None),
+        "agent_peak_mb": max(
+            (float(a["peak_memory_mb"]) for a in agents if "peak_memory_mb" in a), default=None
+        ),
         "world_peak_mb": world.get("peak_memory_mb"),
         "collisions": s.get("collisions"),
         "converged": s.get("converged"),

@@ -348,28 +348,28 @@ class WorldProcess:
                 # an agent that had not yet heard robot 1 at t = 0 would host the virtual
                 # leader alongside it (two group references with the same sequence numbers).
                 if len(self._ready & self._alive) >= self.n:
-                    self.stats.start = {
-                        "waited_s": time.monotonic() - began,
-                        "timed_out": False,
-                        "ready": sorted(self._ready),
-                    }
+                    self._record_start(began, timed_out=False)
                     return
             self._publish_status(0.0, done=False)
             time.sleep(0.05)
         with self._lock:
             absent = sorted(set(range(1, self.n + 1)) - self._alive)
             unready = sorted(self._alive - self._ready)
-            self.stats.start = {
-                "waited_s": time.monotonic() - began,
-                "timed_out": True,
-                "ready": sorted(self._ready),
-            }
+            self._record_start(began, timed_out=True)
         print(
             f"world: starting after {self.startup_timeout_s:g} s without all agents "
             f"(absent: {absent or 'none'}; not yet seeing the whole team: {unready or 'none'})",
             file=sys.stderr,
             flush=True,
         )
+
+    def _record_start(self, began: float, *, timed_out: bool) -> None:
+        """How the clock started, for the report (call with the lock held)."""
+        self.stats.start = {
+            "waited_s": time.monotonic() - began,
+            "timed_out": timed_out,
+            "ready": sorted(self._ready),
+        }
 
     def run(self) -> dict[str, Any]:
         """Fly the scenario; returns the final report document."""
