@@ -57,3 +57,42 @@ def _fo_row(**kw: Any) -> dict[str, Any]:
 )
 def test_failover_targets_are_the_issues_figures(row: dict[str, Any], ok: bool) -> None:
     assert _meets_failover_targets(row) is ok
+
+
+def test_scale_sweep_counts_each_replan_priority_up_to_its_first_failure(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Replans below control fail at 6 (and pass again at 7 by luck: not counted); at control
+    priority they pass up to 7; the sweep stops at 8, where neither does."""
+    from zform.runtime import bench
+
+    below, at = bench.RT_PRIORITY - 1, bench.RT_PRIORITY
+    failing = {(6, below), (8, below), (8, at)}
+    runs: list[tuple[int, int | None]] = []
+
+    def fake_run(
+        scenario_arg: str, n: int, rt_priority: int, plan_priority: int | None = None
+    ) -> dict[str, Any]:
+        runs.append((n, plan_priority))
+        late = 0.05 if (n, plan_priority) in failing else 0.0
+        return _rt_row(plan_miss_rate=late)
+
+    monkeypatch.setattr(bench, "_run", fake_run)
+    out = bench.bench_runtime(pairs=1, sizes=(4, 5, 6, 7, 8, 9))
+    assert out["largest_n_replans_below_control"] == 5
+    assert out["largest_n_replans_at_control"] == 7
+    assert out["largest_realtime_n_under_1pct_misses"] == 7
+    sweep = [r for r in runs if r[1] is not None]
+    assert sweep == [(n, p) for n in (4, 5, 6, 7, 8) for p in (below, at)]  # no 9: both failed
+
+
+def test_replan_priority_label_is_what_the_agents_report() -> None:
+    from zform.runtime.bench import _replan_priority_label
+
+    def agent(p: int) -> dict[str, Any]:
+        return {"scheduling": {"policy": "fifo", "priority": 10, "replan_priority": p}}
+
+    assert _replan_priority_label([agent(9), agent(9)]) == "9"
+    assert _replan_priority_label([agent(10), agent(9)]) == "9/10"
+    assert _replan_priority_label([{"scheduling": {}}]) == "0"
+    assert _replan_priority_label([]) == "none"

@@ -29,14 +29,17 @@ from zform.runtime.worker import LatestRequestWorker
 
 CHILD = """
 import json, os, threading
-from zform.runtime.realtime import apply_realtime_priority, lower_this_thread
+from zform.runtime.realtime import (
+    apply_realtime_priority, planning_priority, set_this_thread_priority,
+)
 got = apply_realtime_priority({prio})
 seen = {{}}
-def worker():
-    seen["thread_policy_before"] = os.sched_getscheduler(0)
-    seen["lowered_to"] = lower_this_thread(got)
-    seen["thread_priority_after"] = os.sched_getparam(0).sched_priority
-th = threading.Thread(target=worker); th.start(); th.join()
+def worker(name, priority):
+    seen[name + "_policy_before"] = os.sched_getscheduler(0)
+    seen[name + "_set_to"] = set_this_thread_priority(got, priority)
+    seen[name + "_priority_after"] = os.sched_getparam(0).sched_priority
+for name, priority in (("below", planning_priority({prio})), ("equal", {prio})):
+    th = threading.Thread(target=worker, args=(name, priority)); th.start(); th.join()
 print(json.dumps({{
     "scheduling": got.to_json(),
     "main_policy": os.sched_getscheduler(0),
@@ -95,14 +98,37 @@ def test_the_report_matches_what_the_kernel_granted() -> None:
         assert sched == {"requested": 10, "policy": "fifo", "priority": 10, "error": None}
         assert child["main_policy"] == child["fifo"] and child["main_priority"] == 10
         # Threads started afterwards inherit the policy (Zenoh's, the replan thread) ...
-        assert child["thread_policy_before"] == child["fifo"]
-        # ... and the replan thread runs one level below control.
-        assert child["lowered_to"] == 9 and child["thread_priority_after"] == 9
+        assert child["below_policy_before"] == child["fifo"]
+        # ... and the replan thread runs one level below control by default, or at it.
+        assert child["below_set_to"] == 9 and child["below_priority_after"] == 9
+        assert child["equal_set_to"] == 10 and child["equal_priority_after"] == 10
+        assert child["main_priority"] == 10  # the control thread keeps its own
     else:
         assert sched["policy"] == "other" and sched["error"]
         assert child["main_policy"] != child["fifo"]
-        assert child["lowered_to"] == 0
+        assert child["below_set_to"] == 0 and child["equal_set_to"] == 0
         assert "not set" in str(child["stderr"])
+
+
+@pytest.mark.parametrize(
+    ("control", "requested", "expected"),
+    [(10, None, 9), (1, None, 1), (10, 10, 10), (10, 1, 1), (0, None, 0), (98, None, 97)],
+)
+def test_replans_run_one_below_control_unless_asked(
+    control: int, requested: int | None, expected: int
+) -> None:
+    assert realtime.planning_priority(control, requested) == expected
+
+
+@pytest.mark.parametrize(
+    ("control", "requested"),
+    [(10, 11), (10, 0), (10, -1), (0, 5), (10, 2.5), (10, True), (99, None)],
+)
+def test_a_replan_priority_above_control_or_without_it_is_refused(
+    control: int, requested: object
+) -> None:
+    with pytest.raises(InvalidParameter):
+        realtime.planning_priority(control, requested)  # type: ignore[arg-type]
 
 
 def test_the_launcher_runs_the_world_one_level_above_the_agents(tmp_path: Path) -> None:
@@ -125,6 +151,13 @@ def test_the_launcher_runs_the_world_one_level_above_the_agents(tmp_path: Path) 
     lch = launcher("a", rt_priority=10)
     assert lch._priority_args(realtime.WORLD_PRIORITY_OFFSET) == ["--rt-priority", "11"]
     assert lch._priority_args(0) == ["--rt-priority", "10"]
+    assert lch._plan_priority_args() == []  # the agents' own default: one below
+    assert launcher("e", rt_priority=10, plan_priority=10)._plan_priority_args() == [
+        "--plan-priority",
+        "10",
+    ]
+    with pytest.raises(InvalidParameter):  # refused before any process starts
+        launcher("f", rt_priority=10, plan_priority=11)
     top = launcher("b", rt_priority=98)
     assert top._priority_args(realtime.WORLD_PRIORITY_OFFSET) == ["--rt-priority", "98"]
     off = launcher("c")
@@ -247,3 +280,22 @@ def test_a_kernel_refusal_is_reported_as_the_default_scheduler() -> None:
     assert "CAP_SYS_NICE" in child["scheduling"]["error"]
     assert child["main_policy"] != child["fifo"]
     assert "not set" in out.stderr
+
+
+def test_an_agent_checks_its_replan_priority_and_reports_the_one_it_got() -> None:
+    from zform.runtime.agent_process import AgentProcess
+    from zform.runtime.transport import TransportConfig
+    from zform.scenario import load_scenario
+
+    sc = load_scenario("square-to-line")
+    cfg = TransportConfig(swarm="rt-test", connect=("tcp/127.0.0.1:9",))
+    assert AgentProcess(sc, 1, cfg, rt_priority=10).plan_priority == 9
+    assert AgentProcess(sc, 1, cfg, rt_priority=10, plan_priority=10).plan_priority == 10
+    with pytest.raises(InvalidParameter):
+        AgentProcess(sc, 1, cfg, rt_priority=10, plan_priority=11)
+    with pytest.raises(InvalidParameter):
+        AgentProcess(sc, 1, cfg, plan_priority=9)  # no realtime control to be below
+    agent = AgentProcess(sc, 2, cfg)
+    agent._lower_replan_thread()  # default scheduler: nothing to set, and it says so
+    doc = agent.stats.to_json({})
+    assert doc["scheduling"]["policy"] == "other" and doc["scheduling"]["replan_priority"] == 0

@@ -61,6 +61,7 @@ def fly(
     clock: str = "realtime",
     seed: int = 0,
     rt_priority: int = 0,
+    plan_priority: int | None = None,
 ) -> dict[str, Any]:
     path = tmp_path / "scenario.toml"
     path.write_text(text)
@@ -75,6 +76,7 @@ def fly(
         workdir=tmp_path / "run",
         timeout_s=120.0,
         rt_priority=rt_priority,
+        plan_priority=plan_priority,
     )
     doc, pids = run_launcher(launcher)
     assert doc.get("summary"), f"no report; logs in {tmp_path / 'run'}"
@@ -153,7 +155,9 @@ def test_lockstep_matches_the_in_process_simulator(tmp_path: Path) -> None:
 def test_realtime_priority_runs_as_reported_and_replans_off_the_control_loop(
     tmp_path: Path,
 ) -> None:
-    doc = fly(tmp_path, STUDY1_SHORT, [], rt_priority=10)
+    # Replans at control priority (--plan-priority 10; the default, one below, is set by the
+    # same call: tests/test_realtime.py).
+    doc = fly(tmp_path, STUDY1_SHORT, [], rt_priority=10, plan_priority=10)
     rt = doc["runtime"]
     sched = rt["scheduling"]
     assert sched["requested"] == 10
@@ -165,6 +169,7 @@ def test_realtime_priority_runs_as_reported_and_replans_off_the_control_loop(
     for a in rt["agents"]:
         assert a["scheduling"]["policy"] == ("fifo" if granted else "other")
         assert a["scheduling"]["priority"] == (10 if granted else 0)
+        assert a["scheduling"]["replan_priority"] == (10 if granted else 0)
         # Every replan ran on the replan thread and was timed from its pose's arrival.
         assert a["plan_latency_us"]["samples"] == a["sent"]["plan"] > 0
         assert a["plan_latency_us"]["p50"] > 0

@@ -272,6 +272,18 @@ RtPriorityOpt = Annotated[
 ]
 
 
+# The agents' replan threads (zform.runtime.realtime.planning_priority): default one below.
+PlanPriorityOpt = Annotated[
+    int | None,
+    typer.Option(
+        "--plan-priority",
+        envvar="ZFORM_PLAN_PRIORITY",
+        help="SCHED_FIFO priority of the agents' replan threads, 1..--rt-priority (default: "
+        "one below it); equal to it suits large teams (zform bench runtime)",
+    ),
+]
+
+
 # Secure profile (zform.runtime.security): one principal's credentials file, written by
 # `zform secure init`. It puts the process in the authenticated star: the world becomes the
 # router that verifies every user and enforces the team's ACL, every other process a client.
@@ -423,6 +435,7 @@ def agent(
     fault_topics: FaultTopicsOpt = "plan",
     scoped: ScopedOpt = False,
     rt_priority: RtPriorityOpt = 0,
+    plan_priority: PlanPriorityOpt = None,
 ) -> None:
     """One robot: estimation, planning at 40 Hz, trades, SE(3) control, over Zenoh."""
     from zform.runtime.agent_process import AgentProcess
@@ -446,6 +459,7 @@ def agent(
             stats_path=stats,
             scoped=scoped,
             rt_priority=rt_priority,
+            plan_priority=plan_priority,
         )
     with ap:
         ap.run()
@@ -487,10 +501,12 @@ def up(
     fault_topics: FaultTopicsOpt = "plan",
     scoped: ScopedOpt = False,
     rt_priority: RtPriorityOpt = 0,
+    plan_priority: PlanPriorityOpt = None,
 ) -> None:
     """Start the world and N agents as separate processes on loopback and fly the scenario.
 
-    With ``--rt-priority P`` the agents run at SCHED_FIFO priority P and the world one above.
+    With ``--rt-priority P`` the agents run at SCHED_FIFO priority P and the world one above;
+    the agents' replans run at ``--plan-priority`` (default P - 1).
     """
     from zform.cli.report import write_json_atomic
     from zform.errors import InvalidParameter
@@ -520,19 +536,21 @@ def up(
             team = load_team(credentials)
             if team.agents < n:
                 raise InvalidParameter(f"{credentials} holds credentials for {team.agents} robots")
-    launcher = Launcher(
-        scenario,
-        sc,
-        agents=n,
-        clock=clock,
-        actions=actions,
-        seed=seed,
-        workdir=workdir,
-        faults=_faults(loss, delay, jitter, fault_topics, seed),
-        credentials=credentials,
-        scoped=scoped,
-        rt_priority=rt_priority,
-    )
+    with _bad_input():
+        launcher = Launcher(
+            scenario,
+            sc,
+            agents=n,
+            clock=clock,
+            actions=actions,
+            seed=seed,
+            workdir=workdir,
+            faults=_faults(loss, delay, jitter, fault_topics, seed),
+            credentials=credentials,
+            scoped=scoped,
+            rt_priority=rt_priority,
+            plan_priority=plan_priority,
+        )
     console.print(
         f"zform up: world + {n} agents, swarm {launcher.swarm}, seed peer {launcher.endpoint}, "
         f"logs in {launcher.workdir}" + (" (kept only if the run fails)" if workdir is None else "")

@@ -56,7 +56,8 @@ from zform.runtime.realtime import (
     Scheduling,
     apply_realtime_priority,
     check_priority,
-    lower_this_thread,
+    planning_priority,
+    set_this_thread_priority,
 )
 from zform.runtime.roundtrip import cpu_seconds, peak_memory_mb
 from zform.runtime.transport import Handle, Transport, TransportConfig
@@ -105,6 +106,7 @@ class AgentStats:
     # CPU time at the start of the flight loop: the report counts the flight, not the imports.
     cpu_at_run: dict[str, float] = field(default_factory=lambda: {"user": 0.0, "system": 0.0})
     scheduling: Scheduling = field(default_factory=lambda: Scheduling(0, "other", 0))
+    replan_priority: int = 0  # SCHED_FIFO priority the replan thread ran at (0: default)
 
     def to_json(self, drops: dict[str, int]) -> dict[str, Any]:
         return {
@@ -129,7 +131,7 @@ class AgentStats:
             "host_since_wall": self.host_since_wall,
             "zone_subscribes": self.zone_subscribes,
             "replan_phase_s": self.replan_phase_s,
-            "scheduling": self.scheduling.to_json(),
+            "scheduling": self.scheduling.to_json() | {"replan_priority": self.replan_priority},
             "slow_commands": self.slow,
             "cpu_s": {k: v - self.cpu_at_run[k] for k, v in cpu_seconds().items()},
             "peak_memory_mb": peak_memory_mb(),
@@ -179,6 +181,7 @@ class AgentProcess:
         stats_path: Path | None = None,
         scoped: bool = False,
         rt_priority: int = 0,
+        plan_priority: int | None = None,
     ) -> None:
         import os
 
@@ -189,6 +192,8 @@ class AgentProcess:
         self.scenario = scenario
         self.robot_id = robot_id
         self.rt_priority = check_priority(rt_priority)
+        # The replan thread's SCHED_FIFO priority: one below control unless asked (realtime).
+        self.plan_priority = planning_priority(self.rt_priority, plan_priority)
         self.swarm = transport.swarm
         self.transport = Transport(transport)
         self.lockstep = lockstep
@@ -314,8 +319,14 @@ class AgentProcess:
             self._planner = LatestRequestWorker(
                 self._timed_plan,
                 name=f"replan-{self.robot_id}",
-                on_start=lambda: lower_this_thread(self.stats.scheduling),
+                on_start=self._lower_replan_thread,
             )
+
+    def _lower_replan_thread(self) -> None:
+        # On the replan thread, before its first replan.
+        self.stats.replan_priority = set_this_thread_priority(
+            self.stats.scheduling, self.plan_priority
+        )
 
     def close(self) -> None:
         self._heartbeat.clear()

@@ -2,9 +2,11 @@
 
 For N = 4 the Study-1 scenario runs in realtime on the default scheduler and under SCHED_FIFO
 (zform.runtime.realtime), alternating; for the scale sweep a generated scenario (N robots on
-a ring, hovering, one shape change) runs under SCHED_FIFO at N = 4, 5, 6, 7, 8, 10, ... until
-the control deadline-miss rate (as the agents or as the world see it) or the planning one
-reaches 1 %. Each row is one real run of world + N agent processes.
+a ring, hovering, one shape change) runs under SCHED_FIFO at N = 4, 5, 6, ... 10, 12, ...,
+at each size once with the replans one priority level below control (the default) and once
+at control priority (``--plan-priority``), in turn, until neither keeps the control
+deadline-miss rate (as the agents or as the world see it) and the planning one under 1 %.
+Each row is one real run of world + N agent processes.
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from typing import Any
 
 from zform.cli.bench import BenchOptions
 from zform.runtime.launcher import Launcher
+from zform.runtime.realtime import PLANNING_PRIORITY_OFFSET
 from zform.scenario import load_scenario
 
 MISS_LIMIT = 0.01
@@ -54,7 +57,7 @@ duration_s = 4.0
 RT_PRIORITY = 10
 """SCHED_FIFO priority of the agents in the realtime rows (the world runs one above)."""
 
-SCALE_SIZES = (4, 5, 6, 7, 8, 10, 12, 16, 20, 24)
+SCALE_SIZES = (4, 5, 6, 7, 8, 9, 10, 12, 16, 20, 24)
 
 
 PHYSICS_BASELINE_N = 6
@@ -78,10 +81,18 @@ def _env(name: str, value: str | None) -> Iterator[None]:
             os.environ[name] = before
 
 
-def _run(scenario_arg: str, n: int, rt_priority: int) -> dict[str, Any]:
+def _run(
+    scenario_arg: str, n: int, rt_priority: int, plan_priority: int | None = None
+) -> dict[str, Any]:
     sc = load_scenario(scenario_arg)
     launcher = Launcher(
-        scenario_arg, sc, agents=n, clock="realtime", actions=[], rt_priority=rt_priority
+        scenario_arg,
+        sc,
+        agents=n,
+        clock="realtime",
+        actions=[],
+        rt_priority=rt_priority,
+        plan_priority=plan_priority,
     )
     doc = _run_and_discard(launcher)
     rt = doc.get("runtime", {})
@@ -110,6 +121,8 @@ def _run(scenario_arg: str, n: int, rt_priority: int) -> dict[str, Any]:
     return {
         "robots": n,
         "scheduling": _scheduling_label(rt.get("scheduling", {})),
+        # What the agents' replan threads ran at, as they report it (0: default scheduler).
+        "replan_priority": _replan_priority_label(agents),
         "world_physics": world.get("physics"),
         # Replans staggered by one mocap frame per robot, or all on the 40 Hz ticks.
         "replans": (
@@ -212,10 +225,16 @@ def _scheduling_label(sched: dict[str, Any]) -> str:
     return f"SCHED_FIFO {min(int(p.get('priority', 0)) for p in fifo)}"
 
 
+def _replan_priority_label(agents: list[dict[str, Any]]) -> str:
+    got = sorted({int((a.get("scheduling") or {}).get("replan_priority", 0)) for a in agents})
+    return "/".join(str(p) for p in got) if got else "none"
+
+
 def bench_runtime(pairs: int = 2, sizes: tuple[int, ...] = SCALE_SIZES) -> dict[str, Any]:
     """N = 4 (Study 1) on the default scheduler against SCHED_FIFO, ``pairs`` alternating runs
-    each (the baseline in the same run); then the scale sweep (ring scenario, SCHED_FIFO)
-    until the control or the planning deadline-miss rate reaches 1 %."""
+    each (the baseline in the same run); then the scale sweep (ring scenario, SCHED_FIFO),
+    replans below and at control priority in turn, until neither keeps every size so far
+    under 1 % of control and planning deadline misses."""
     rows = []
     for _ in range(pairs):
         for prio in (0, RT_PRIORITY):
@@ -238,16 +257,29 @@ def bench_runtime(pairs: int = 2, sizes: tuple[int, ...] = SCALE_SIZES) -> dict[
             with _env("ZFORM_NO_JIT", "1" if numpy_world else None):
                 row = _run(str(path), PHYSICS_BASELINE_N, RT_PRIORITY)
             rows.append(row | {"scenario": f"ring-{PHYSICS_BASELINE_N} (physics baseline)"})
+        # Replans one level below control (the default) and at control priority, in turn.
+        plan_priorities = (RT_PRIORITY + PLANNING_PRIORITY_OFFSET, RT_PRIORITY)
+        largest = dict.fromkeys(plan_priorities, 0)
+        passing = set(plan_priorities)  # every size so far in realtime
         for n in sizes:
             path = Path(tmp) / f"ring-{n}.toml"
             path.write_text(ring_scenario(n))
-            row = _run(str(path), n, RT_PRIORITY) | {"scenario": f"ring-{n}"}
-            rows.append(row)
-            if _realtime(row):
-                largest_ok = n
-            else:
+            for plan_priority in plan_priorities:
+                row = _run(str(path), n, RT_PRIORITY, plan_priority) | {"scenario": f"ring-{n}"}
+                rows.append(row)
+                if not _realtime(row):
+                    passing.discard(plan_priority)
+                elif plan_priority in passing:
+                    largest[plan_priority] = n
+            if not passing:
                 break
-    return {"rows": rows, "largest_realtime_n_under_1pct_misses": largest_ok}
+        largest_ok = max(largest.values())
+    return {
+        "rows": rows,
+        "largest_realtime_n_under_1pct_misses": largest_ok,
+        "largest_n_replans_below_control": largest[plan_priorities[0]],
+        "largest_n_replans_at_control": largest[plan_priorities[1]],
+    }
 
 
 def bench_runtime_cli(opts: BenchOptions) -> dict[str, Any]:

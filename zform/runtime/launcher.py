@@ -31,7 +31,12 @@ from zform.runtime.messages import (
     decode_plan,
     decode_world_status,
 )
-from zform.runtime.realtime import MAX_PRIORITY, WORLD_PRIORITY_OFFSET, check_priority
+from zform.runtime.realtime import (
+    MAX_PRIORITY,
+    WORLD_PRIORITY_OFFSET,
+    check_priority,
+    planning_priority,
+)
 from zform.runtime.roundtrip import cpu_seconds
 from zform.runtime.security import MONITOR, load_credentials, load_team, transport_settings
 from zform.runtime.transport import (
@@ -106,10 +111,14 @@ class Launcher:
         credentials: Path | None = None,
         scoped: bool = False,
         rt_priority: int = 0,
+        plan_priority: int | None = None,
     ) -> None:
         self.scenario_arg = scenario_arg
-        # Agents at rt_priority, the world one level above (zform.runtime.realtime).
+        # Agents at rt_priority, the world one level above (zform.runtime.realtime); the
+        # agents' replans at plan_priority (None: their default, one below rt_priority).
         self.rt_priority = check_priority(rt_priority)
+        planning_priority(self.rt_priority, plan_priority)  # refused here, not by N agents
+        self.plan_priority = plan_priority
         self.scoped = scoped  # neighbour-scoped plan traffic (zform.team.zones)
         # Injected on the agents' receive side only: the world observes plans as the referee
         # (swaps, slot conflicts) and must see them all. The seed here is the base; each
@@ -208,6 +217,7 @@ class Launcher:
                     *self._credential_args(f"robot-{i}"),
                     *(["--scoped"] if self.scoped else []),
                     *self._priority_args(0),
+                    *self._plan_priority_args(),
                 ],
             )
         cfg = TransportConfig(swarm=self.swarm, connect=(self.endpoint,), **self._monitor())
@@ -237,6 +247,9 @@ class Launcher:
         if self.rt_priority == 0:
             return []
         return ["--rt-priority", str(min(self.rt_priority + offset, MAX_PRIORITY))]
+
+    def _plan_priority_args(self) -> list[str]:
+        return [] if self.plan_priority is None else ["--plan-priority", str(self.plan_priority)]
 
     def _listen_args(self, robot_id: int) -> list[str]:
         # A secure agent is a client of the world's router and listens on nothing.

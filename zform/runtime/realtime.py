@@ -30,10 +30,12 @@ MAX_PRIORITY: Final = 98
 """Highest priority accepted (99 is left to the kernel's own watchdog threads)."""
 
 PLANNING_PRIORITY_OFFSET: Final = -1
-"""An agent replans one level below its control priority (rate-monotonic order: the 150 Hz
-pose-to-command path above the 40 Hz replan). Under SCHED_FIFO a task of equal priority is
-never preempted, so a replan (about a millisecond) on each of the two cores would otherwise
-hold back every other robot's command for as long."""
+"""By default an agent replans one level below its control priority (rate-monotonic order:
+the 150 Hz pose-to-command path above the 40 Hz replan). Under SCHED_FIFO a task of equal
+priority is never preempted, so a replan (about a millisecond) at control priority holds back
+the command of any robot whose pose arrives meanwhile on that core: with N = 4, the agents'
+pose-to-command p99 was 1.3-1.5 ms with replans one below and 2.2-2.6 ms at control priority
+(2 pairs, 2026-12-14). Larger teams are the other way round (see :func:`planning_priority`)."""
 
 GIL_SWITCH_INTERVAL_S: Final = 0.0001
 """``sys.setswitchinterval`` of the world and the agents: a thread waiting for the interpreter
@@ -125,21 +127,56 @@ def apply_realtime_priority(priority: int) -> Scheduling:
     return Scheduling(priority, "fifo", priority)
 
 
-def lower_this_thread(scheduling: Scheduling, offset: int = PLANNING_PRIORITY_OFFSET) -> int:
-    """Run the calling thread at ``scheduling.priority + offset`` (at least 1) from now on.
+def planning_priority(control: int, requested: int | None = None) -> int:
+    """The SCHED_FIFO priority of an agent's replan thread, 0 when control runs unprioritised.
 
-    For an agent's replanning thread. Does nothing unless the process runs under SCHED_FIFO
-    (``scheduling.policy``); lowering a thread's own priority needs no privilege. Returns the
-    priority the thread runs at (0: the default scheduler).
+    ``requested`` None: one level below ``control`` (PLANNING_PRIORITY_OFFSET, at least 1).
+    Otherwise 1 <= ``requested`` <= ``control``: never above the pose-to-command path.
+
+    Why replans may run at control priority: below it, a team's replans wait for every
+    robot's control and Zenoh threads, and a replan thread preempted while it holds the
+    interpreter lock also holds back its own control loop (priority inversion on the GIL).
+    From about seven robots on two cores that cost more than it saved: in alternating ring
+    runs under SCHED_FIFO (2026-12-14, one pair), at N = 8 the replans one level below
+    missed 1.4 % of their deadlines against 0.03 % at control priority, and the agents used
+    168 against 137 ms of CPU per second. `zform bench runtime` measures both at every team
+    size (BENCHMARKS.md).
+
+    Raises
+    ------
+    InvalidParameter
+        If ``requested`` is not an int in [1, control], or is given without a control priority.
     """
-    if scheduling.policy != "fifo":
-        return 0
-    low = max(1, scheduling.priority + offset)
+    check_priority(control)
+    if requested is None:
+        return max(1, control + PLANNING_PRIORITY_OFFSET) if control else 0
+    check_priority(requested)
+    if control == 0:
+        raise InvalidParameter(
+            f"replan priority {requested} needs a realtime control priority (--rt-priority)"
+        )
+    if not 1 <= requested <= control:
+        raise InvalidParameter(
+            f"replan priority must be in [1, {control}] (at most the control priority), "
+            f"got {requested}"
+        )
+    return requested
+
+
+def set_this_thread_priority(scheduling: Scheduling, priority: int) -> int:
+    """Run the calling thread at SCHED_FIFO ``priority`` from now on (an agent's replan thread).
+
+    Does nothing unless the process runs under SCHED_FIFO (``scheduling.policy``); lowering a
+    thread's own priority, or keeping it, needs no privilege. Returns the priority the thread
+    runs at (0: the default scheduler).
+    """
+    if scheduling.policy != "fifo" or priority <= 0:
+        return 0 if scheduling.policy != "fifo" else scheduling.priority
     try:
-        os.sched_setparam(0, os.sched_param(low))
+        os.sched_setparam(0, os.sched_param(priority))
     except OSError:
         return scheduling.priority
-    return low
+    return priority
 
 
 def _refused(priority: int, why: str) -> Scheduling:

@@ -4,7 +4,8 @@ Why: the pose-to-command path must answer within one mocap period, and a replan 
 a millisecond of CPU (more on a loaded machine). Run in the control loop, a replan that
 overran its frame delayed the next pose's command. On its own thread, the replan yields the
 interpreter to the control loop within the switch interval (``sys.setswitchinterval``), and
-under SCHED_FIFO it runs one priority level below control (:mod:`zform.runtime.realtime`).
+under SCHED_FIFO it runs one priority level below control by default, or at it
+(``--plan-priority``, :func:`zform.runtime.realtime.planning_priority`).
 
 Requests carry a value (the replan time). A request made while an earlier one still waits is
 superseded: only the newest is run, and the superseded one is counted, never silently lost.
