@@ -27,6 +27,7 @@ from __future__ import annotations
 import contextlib
 import gc
 import math
+import os
 import sys
 import threading
 import time
@@ -183,8 +184,6 @@ class AgentProcess:
         rt_priority: int = 0,
         plan_priority: int | None = None,
     ) -> None:
-        import os
-
         if not 1 <= robot_id <= scenario.robots:
             from zform.errors import InvalidParameter
 
@@ -237,6 +236,7 @@ class AgentProcess:
         self._replan_now = False
         self._hold_logged = 0  # the safety hold level last logged
         self._planner: LatestRequestWorker[tuple[float, float]] | None = None
+        self._cede_cpu = False  # replans at control priority yield around the solve (_plan)
         # Robots send their 50 Hz commands on different mocap frames (robot i on frames
         # i - 1 mod 3): the team's command work is spread over the frames instead of all of
         # it landing on every third one, where it queued on the two cores.
@@ -324,9 +324,9 @@ class AgentProcess:
 
     def _lower_replan_thread(self) -> None:
         # On the replan thread, before its first replan.
-        self.stats.replan_priority = set_this_thread_priority(
-            self.stats.scheduling, self.plan_priority
-        )
+        sched = self.stats.scheduling
+        self.stats.replan_priority = set_this_thread_priority(sched, self.plan_priority)
+        self._cede_cpu = sched.policy == "fifo" and self.stats.replan_priority >= sched.priority
 
     def close(self) -> None:
         self._heartbeat.clear()
@@ -582,7 +582,17 @@ class AgentProcess:
                 flying_dead[0, k] = True
                 if k in unpiloted:
                     dead_at[0, k] = unpiloted[k]
+        # At control priority under SCHED_FIFO, a running replan is never preempted by the
+        # control loops (its own process's and other robots') that wake meanwhile: it lets
+        # them run before and after its longest piece, the solve. N = 7, ring, 12 alternating
+        # pairs with and without (2026-12-14; in 7 of them the replan also yielded after each
+        # plan it decoded): agents' pose-to-command p99 lower in 10 of 12 pairs (median 2.75
+        # against 4.0 ms); 7 of 12 runs within every deadline against 3 of 12.
+        if self._cede_cpu:
+            os.sched_yield()
         out = self.core.plan(t, view, flying_dead, dead_at)
+        if self._cede_cpu:
+            os.sched_yield()
         yaw = float(yaw_of(self.core.attitude)[0])
         msg = plan_message(out, 0, self.config.horizon_s, yaw)
         if self.scoped:

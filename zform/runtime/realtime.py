@@ -139,8 +139,10 @@ def planning_priority(control: int, requested: int | None = None) -> int:
     From about seven robots on two cores that cost more than it saved: in alternating ring
     runs under SCHED_FIFO (2026-12-14, one pair), at N = 8 the replans one level below
     missed 1.4 % of their deadlines against 0.03 % at control priority, and the agents used
-    168 against 137 ms of CPU per second. `zform bench runtime` measures both at every team
-    size (BENCHMARKS.md).
+    168 against 137 ms of CPU per second. At control priority the replan yields the CPU
+    around its solve (``AgentProcess._plan``), so that the control loops that woke meanwhile
+    do not wait for the whole replan. `zform bench runtime` measures both at every team size
+    (BENCHMARKS.md).
 
     Raises
     ------
