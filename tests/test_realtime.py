@@ -297,7 +297,7 @@ def test_an_agent_checks_its_replan_priority_and_reports_the_one_it_got() -> Non
     with pytest.raises(InvalidParameter):
         AgentProcess(sc, 1, cfg, plan_priority=9)  # no realtime control to be below
     agent = AgentProcess(sc, 2, cfg)
-    agent._lower_replan_thread()  # default scheduler: nothing to set, and it says so
+    agent._set_replan_thread_priority()  # default scheduler: nothing to set, and it says so
     doc = agent.stats.to_json({})
     assert doc["scheduling"]["policy"] == "other" and doc["scheduling"]["replan_priority"] == 0
 
@@ -333,7 +333,7 @@ def test_replans_at_control_priority_yield_around_the_solve(
     for plan_priority, expected in ((10, ["yield", "solve", "yield"]), (9, ["solve"])):
         agent = AgentProcess(sc, 2, cfg, rt_priority=10, plan_priority=plan_priority)
         agent.stats.scheduling = Scheduling(10, "fifo", 10)
-        agent._lower_replan_thread()
+        agent._set_replan_thread_priority()
         agent.transport = Quiet()  # type: ignore[assignment]
         agent._plans = NoPlans()  # type: ignore[assignment]
         solve = agent.core.plan
@@ -351,5 +351,5 @@ def test_replans_at_control_priority_yield_around_the_solve(
     assert solving == [True, False]
     # The default scheduler never yields, whatever was asked.
     agent = AgentProcess(sc, 3, cfg)
-    agent._lower_replan_thread()
+    agent._set_replan_thread_priority()
     assert not agent._cede_cpu

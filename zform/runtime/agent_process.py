@@ -319,10 +319,10 @@ class AgentProcess:
             self._planner = LatestRequestWorker(
                 self._timed_plan,
                 name=f"replan-{self.robot_id}",
-                on_start=self._lower_replan_thread,
+                on_start=self._set_replan_thread_priority,
             )
 
-    def _lower_replan_thread(self) -> None:
+    def _set_replan_thread_priority(self) -> None:
         # On the replan thread, before its first replan.
         sched = self.stats.scheduling
         self.stats.replan_priority = set_this_thread_priority(sched, self.plan_priority)
