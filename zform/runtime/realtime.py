@@ -172,8 +172,8 @@ def set_this_thread_priority(scheduling: Scheduling, priority: int) -> int:
     thread's own priority, or keeping it, needs no privilege. Returns the priority the thread
     runs at (0: the default scheduler).
     """
-    if scheduling.policy != "fifo" or priority <= 0:
-        return 0 if scheduling.policy != "fifo" else scheduling.priority
+    if scheduling.policy != "fifo":
+        return 0
     try:
         os.sched_setparam(0, os.sched_param(priority))
     except OSError:
