@@ -14,10 +14,9 @@ as a duplicate, not as a replayed (hostile) message.
 from __future__ import annotations
 
 import threading
-from typing import Any
 
 import pytest
-from testkit import wait_for
+from testkit import RecordingTransport, offline_agent, wait_for
 
 from zform.runtime import keys
 from zform.runtime import messages as m
@@ -109,32 +108,8 @@ def test_an_agent_is_ready_once_it_has_seen_every_agent(port: int) -> None:
     assert not runner.is_alive()
 
 
-class _Recorder:
-    """Stands in for an agent's transport: keeps what it puts."""
-
-    def __init__(self) -> None:
-        self.drops = m.DropCounter()
-        self.puts: list[tuple[str, bytes]] = []
-
-    def put(self, key: str, payload: bytes) -> None:
-        self.puts.append((key, payload))
-
-    def declare_presence(self, key: str) -> Any:
-        return None
-
-
-def _offline_agent(robot_id: int) -> tuple[AgentProcess, _Recorder]:
-    agent = AgentProcess(
-        load_scenario("square-to-line"),  # virtual leader, 4 robots
-        robot_id,
-        TransportConfig(swarm=SWARM, connect=("tcp/127.0.0.1:9",)),
-        lockstep=True,
-    )
-    rec = _Recorder()
-    agent.transport = rec  # type: ignore[assignment]
-    agent.drops = rec.drops
-    agent.plan_filter = m.SequenceFilter(rec.drops)
-    return agent, rec
+def _offline_agent(robot_id: int) -> tuple[AgentProcess, RecordingTransport]:
+    return offline_agent(robot_id, swarm=SWARM, lockstep=True)  # virtual leader, 4 robots
 
 
 def test_two_hosts_of_one_frame_send_one_group_reference_taken_once() -> None:

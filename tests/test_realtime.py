@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from testkit import fifo_granted
+from testkit import fifo_granted, offline_agent
 
 from zform.errors import InvalidParameter
 from zform.runtime import realtime
@@ -308,34 +308,21 @@ def test_replans_at_control_priority_yield_around_the_solve(
     """Under SCHED_FIFO a replan at control priority lets waiting control loops run before and
     after the solve; below control priority (the default) it has nobody to yield to."""
     from zform.runtime import agent_process
-    from zform.runtime.agent_process import AgentProcess
-    from zform.runtime.transport import TransportConfig
-    from zform.scenario import load_scenario
 
     yields: list[str] = []
     solving: list[bool] = []
     monkeypatch.setattr(agent_process.os, "sched_yield", lambda: yields.append("yield"))
     monkeypatch.setattr(agent_process, "set_this_thread_priority", lambda sched, priority: priority)
-    sc = load_scenario("square-to-line")
-    cfg = TransportConfig(swarm="rt-test", connect=("tcp/127.0.0.1:9",))
-
-    class Quiet:
-        def put(self, key: str, payload: bytes) -> bool:
-            return True
-
-        def declare_presence(self, key: str) -> Any:
-            return None
 
     class NoPlans:
         def drain(self) -> list[tuple[str, bytes]]:
             return []
 
     for plan_priority, expected in ((10, ["yield", "solve", "yield"]), (9, ["solve"])):
-        agent = AgentProcess(sc, 2, cfg, rt_priority=10, plan_priority=plan_priority)
+        agent, _ = offline_agent(2, rt_priority=10, plan_priority=plan_priority)
         agent.stats.scheduling = Scheduling(10, "fifo", 10)
         agent._set_replan_thread_priority()
-        agent.transport = Quiet()  # type: ignore[assignment]
-        agent._plans = NoPlans()  # type: ignore[assignment]
+        agent._plans = NoPlans()
         solve = agent.core.plan
 
         def traced(*args: Any, solve: Any = solve, **kw: Any) -> Any:
@@ -350,6 +337,6 @@ def test_replans_at_control_priority_yield_around_the_solve(
         solving.append(agent._cede_cpu)
     assert solving == [True, False]
     # The default scheduler never yields, whatever was asked.
-    agent = AgentProcess(sc, 3, cfg)
+    agent, _ = offline_agent(3)
     agent._set_replan_thread_priority()
     assert not agent._cede_cpu

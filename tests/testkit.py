@@ -1,5 +1,5 @@
-"""Helpers shared by the test modules (not a test module): waiting, process hygiene, and
-what this machine allows."""
+"""Helpers shared by the test modules (not a test module): waiting, process hygiene, what
+this machine allows, and agents without a network."""
 
 from __future__ import annotations
 
@@ -63,3 +63,43 @@ def fifo_granted() -> bool:
     """True if a process of this user may switch itself to SCHED_FIFO (tried in a child)."""
     probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))"
     return subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
+
+
+class RecordingTransport:
+    """Stands in for an agent's transport: keeps what it puts, declares nothing."""
+
+    def __init__(self) -> None:
+        from zform.runtime.messages import DropCounter
+
+        self.drops = DropCounter()
+        self.puts: list[tuple[str, bytes]] = []
+
+    def put(self, key: str, payload: bytes) -> bool:
+        self.puts.append((key, payload))
+        return True
+
+    def declare_presence(self, key: str) -> Any:
+        return None
+
+
+def offline_agent(
+    robot_id: int, *, swarm: str = "offline", scenario: str = "square-to-line", **kw: Any
+) -> tuple[Any, RecordingTransport]:
+    """A real AgentProcess (``kw`` as its constructor's) whose transport is a
+    :class:`RecordingTransport`: its planning and messaging run without Zenoh."""
+    from zform.runtime.agent_process import AgentProcess
+    from zform.runtime.messages import SequenceFilter
+    from zform.runtime.transport import TransportConfig
+    from zform.scenario import load_scenario
+
+    agent = AgentProcess(
+        load_scenario(scenario),
+        robot_id,
+        TransportConfig(swarm=swarm, connect=("tcp/127.0.0.1:9",)),
+        **kw,
+    )
+    rec = RecordingTransport()
+    agent.transport = rec
+    agent.drops = rec.drops
+    agent.plan_filter = SequenceFilter(rec.drops)
+    return agent, rec
