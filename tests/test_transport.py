@@ -20,6 +20,7 @@ from zform.errors import InvalidParameter, TransportError
 from zform.runtime import keys
 from zform.runtime.transport import (
     CALLBACK_ERROR,
+    RING_OVERFLOW,
     Transport,
     TransportConfig,
     build_config,
@@ -212,26 +213,26 @@ def test_callback_exception_is_counted_and_thread_survives(
 def test_ring_inbox_drops_oldest_when_full(pair: tuple[Transport, Transport]) -> None:
     a, b = pair
     capacity = 5
-    inbox = a.subscribe_ring(keys.mocap_all(SWARM), capacity)
-    _publish_until_received(b, keys.mocap(SWARM, 3), lambda: inbox.try_recv() is not None)
+    # The trade topic blocks under congestion (mocap would drop): all of the burst arrives.
+    inbox = a.subscribe_ring(keys.trades_all(SWARM), capacity)
+    _publish_until_received(b, keys.trade(SWARM, 3), lambda: inbox.try_recv() is not None)
     while inbox.recv(0.2) is not None:  # drain the probes
         pass
+    overflow_before = a.drops.get(RING_OVERFLOW)
     count = 50
     for i in range(count):
-        b.put(keys.mocap(SWARM, 3), i.to_bytes(1, "big"))
+        b.put(keys.trade(SWARM, 3), i.to_bytes(1, "big"))
     last = (count - 1).to_bytes(1, "big")
-    # Nobody reads while the burst arrives: wait until the newest sample is in.
-    deadline = time.monotonic() + 2.0
+    # Nobody reads while the burst arrives: wait until every sample past the ring's capacity
+    # has pushed out an older one (a fixed sleep was too short on a slow machine).
+    assert wait_for(
+        lambda: a.drops.get(RING_OVERFLOW) - overflow_before == count - capacity, 10.0
+    ), f"overflow drops {a.drops.get(RING_OVERFLOW) - overflow_before}, want {count - capacity}"
     received: list[bytes] = []
-    time.sleep(0.3)
-    while time.monotonic() < deadline:
-        item = inbox.try_recv()
-        if item is None:
-            break
-        assert item[0] == keys.mocap(SWARM, 3)
+    while (item := inbox.try_recv()) is not None:
+        assert item[0] == keys.trade(SWARM, 3)
         received.append(item[1])
-    assert received, "nothing in the ring"
-    assert len(received) <= capacity
+    assert len(received) == capacity
     assert received[-1] == last
     values = [int.from_bytes(r, "big") for r in received]
     assert values == sorted(values)  # oldest dropped, order kept
