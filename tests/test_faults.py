@@ -216,7 +216,9 @@ def test_close_with_samples_pending_returns_promptly_and_counts_them() -> None:
 # ------------------------------------------------------------------------- real transport
 
 
-def test_transport_injects_on_receive_between_two_sessions() -> None:
+@pytest.mark.parametrize("inbox", ["ring", "pull"])
+def test_transport_injects_on_receive_between_two_sessions(inbox: str) -> None:
+    """Into a ring filled by our callback, or into Zenoh's own (PullInbox), taken later."""
     port = free_tcp_port()
     faults = FaultConfig(loss=0.4, delay_ms=20.0, seed=2)
     rx = Transport(
@@ -230,15 +232,17 @@ def test_transport_injects_on_receive_between_two_sessions() -> None:
         )
     ).start()
     try:
-        ring = rx.subscribe_ring(keys.plans_all(SWARM), capacity=2000)
+        subscribe = rx.subscribe_ring if inbox == "ring" else rx.subscribe_pull
+        ring = subscribe(keys.plans_all(SWARM), capacity=2000)
         sink = Sink()
         # An unaffected topic; acks block under congestion (plans and mocap may be dropped by
         # Zenoh itself when flooded), so every one must arrive.
         rx.subscribe(keys.acks_all(SWARM), sink)
         deadline = time.monotonic() + CONNECT_TIMEOUT_S
-        while ring.recv(0.05) is None:  # probes until the route is up (some are lost)
+        while not ring.drain():  # probes until the route is up (some are lost)
             assert time.monotonic() < deadline, "no link"
             tx.put(PLAN_KEY, b"probe")
+            time.sleep(0.05)
         assert wait_for(lambda: rx.faults.pending == 0, 1.0)
         time.sleep(0.1)
         ring.drain()

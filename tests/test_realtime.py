@@ -314,15 +314,10 @@ def test_replans_at_control_priority_yield_around_the_solve(
     monkeypatch.setattr(agent_process.os, "sched_yield", lambda: yields.append("yield"))
     monkeypatch.setattr(agent_process, "set_this_thread_priority", lambda sched, priority: priority)
 
-    class NoPlans:
-        def drain(self) -> list[tuple[str, bytes]]:
-            return []
-
     for plan_priority, expected in ((10, ["yield", "solve", "yield"]), (9, ["solve"])):
         agent, _ = offline_agent(2, rt_priority=10, plan_priority=plan_priority)
         agent.stats.scheduling = Scheduling(10, "fifo", 10)
         agent._set_replan_thread_priority()
-        agent._plans = NoPlans()
         solve = agent.core.plan
 
         def traced(*args: Any, solve: Any = solve, **kw: Any) -> Any:

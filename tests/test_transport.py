@@ -242,6 +242,51 @@ def test_ring_inbox_drops_oldest_when_full(pair: tuple[Transport, Transport]) ->
         a.subscribe_ring(keys.mocap_all(SWARM), 0)
 
 
+def test_pull_inbox_hands_over_what_zenoh_queued_newest_kept(
+    pair: tuple[Transport, Transport],
+) -> None:
+    a, b = pair
+    capacity = 5
+    inbox = a.subscribe_pull(keys.trades_all(SWARM), capacity)  # trades block: all arrive
+    _publish_until_received(b, keys.trade(SWARM, 3), lambda: bool(inbox.drain()))
+    time.sleep(0.2)
+    inbox.drain()  # the probes still on their way
+    count = 50
+    for i in range(count):
+        b.put(keys.trade(SWARM, 3), i.to_bytes(1, "big"))
+    drains: list[list[int]] = []
+    deadline = time.monotonic() + 10.0
+    while not drains or drains[-1][-1:] != [count - 1]:
+        assert time.monotonic() < deadline, f"the burst's last sample never came: {drains}"
+        time.sleep(0.1)
+        got = inbox.drain()
+        assert all(k == keys.trade(SWARM, 3) for k, _ in got)
+        if got:
+            drains.append([int.from_bytes(p, "big") for _, p in got])
+    # Never more than the ring holds; in order; what is dropped is the oldest.
+    assert all(len(d) <= capacity for d in drains)
+    values = [v for d in drains for v in d]
+    assert values == sorted(set(values))
+    assert inbox.drain() == []
+    inbox.close()
+    inbox.close()  # idempotent
+    b.put(keys.trade(SWARM, 3), b"late")
+    assert inbox.drain() == []  # closed: nothing more, and no error
+    with pytest.raises(InvalidParameter):
+        a.subscribe_pull(keys.trades_all(SWARM), 0)
+
+
+def test_pull_inbox_remote_only_skips_own_puts(pair: tuple[Transport, Transport]) -> None:
+    a, b = pair
+    inbox = a.subscribe_pull(keys.trades_all(SWARM), 16, remote_only=True)
+    _publish_until_received(b, keys.trade(SWARM, 2), lambda: bool(inbox.drain()))
+    a.put(keys.trade(SWARM, 1), b"own")
+    b.put(keys.trade(SWARM, 2), b"remote")
+    got: list[bytes] = []
+    assert wait_for(lambda: got.extend(p for _, p in inbox.drain()) or b"remote" in got, 5.0)
+    assert b"own" not in got
+
+
 # ------------------------------------------------------------------------- presence
 
 

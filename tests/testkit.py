@@ -65,6 +65,18 @@ def fifo_granted() -> bool:
     return subprocess.run([sys.executable, "-c", probe], capture_output=True).returncode == 0
 
 
+class PlanQueue:
+    """Stands in for an agent's plan inbox: ``(key, payload)`` appended by a test, drained by
+    the agent's replan."""
+
+    def __init__(self) -> None:
+        self.items: list[tuple[str, bytes]] = []
+
+    def drain(self) -> list[tuple[str, bytes]]:
+        out, self.items = self.items, []
+        return out
+
+
 class RecordingTransport:
     """Stands in for an agent's transport: keeps what it puts, declares nothing."""
 
@@ -73,6 +85,7 @@ class RecordingTransport:
 
         self.drops = DropCounter()
         self.puts: list[tuple[str, bytes]] = []
+        self.plans = PlanQueue()  # what the agent's replan drains
 
     def put(self, key: str, payload: bytes) -> bool:
         self.puts.append((key, payload))
@@ -102,4 +115,5 @@ def offline_agent(
     agent.transport = rec
     agent.drops = rec.drops
     agent.plan_filter = SequenceFilter(rec.drops)
+    agent._plans = rec.plans
     return agent, rec

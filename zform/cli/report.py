@@ -165,6 +165,8 @@ def print_up_summary(doc: dict[str, Any], console: Console | None = None) -> Non
     msgs = rt.get("messages", {})
     table.add_row("messages sent", json.dumps(msgs.get("sent", {})))
     table.add_row("messages received", json.dumps(msgs.get("received", {})))
+    # Gaps in the senders' sequence numbers: sent, never reached a receiver's planner.
+    table.add_row("messages missed", json.dumps(msgs.get("missed", {})))
     table.add_row("messages dropped", json.dumps(msgs.get("dropped", {})))
     for f in rt.get("failovers", []):
         table.add_row(

@@ -61,7 +61,7 @@ from zform.runtime.realtime import (
     set_this_thread_priority,
 )
 from zform.runtime.roundtrip import cpu_seconds, peak_memory_mb
-from zform.runtime.transport import Handle, Transport, TransportConfig
+from zform.runtime.transport import Handle, Inbox, PullInbox, Transport, TransportConfig
 from zform.runtime.wire import build_view, plan_message
 from zform.runtime.worker import LatestRequestWorker
 from zform.scenario import Scenario
@@ -96,6 +96,7 @@ class AgentStats:
     plan_deadline_misses: int = 0  # replans out later than one plan period after their pose
     plans_superseded: int = 0  # replans never run: a newer one was asked for first (overload)
     plan_duplicates: int = 0  # second copies of an accepted plan (not drops: SequenceFilter)
+    plans_missed: int = 0  # gaps in the sequences of robots heard (never reached us)
     replayed_by_stream: dict[str, int] = field(default_factory=dict)  # key topic -> replays
     plan_us: list[float] = field(default_factory=list)  # pose arrival to replan published
     latencies_us: list[float] = field(default_factory=list)
@@ -120,6 +121,7 @@ class AgentStats:
                 "mocap": self.frames,
                 "plan_duplicates": self.plan_duplicates,
             },
+            "missed": {"plan": self.plans_missed},
             "dropped": drops,
             "replayed_by_stream": self.replayed_by_stream,
             "deadline_misses": self.deadline_misses,
@@ -263,6 +265,10 @@ class AgentProcess:
         hear = max(scenario.formation.range_m, self.config.hazard_radius_m)
         self.zone_grid = ZoneGrid(size_m=hear, range_m=hear)
         self._zone_subs: dict[Zone, Handle] = {}
+        # Where the plans wait for the replan: zone subscriptions feed one ring (scoped), or
+        # Zenoh queues them (transport.PullInbox). Set in start().
+        self._plans: Inbox | PullInbox
+        self._zone_inbox: Inbox
         self._heartbeat = Heartbeat.from_env()
         self._world_seen = False  # the world's presence token reaches us: the router routes
         self._known = range(0, self.senders)  # plan senders of this team (0: virtual leader)
@@ -296,14 +302,17 @@ class AgentProcess:
                 self.transport = retry
         s = self.swarm
         self._mocap = t.subscribe_ring(keys.mocap(s, self.robot_id), capacity=8)
-        # Plans queue as raw bytes and are decoded by the loop at each replan: Zenoh's
-        # threads never compete with the control loop for the GIL for long.
+        # Plans queue as raw bytes and are decoded at each replan: Zenoh's threads never
+        # compete with the control loop for the GIL for long. Unscoped, they wait in Zenoh's
+        # own ring (no Python callback per plan: transport.PullInbox); plans it pushes out
+        # show as gaps in their senders' sequences (plans_missed).
         if self.scoped:
-            self._plans = t.ring(PLAN_RING_PER_PEER * self.senders)
-            t.subscribe_into(keys.plan(s, 0), self._plans, remote_only=True)
+            self._zone_inbox = t.ring(PLAN_RING_PER_PEER * self.senders)
+            self._plans = self._zone_inbox
+            t.subscribe_into(keys.plan(s, 0), self._zone_inbox, remote_only=True)
             self._update_zones()
         else:
-            self._plans = t.subscribe_ring(
+            self._plans = t.subscribe_pull(
                 keys.plans_all(s), capacity=PLAN_RING_PER_PEER * self.senders, remote_only=True
             )
         t.subscribe(keys.world_status(s), self._on_status)
@@ -362,9 +371,18 @@ class AgentProcess:
             self.drops.count(OWN_KEY)
             return
         msg = decode_counted(decode_plan, payload, sender, self.drops, known=self._known)
-        if msg is None or not self.plan_filter.accept(sender, msg.seq, payload):
+        if msg is None:
+            return
+        skipped = self.plan_filter.skipped(sender, msg.seq)
+        if not self.plan_filter.accept(sender, msg.seq, payload):
             return
         with self._lock:
+            # A robot numbers its plans 1, 2, 3...: a gap is plans that never reached this
+            # planner (lost on the way, pushed out of the receive ring, or injected losses).
+            # Only for a robot still heard: its last plan held, its presence unbroken (a
+            # restart resets the filter); the virtual leader counts simulated milliseconds.
+            if sender != 0 and sender in self._latest:
+                self.stats.plans_missed += skipped
             self._latest[sender] = msg
             self.stats.plans_received += 1
 
@@ -498,7 +516,7 @@ class AgentProcess:
         change = update_zones(self.zone_grid, set(self._zone_subs), x, y)
         for zone in change.add:
             self._zone_subs[zone] = self.transport.subscribe_into(
-                keys.zone_plans(self.swarm, zone), self._plans, remote_only=True
+                keys.zone_plans(self.swarm, zone), self._zone_inbox, remote_only=True
             )
             self.stats.zone_subscribes += 1
         for zone in change.remove:

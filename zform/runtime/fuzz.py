@@ -30,7 +30,9 @@ clean lockstep run is no drop at all, so the two must be equal.
 
 The rings the processes decode from have a bounded size (agent mocap 8, agent plans
 8 (N + 1), world commands 8 N, world plans 16 (N + 1)): a burst that overflows one would
-replace a fuzz message's reason by ``ring_overflow`` (or push out a legitimate pose). Bursts
+replace a fuzz message's reason by ``ring_overflow`` (or push out a legitimate pose; the agents'
+plan ring is Zenoh's own, which counts nothing: a fuzz message pushed out of it would be
+missing from the agent's drops, a legitimate plan would show in its ``missed``). Bursts
 are therefore sized per frame (:data:`FRAME_CAPS`) and sent once per world frame, well inside
 those rings. Our own
 session can also drop: messages published with congestion control DROP (commands, poses:

@@ -442,7 +442,7 @@ class Launcher:
         doc: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {}
         runtime = doc.setdefault("runtime", {})
         runtime["pids"] = self.pids()
-        messages: dict[str, Any] = {"sent": {}, "received": {}, "dropped": {}}
+        messages: dict[str, Any] = {"sent": {}, "received": {}, "missed": {}, "dropped": {}}
         misses = int(runtime.get("world", {}).get("deadline_misses", 0))
         latencies: list[dict[str, float]] = []
         agents = []
@@ -454,11 +454,11 @@ class Launcher:
             agents.append(a)
             misses += int(a.get("deadline_misses", 0))
             latencies.append(a.get("latency_us", {}))
-            for section in ("sent", "received", "dropped"):
+            for section in messages:
                 for k, v in a.get(section, {}).items():
                     messages[section][k] = messages[section].get(k, 0) + int(v)
         w = runtime.get("world", {})
-        for section in ("sent", "received", "dropped"):
+        for section in messages:
             for k, v in w.get(section, {}).items():
                 messages[section][k] = messages[section].get(k, 0) + int(v)
         runtime["messages"] = messages

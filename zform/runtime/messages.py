@@ -139,19 +139,22 @@ def _frozen_array(value: ArrayLike, shape: tuple[int | None, ...], name: str) ->
     is kept as it is: nobody else holds a writeable view of it.
     """
     if (
-        isinstance(value, np.ndarray)
+        type(value) is np.ndarray
         and value.dtype == np.float64
-        and value.flags.owndata
+        and value.base is None  # owns its data
         and not value.flags.writeable
     ):
         array = value
     else:
         array = np.array(value, dtype=np.float64, copy=True)
-    if array.ndim != len(shape) or any(
-        want is not None and got != want for got, want in zip(array.shape, shape, strict=True)
+        array.setflags(write=False)
+    got = array.shape
+    # Every plan a robot hears is built here: the exact-shape test first, it is the cheap one.
+    if got != shape and (
+        len(got) != len(shape)
+        or any(want is not None and g != want for g, want in zip(got, shape, strict=True))
     ):
-        raise InvalidMessage("bad_shape", f"{name}: expected shape {shape}, got {array.shape}")
-    array.setflags(write=False)
+        raise InvalidMessage("bad_shape", f"{name}: expected shape {shape}, got {got}")
     return array
 
 
@@ -886,6 +889,14 @@ class SequenceFilter:
         with self._lock:
             self._last.pop(sender, None)
             self._last_payload.pop(sender, None)
+
+    def skipped(self, sender: int, seq: int) -> int:
+        """Sequence numbers between ``sender``'s last accepted message and ``seq``, to ask
+        before :meth:`accept`: for a sender that numbers its messages one by one, those that
+        never came. 0 if nothing was accepted from ``sender`` yet or ``seq`` is not newer."""
+        with self._lock:
+            last = self._last.get(sender)
+        return 0 if last is None else max(0, seq - last - 1)
 
     def last(self, sender: int) -> int | None:
         """Last accepted sequence number of ``sender``, or None."""

@@ -485,6 +485,52 @@ class Inbox:
             self._ready.notify_all()
 
 
+class PullInbox:
+    """Samples of one subscription queued by Zenoh itself, in a native ring, and taken by the
+    consumer when it is ready (:meth:`drain`): no Python callback runs per sample.
+
+    Why: every sample an :class:`Inbox` queues costs a Python callback on a Zenoh thread, a
+    thread switch and a GIL hand-over. An agent hears every other robot's plan at 40 Hz
+    (N - 1 of them), and at N = 8 those hand-overs cost the agents about a tenth of their CPU
+    (``zform bench runtime`` rows, 8 alternating pairs, 2026-12-14: agents 151-182 against
+    174-191 ms/s, lower in 8 of 8). The price: no wake-up on arrival (no blocking receive, so
+    only for a consumer that reads at its own pace, like the 40 Hz replan) and Zenoh's ring
+    drops its oldest samples when full without telling. A consumer that must account for
+    every message counts the gaps in its senders' sequence numbers instead
+    (``plans_missed`` of the agents).
+
+    Injected faults (:class:`FaultConfig`) apply when a sample is taken: a delayed sample comes
+    out of a later :meth:`drain`, once due.
+    """
+
+    def __init__(self, subscriber: Any, receive: Callable[[str, bytes, Deliver], None]) -> None:
+        self._subscriber = subscriber
+        self._receive = receive
+        # Samples handed on by the fault injector (its thread, or ours for undelayed ones).
+        self._ready: deque[tuple[str, bytes]] = deque()
+
+    def drain(self) -> list[tuple[str, bytes]]:
+        """Everything received since the last drain, oldest first (never blocks); after
+        :meth:`close` (or the session's), nothing more arrives."""
+        try:
+            while (sample := self._subscriber.try_recv()) is not None:
+                if sample.kind == zenoh.SampleKind.PUT:
+                    self._receive(str(sample.key_expr), sample.payload.to_bytes(), self._deliver)
+        except zenoh.ZError:
+            pass  # undeclared: the subscription and its queue are gone
+        out = []
+        while self._ready:
+            out.append(self._ready.popleft())  # deque pops are atomic: the injector appends
+        return out
+
+    def _deliver(self, key: str, payload: bytes) -> None:
+        self._ready.append((key, payload))
+
+    def close(self) -> None:
+        """Undeclare the subscription (idempotent)."""
+        _undeclare(self._subscriber)
+
+
 DIRECT_ENV: Final = "ZFORM_ZENOH_DIRECT"
 
 
@@ -938,6 +984,24 @@ class Transport:
             f"subscribe_ring {key_expr!r}",
         )
         return inbox
+
+    def subscribe_pull(
+        self, key_expr: str, capacity: int, *, remote_only: bool = False
+    ) -> PullInbox:
+        """Queue samples on ``key_expr`` in Zenoh's own ring of ``capacity`` (oldest dropped
+        when full, uncounted: see :class:`PullInbox`), taken with :meth:`PullInbox.drain`.
+        ``remote_only``: not this session's own puts."""
+        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
+            raise InvalidParameter(f"capacity must be a positive int, got {capacity!r}")
+        subscriber = self._declare(
+            lambda s: s.declare_subscriber(
+                key_expr,
+                zenoh.handlers.RingChannel(capacity),
+                allowed_origin=_origin(remote_only),
+            ),
+            f"subscribe_pull {key_expr!r}",
+        )
+        return PullInbox(subscriber, self._receive)
 
     def ring(self, capacity: int) -> Inbox:
         """An empty ring inbox fed by :meth:`subscribe_into` (several key expressions, one

@@ -90,6 +90,7 @@ class WorldStats:
     lockstep_timeouts: int = 0
     commands_received: int = 0
     plans_received: int = 0
+    plans_missed: int = 0  # gaps in the robots' plan sequences: sent, never reached us
     mocap_sent: int = 0
     slot_conflicts: int = 0
     partial_reports_skipped: int = 0  # a partial report still being written a second later
@@ -196,11 +197,17 @@ class WorldProcess:
         # Commands queue as raw bytes, decoded by the physics loop before each frame.
         n1 = self.n + 1  # robots and the virtual leader
         self._command_inbox = t.subscribe_ring(keys.commands_all(s), capacity=8 * self.n)
-        # Plans queue raw and stamped on arrival; the frame loop decodes them. Decoding them
-        # on Zenoh's callback threads cost the world a tenth of a core at N = 8, mostly in
-        # handing the interpreter back and forth with the frame loop.
-        self._plan_inbox = t.subscribe_ring(keys.plans_all(s), capacity=PLAN_RING_PER_ROBOT * n1)
-        t.subscribe_into(keys.zone_plans_all(s), self._plan_inbox)  # neighbour-scoped agents
+        # Plans wait raw in Zenoh's own rings (no Python callback per plan: PullInbox); the
+        # frame loop decodes them. Decoding them on Zenoh's callback threads cost the world a
+        # tenth of a core at N = 8, mostly in handing the interpreter back and forth with the
+        # frame loop; queueing them through a Python callback still cost it 229-251 against
+        # 247-296 ms/s (N = 8, 4 alternating pairs, 2026-12-14). Plans the rings push out
+        # show as gaps in their senders' sequences (plans_missed).
+        capacity = PLAN_RING_PER_ROBOT * n1
+        self._plan_inboxes = (
+            t.subscribe_pull(keys.plans_all(s), capacity),
+            t.subscribe_pull(keys.zone_plans_all(s), capacity),  # neighbour-scoped agents
+        )
         t.subscribe(keys.acks_all(s), self._on_ack)
         t.watch_presence(keys.presence_all(s), self._on_presence)
         t.declare_presence(keys.presence(s, "world", 0))
@@ -234,10 +241,12 @@ class WorldProcess:
             self.stats.commands_received += 1
 
     def _drain_plans(self) -> None:
-        """Decode the plans received since the last frame, each at its arrival time."""
-        wall, mono = time.time(), time.perf_counter()
-        for key, payload, arrived in self._plan_inbox.drain_stamped():
-            self._on_plan(key, payload, wall - (mono - arrived))
+        """Decode the plans received since the last frame. Each is timed when taken, within
+        a frame (1/150 s) of its arrival: the failover times are upper bounds by that much."""
+        wall = time.time()
+        for inbox in self._plan_inboxes:
+            for key, payload in inbox.drain():
+                self._on_plan(key, payload, wall)
 
     def _on_plan(self, key: str, payload: bytes, now: float) -> None:
         """One plan, received at wall time ``now``."""
@@ -245,9 +254,14 @@ class WorldProcess:
         if rid is None:
             return
         msg = decode_counted(decode_plan, payload, rid, self.drops, known=range(0, self.n + 1))
-        if msg is None or not self._plan_filter.accept(rid, msg.seq, payload):
+        if msg is None:
+            return
+        skipped = self._plan_filter.skipped(rid, msg.seq)
+        if not self._plan_filter.accept(rid, msg.seq, payload):
             return
         with self._lock:
+            if rid != 0:  # robots number plans one by one; the virtual leader in sim. ms
+                self.stats.plans_missed += skipped
             prev = self._plans.get(rid)
             if prev is not None and msg.trade_phase == COMMITTED and prev.trade_phase != COMMITTED:
                 self._swaps += 1  # a proposer's commit (zform.assignment): one per trade
@@ -703,6 +717,7 @@ class WorldProcess:
                     "plan": self.stats.plans_received,
                     "plan_duplicates": self._plan_filter.duplicates,
                 },
+                "missed": {"plan": self.stats.plans_missed},
                 "dropped": self.drops.snapshot(),
                 # Which stream the "replayed" drops came on (key topics).
                 "replayed_by_stream": {

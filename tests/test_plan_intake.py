@@ -1,0 +1,100 @@
+"""An agent's intake of its neighbours' plans, without a network: what it counts when plans
+go missing.
+
+Unscoped agents and the world take their plans from Zenoh's own rings (transport.PullInbox),
+which drop their oldest samples without telling. Nothing is lost silently all the same: each
+robot numbers its plans 1, 2, 3..., and a receiver counts the gaps (``plans_missed``, the
+report's ``messages.missed.plan``).
+"""
+
+from __future__ import annotations
+
+from testkit import RecordingTransport, offline_agent
+
+from zform.runtime import keys
+from zform.runtime.agent_process import AgentProcess
+
+SWARM = "intake-test"
+
+
+def _agent(robot_id: int) -> tuple[AgentProcess, RecordingTransport]:
+    return offline_agent(robot_id, swarm=SWARM, lockstep=True)  # virtual leader, 4 robots
+
+
+def _plans_of(robot_id: int, count: int) -> list[tuple[str, bytes]]:
+    """``count`` successive plans of robot ``robot_id`` (sequence numbers 1..count)."""
+    sender, out = _agent(robot_id)
+    for k in range(count):
+        sender._plan(1.0 + k / 40)
+    plans = [(key, p) for key, p in out.puts if key == keys.plan(SWARM, robot_id)]
+    assert len(plans) == count
+    return plans
+
+
+def test_gaps_in_a_neighbours_plan_sequence_are_counted_as_missed() -> None:
+    agent, _ = _agent(2)
+    plans = _plans_of(3, 6)
+    for i in (0, 1, 4):  # plans 3 and 4 never arrive
+        agent._on_plan(*plans[i])
+    assert agent.stats.plans_missed == 2
+    agent._on_plan(*plans[5])
+    assert agent.stats.plans_missed == 2  # 5 -> 6: no gap
+    assert agent.stats.plans_received == 4
+    # A replay is a drop, not a gap, and moves nothing.
+    agent._on_plan(*plans[2])
+    assert agent.stats.plans_missed == 2
+    assert agent.stats.to_json({})["missed"] == {"plan": 2}
+
+
+def test_a_restarted_or_first_heard_robot_is_no_gap() -> None:
+    agent, _ = _agent(2)
+    first = _plans_of(3, 5)
+    agent._on_plan(*first[3])  # first plan heard from robot 3 is its 4th: nothing to compare
+    assert agent.stats.plans_missed == 0
+    agent._on_presence(keys.presence(SWARM, "agent", 3), True)
+    agent._on_presence(keys.presence(SWARM, "agent", 3), False)  # it died...
+    again = _plans_of(3, 1)  # ... and restarted: its numbers begin again
+    agent._on_plan(*again[0])
+    assert agent.stats.plans_missed == 0
+    assert agent.stats.plans_received == 2
+
+
+def test_the_virtual_leaders_time_stamped_sequence_is_no_gap() -> None:
+    """The group reference is numbered in simulated milliseconds, not one by one."""
+    host, host_out = _agent(1)
+    agent, _ = _agent(2)
+    for k in range(3):
+        host._host_group_reference(1.0 + k / 40, {1, 2, 3, 4})
+    refs = [(key, p) for key, p in host_out.puts if key == keys.plan(SWARM, 0)]
+    assert len(refs) == 3
+    for ref in refs:
+        agent._on_plan(*ref)
+    assert agent.stats.plans_received == 3
+    assert agent.stats.plans_missed == 0
+
+
+def test_the_agents_replan_decodes_what_its_inbox_holds() -> None:
+    agent, rec = _agent(2)
+    plans = _plans_of(4, 3)
+    rec.plans.items.extend([plans[0], plans[2]])
+    agent._plan(1.1)
+    assert 4 in agent._latest and agent._latest[4].seq == 3
+    assert agent.stats.plans_missed == 1
+
+
+def test_the_world_counts_the_plans_it_missed_too() -> None:
+    import time
+
+    from zform.runtime.transport import TransportConfig
+    from zform.runtime.world_process import WorldProcess
+    from zform.scenario import load_scenario
+
+    world = WorldProcess(load_scenario("square-to-line"), TransportConfig(swarm=SWARM))
+    plans = _plans_of(3, 4)
+    host, host_out = _agent(1)
+    for k in range(2):
+        host._host_group_reference(1.0 + k / 40, {1, 2, 3, 4})
+    for key, payload in [plans[0], plans[3], *host_out.puts]:
+        world._on_plan(key, payload, time.time())
+    assert world.stats.plans_received == 4
+    assert world.stats.plans_missed == 2  # robot 3's plans 2 and 3; none of the reference's
