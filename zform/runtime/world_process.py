@@ -425,17 +425,28 @@ class WorldProcess:
             if t >= next_status:
                 self._publish_status(t, done=False)
                 next_status += 1.0 / STATUS_HZ
-            if t >= next_partial:
-                self._write_report(t, partial=True, background=True)
+            report_due = t >= next_partial
+            if report_due:
                 next_partial += 1.0
             self.stats.frames += 1
             if self.clock == "realtime":
-                wait = start + (frame + 1) * frame_dt - time.monotonic()
+                next_frame = start + (frame + 1) * frame_dt
+                if report_due:
+                    # The partial report (1-2 ms of this loop) waits for the middle of the
+                    # frame: built right after the poses, it kept a core from the agents
+                    # answering them. Square-to-line, N = 4, SCHED_FIFO, 12 alternating pairs
+                    # (2026-12-14): agents' commands slower than 2 ms at whole simulated
+                    # seconds, 0-7 a run (median 4) before, 0-2 (median 0.5) after.
+                    time.sleep(max(0.0, next_frame - frame_dt / 2 - time.monotonic()))
+                    self._write_report(t, partial=True, background=True)
+                wait = next_frame - time.monotonic()
                 if wait > 0:
                     time.sleep(wait)
                 elif wait < -frame_dt:
                     self.stats.deadline_misses += 1
             else:
+                if report_due:
+                    self._write_report(t, partial=True, background=True)
                 self._wait_acks(frame)
             frame += 1
         t = step * dt
