@@ -434,9 +434,9 @@ class WorldProcess:
                 if report_due:
                     # The partial report (1-2 ms of this loop) waits for the middle of the
                     # frame: built right after the poses, it kept a core from the agents
-                    # answering them. Square-to-line, N = 4, SCHED_FIFO, 12 alternating pairs
+                    # answering them. Square-to-line, N = 4, SCHED_FIFO, 20 alternating pairs
                     # (2026-12-14): agents' commands slower than 2 ms at whole simulated
-                    # seconds, 0-7 a run (median 4) before, 0-2 (median 0.5) after.
+                    # seconds, 0-7 a run (median 3) before, 0-2 (median 0) after.
                     time.sleep(max(0.0, next_frame - frame_dt / 2 - time.monotonic()))
                     self._write_report(t, partial=True, background=True)
                 wait = next_frame - time.monotonic()
