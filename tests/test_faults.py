@@ -39,6 +39,8 @@ from zform.runtime.transport import (
     NO_FAULTS,
     FaultConfig,
     FaultInjector,
+    Inbox,
+    PullInbox,
     Transport,
     TransportConfig,
     free_tcp_port,
@@ -218,7 +220,8 @@ def test_close_with_samples_pending_returns_promptly_and_counts_them() -> None:
 
 @pytest.mark.parametrize("inbox", ["ring", "pull"])
 def test_transport_injects_on_receive_between_two_sessions(inbox: str) -> None:
-    """Into a ring filled by our callback, or into Zenoh's own (PullInbox), taken later."""
+    """A pull subscription on a faulty topic is a callback ring too: delays count from the
+    arrival."""
     port = free_tcp_port()
     faults = FaultConfig(loss=0.4, delay_ms=20.0, seed=2)
     rx = Transport(
@@ -234,6 +237,8 @@ def test_transport_injects_on_receive_between_two_sessions(inbox: str) -> None:
     try:
         subscribe = rx.subscribe_ring if inbox == "ring" else rx.subscribe_pull
         ring = subscribe(keys.plans_all(SWARM), capacity=2000)
+        assert isinstance(ring, Inbox)
+        assert isinstance(rx.subscribe_pull(keys.mocap_all(SWARM), 8), PullInbox)  # no faults
         sink = Sink()
         # An unaffected topic; acks block under congestion (plans and mocap may be dropped by
         # Zenoh itself when flooded), so every one must arrive.

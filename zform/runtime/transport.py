@@ -497,34 +497,26 @@ class PullInbox:
     only for a consumer that reads at its own pace, like the 40 Hz replan) and Zenoh's ring
     drops its oldest samples when full without telling. A consumer that must account for
     every message counts the gaps in its senders' sequence numbers instead
-    (``plans_missed`` of the agents).
+    (``plans_missed`` of the agents and the world).
 
-    Injected faults (:class:`FaultConfig`) apply when a sample is taken: a delayed sample comes
-    out of a later :meth:`drain`, once due.
+    Injected faults (:class:`FaultConfig`) act on a sample's arrival, which only a callback
+    sees: :meth:`Transport.subscribe_pull` gives an :class:`Inbox` for a topic they affect.
     """
 
-    def __init__(self, subscriber: Any, receive: Callable[[str, bytes, Deliver], None]) -> None:
+    def __init__(self, subscriber: Any) -> None:
         self._subscriber = subscriber
-        self._receive = receive
-        # Samples handed on by the fault injector (its thread, or ours for undelayed ones).
-        self._ready: deque[tuple[str, bytes]] = deque()
 
     def drain(self) -> list[tuple[str, bytes]]:
         """Everything received since the last drain, oldest first (never blocks); after
         :meth:`close` (or the session's), nothing more arrives."""
+        out = []
         try:
             while (sample := self._subscriber.try_recv()) is not None:
                 if sample.kind == zenoh.SampleKind.PUT:
-                    self._receive(str(sample.key_expr), sample.payload.to_bytes(), self._deliver)
+                    out.append((str(sample.key_expr), sample.payload.to_bytes()))
         except zenoh.ZError:
             pass  # undeclared: the subscription and its queue are gone
-        out = []
-        while self._ready:
-            out.append(self._ready.popleft())  # deque pops are atomic: the injector appends
         return out
-
-    def _deliver(self, key: str, payload: bytes) -> None:
-        self._ready.append((key, payload))
 
     def close(self) -> None:
         """Undeclare the subscription (idempotent)."""
@@ -987,12 +979,19 @@ class Transport:
 
     def subscribe_pull(
         self, key_expr: str, capacity: int, *, remote_only: bool = False
-    ) -> PullInbox:
+    ) -> PullInbox | Inbox:
         """Queue samples on ``key_expr`` in Zenoh's own ring of ``capacity`` (oldest dropped
-        when full, uncounted: see :class:`PullInbox`), taken with :meth:`PullInbox.drain`.
-        ``remote_only``: not this session's own puts."""
+        when full, uncounted: see :class:`PullInbox`), taken with ``drain()``.
+        ``remote_only``: not this session's own puts.
+
+        On a topic with injected faults, a :class:`subscribe_ring` inbox instead: a delay
+        counts from the sample's arrival there, as on every other subscription (from the
+        drain, it would add up to a consumer's period to every delay asked for).
+        """
         if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
             raise InvalidParameter(f"capacity must be a positive int, got {capacity!r}")
+        if self.faults.affects(key_expr):
+            return self.subscribe_ring(key_expr, capacity, remote_only=remote_only)
         subscriber = self._declare(
             lambda s: s.declare_subscriber(
                 key_expr,
@@ -1001,7 +1000,7 @@ class Transport:
             ),
             f"subscribe_pull {key_expr!r}",
         )
-        return PullInbox(subscriber, self._receive)
+        return PullInbox(subscriber)
 
     def ring(self, capacity: int) -> Inbox:
         """An empty ring inbox fed by :meth:`subscribe_into` (several key expressions, one
