@@ -523,6 +523,11 @@ class PullInbox:
         _undeclare(self._subscriber)
 
 
+def _check_capacity(capacity: int) -> None:
+    if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
+        raise InvalidParameter(f"capacity must be a positive int, got {capacity!r}")
+
+
 DIRECT_ENV: Final = "ZFORM_ZENOH_DIRECT"
 
 
@@ -961,8 +966,7 @@ class Transport:
     def subscribe_ring(self, key_expr: str, capacity: int, *, remote_only: bool = False) -> Inbox:
         """Queue samples on ``key_expr`` in a ring of ``capacity``; the oldest drop when full
         (counted under ``ring_overflow``). ``remote_only``: not this session's own puts."""
-        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
-            raise InvalidParameter(f"capacity must be a positive int, got {capacity!r}")
+        _check_capacity(capacity)
         inbox = Inbox(capacity, self.drops, RING_OVERFLOW)
 
         def on_sample(sample: zenoh.Sample) -> None:
@@ -988,8 +992,7 @@ class Transport:
         counts from the sample's arrival there, as on every other subscription (from the
         drain, it would add up to a consumer's period to every delay asked for).
         """
-        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
-            raise InvalidParameter(f"capacity must be a positive int, got {capacity!r}")
+        _check_capacity(capacity)
         if self.faults.affects(key_expr):
             return self.subscribe_ring(key_expr, capacity, remote_only=remote_only)
         subscriber = self._declare(
@@ -1005,8 +1008,7 @@ class Transport:
     def ring(self, capacity: int) -> Inbox:
         """An empty ring inbox fed by :meth:`subscribe_into` (several key expressions, one
         consumer: the zones of neighbour-scoped plans)."""
-        if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
-            raise InvalidParameter(f"capacity must be a positive int, got {capacity!r}")
+        _check_capacity(capacity)
         return Inbox(capacity, self.drops, RING_OVERFLOW)
 
     def subscribe_into(self, key_expr: str, inbox: Inbox, *, remote_only: bool = False) -> Handle:
