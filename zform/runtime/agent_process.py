@@ -11,10 +11,10 @@ control loop's priority under SCHED_FIFO (:mod:`zform.runtime.realtime`), so a p
 waits for a replan; in lockstep it runs inline, before the frame is acknowledged. Latencies
 count from a pose's arrival in this process.
 
-Neighbours' plans queue raw on Zenoh threads and are decoded at each replan; they are
-validated (``messages``), filtered by sequence number, counted when dropped, and the latest
-per sender is kept under a lock. Range gating (A3) happens in the core, from the sender's
-broadcast state and this robot's own.
+Neighbours' plans queue raw in Zenoh's own ring (:class:`zform.runtime.transport.PullInbox`)
+and are decoded at each replan; they are validated (``messages``), filtered by sequence
+number, counted when dropped or missing, and the latest per sender is kept under a lock.
+Range gating (A3) happens in the core, from the sender's broadcast state and this robot's own.
 
 Plan traffic is flat (every plan on ``plan/<id>``, every agent hears all N) or, with
 ``scoped=True``, neighbour-scoped (:mod:`zform.team.zones`): the plan goes out under the
@@ -373,8 +373,8 @@ class AgentProcess:
         msg = decode_counted(decode_plan, payload, sender, self.drops, known=self._known)
         if msg is None:
             return
-        skipped = self.plan_filter.skipped(sender, msg.seq)
-        if not self.plan_filter.accept(sender, msg.seq, payload):
+        skipped = self.plan_filter.accept_counting_gap(sender, msg.seq, payload)
+        if skipped is None:
             return
         with self._lock:
             # A robot numbers its plans 1, 2, 3...: a gap is plans that never reached this

@@ -890,13 +890,16 @@ class SequenceFilter:
             self._last.pop(sender, None)
             self._last_payload.pop(sender, None)
 
-    def skipped(self, sender: int, seq: int) -> int:
-        """Sequence numbers between ``sender``'s last accepted message and ``seq``, to ask
-        before :meth:`accept`: for a sender that numbers its messages one by one, those that
-        never came. 0 if nothing was accepted from ``sender`` yet or ``seq`` is not newer."""
+    def accept_counting_gap(
+        self, sender: int, seq: int, payload: bytes | None = None
+    ) -> int | None:
+        """:meth:`accept`, and how many sequence numbers ``sender`` skipped since its last
+        accepted message (for a sender that numbers its messages one by one, those that never
+        came; 0 for its first). None if not accepted."""
         with self._lock:
             last = self._last.get(sender)
-        return 0 if last is None else max(0, seq - last - 1)
+        skipped = 0 if last is None else max(0, seq - last - 1)
+        return skipped if self.accept(sender, seq, payload) else None
 
     def last(self, sender: int) -> int | None:
         """Last accepted sequence number of ``sender``, or None."""

@@ -256,8 +256,8 @@ class WorldProcess:
         msg = decode_counted(decode_plan, payload, rid, self.drops, known=range(0, self.n + 1))
         if msg is None:
             return
-        skipped = self._plan_filter.skipped(rid, msg.seq)
-        if not self._plan_filter.accept(rid, msg.seq, payload):
+        skipped = self._plan_filter.accept_counting_gap(rid, msg.seq, payload)
+        if skipped is None:
             return
         with self._lock:
             if rid != 0:  # robots number plans one by one; the virtual leader in sim. ms
