@@ -1,18 +1,22 @@
-"""An agent's intake of its neighbours' plans, without a network: what it counts when plans
-go missing.
+"""An agent's intake of its neighbours' plans and of its own poses, without a network: what
+it counts when they go missing.
 
 Unscoped agents and the world take their plans from Zenoh's own rings (transport.PullInbox),
 which drop their oldest samples without telling. Nothing is lost silently all the same: each
 robot numbers its plans 1, 2, 3..., and a receiver counts the gaps (``plans_missed``, the
-report's ``messages.missed.plan``).
+report's ``messages.missed.plan``). Poses likewise wait in Zenoh's ring (transport.WaitInbox)
+and the world numbers its frames: gaps are ``messages.missed.mocap``.
 """
 
 from __future__ import annotations
+
+import time
 
 from testkit import RecordingTransport, offline_agent
 
 from zform.runtime import keys
 from zform.runtime.agent_process import AgentProcess
+from zform.runtime.messages import encode_mocap
 
 SWARM = "intake-test"
 
@@ -43,7 +47,7 @@ def test_gaps_in_a_neighbours_plan_sequence_are_counted_as_missed() -> None:
     # A replay is a drop, not a gap, and moves nothing.
     agent._on_plan(*plans[2])
     assert agent.stats.plans_missed == 2
-    assert agent.stats.to_json({})["missed"] == {"plan": 2}
+    assert agent.stats.to_json({})["missed"] == {"plan": 2, "mocap": 0}
 
 
 def test_a_restarted_or_first_heard_robot_is_no_gap() -> None:
@@ -98,3 +102,34 @@ def test_the_world_counts_the_plans_it_missed_too() -> None:
         world._on_plan(key, payload, time.time())
     assert world.stats.plans_received == 4
     assert world.stats.plans_missed == 2  # robot 3's plans 2 and 3; none of the reference's
+
+
+class _Poses:
+    """Stands in for the agent's pose inbox: hands out the given payloads, then says the world
+    is done."""
+
+    def __init__(self, agent: AgentProcess, payloads: list[bytes]) -> None:
+        self.agent = agent
+        self.payloads = payloads
+
+    def recv_stamped(self, timeout_s: float) -> tuple[str, bytes, float] | None:
+        if not self.payloads:
+            self.agent._done.set()
+            return None
+        return keys.mocap(SWARM, 2), self.payloads.pop(0), time.perf_counter()
+
+
+def test_gaps_in_the_pose_sequence_are_counted_as_missed() -> None:
+    agent, _ = _agent(2)
+    agent._ready_token = object()  # type: ignore[assignment]  # as if the team were ready
+    start = agent.core.estimate_position[0].tolist()
+    quat = [1.0, 0.0, 0.0, 0.0]
+    frames = [1, 2, 5, 6, 6, 9]  # 3-4 and 7-8 never arrive; the second 6 is a replay
+    agent._mocap = _Poses(  # type: ignore[assignment]
+        agent, [encode_mocap(2, f, f / 150, start, quat, f) for f in frames]
+    )
+    agent.run(max_wall_s=10.0)
+    assert agent.stats.frames == 5
+    assert agent.stats.poses_missed == 4
+    assert agent.stats.to_json({})["missed"]["mocap"] == 4
+    assert agent.mocap_filter.replayed == 1

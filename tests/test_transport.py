@@ -21,8 +21,12 @@ from zform.runtime import keys
 from zform.runtime.transport import (
     CALLBACK_ERROR,
     RING_OVERFLOW,
+    WAIT_TICK_S,
+    FaultConfig,
+    Inbox,
     Transport,
     TransportConfig,
+    WaitInbox,
     build_config,
     free_tcp_port,
 )
@@ -285,6 +289,101 @@ def test_pull_inbox_remote_only_skips_own_puts(pair: tuple[Transport, Transport]
     got: list[bytes] = []
     assert wait_for(lambda: got.extend(p for _, p in inbox.drain()) or b"remote" in got, 5.0)
     assert b"own" not in got
+
+
+def test_wait_inbox_wakes_on_arrival_and_times_out(pair: tuple[Transport, Transport]) -> None:
+    a, b = pair
+    key = keys.mocap(SWARM, 2)
+    inbox = a.subscribe_wait(key, 8)
+    assert isinstance(inbox, WaitInbox)
+    got: list[tuple[str, bytes, float] | None] = []
+    _publish_until_received(
+        b, key, lambda: got.append(inbox.recv_stamped(0.0)) or got[-1] is not None
+    )
+    time.sleep(0.2)
+    while inbox.recv_stamped(0.0) is not None:
+        pass  # the probes still on their way
+
+    # Silence: the wait ends after about its timeout, not at once and not never.
+    began = time.perf_counter()
+    assert inbox.recv_stamped(0.2) is None
+    waited = time.perf_counter() - began
+    assert 0.19 <= waited <= 0.2 + 4 * WAIT_TICK_S, waited
+
+    # A waiting consumer is woken by the sample itself and stamps it as it arrives.
+    sent: list[float] = []
+    threading.Timer(0.1, lambda: sent.append(time.perf_counter()) or b.put(key, b"pose")).start()
+    item = inbox.recv_stamped(2.0)
+    assert item is not None and item[:2] == (key, b"pose")
+    assert sent and 0.0 <= item[2] - sent[0] < 0.1
+
+    # A sample that waited for the consumer is stamped no later than it arrived: latencies
+    # measured from the stamp may be too long, never too short.
+    assert inbox.recv_stamped(0.0) is None  # the consumer finds the ring empty ...
+    found_empty = time.perf_counter()
+    b.put(key, b"queued")
+    time.sleep(0.3)  # ... and comes back late
+    item = inbox.recv_stamped(1.0)
+    assert item is not None and item[1] == b"queued"
+    assert item[2] <= found_empty
+
+
+def test_wait_inbox_ignores_foreign_deletes_and_ends_on_close(
+    pair: tuple[Transport, Transport],
+) -> None:
+    a, b = pair
+    key = keys.mocap(SWARM, 3)
+    inbox = a.subscribe_wait(key, 8)
+    _publish_until_received(b, key, lambda: inbox.recv_stamped(0.0) is not None)
+    time.sleep(0.2)
+    while inbox.recv_stamped(0.0) is not None:
+        pass
+    # A DELETE from another session (no data, not our watchdog's token) neither ends the wait
+    # nor comes out as a sample.
+    threading.Timer(0.05, lambda: b._require().delete(key, attachment=b"x" * 16)).start()
+    threading.Timer(0.3, lambda: b.put(key, b"after")).start()
+    item = inbox.recv_stamped(5.0)
+    assert item is not None and item[1] == b"after"
+
+    # Closing ends a running wait at once, and later calls return None without waiting.
+    results: list[object] = []
+    consumer = threading.Thread(target=lambda: results.append(inbox.recv_stamped(30.0)))
+    consumer.start()
+    time.sleep(0.1)
+    closed_at = time.monotonic()
+    inbox.close()
+    consumer.join(timeout=5.0)
+    assert not consumer.is_alive() and results == [None]
+    assert time.monotonic() - closed_at < 1.0
+    assert inbox.recv_stamped(30.0) is None
+    inbox.close()  # idempotent
+
+
+def test_wait_inbox_on_a_faulted_topic_is_a_callback_ring() -> None:
+    port = free_tcp_port()
+    cfg = _cfg(port)
+    faulted = TransportConfig(
+        swarm=cfg.swarm,
+        listen=cfg.listen,
+        multicast_scouting=False,
+        lease_ms=LEASE_MS,
+        faults=FaultConfig(loss=0.5, topics=("mocap",)),
+    )
+    with Transport(faulted) as t:
+        assert isinstance(t.subscribe_wait(keys.mocap(SWARM, 1), 8), Inbox)
+        assert isinstance(t.subscribe_wait(keys.command(SWARM, 1), 8), WaitInbox)
+
+
+def test_transport_close_ends_a_wait_in_another_thread() -> None:
+    t = Transport(_cfg(free_tcp_port())).start()
+    inbox = t.subscribe_wait(keys.mocap(SWARM, 1), 8)
+    results: list[object] = []
+    consumer = threading.Thread(target=lambda: results.append(inbox.recv_stamped(30.0)))
+    consumer.start()
+    time.sleep(0.1)
+    t.close()
+    consumer.join(timeout=5.0)
+    assert not consumer.is_alive() and results == [None]
 
 
 # ------------------------------------------------------------------------- presence

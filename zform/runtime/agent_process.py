@@ -61,7 +61,14 @@ from zform.runtime.realtime import (
     set_this_thread_priority,
 )
 from zform.runtime.roundtrip import cpu_seconds, peak_memory_mb
-from zform.runtime.transport import Handle, Inbox, PullInbox, Transport, TransportConfig
+from zform.runtime.transport import (
+    Handle,
+    Inbox,
+    PullInbox,
+    Transport,
+    TransportConfig,
+    WaitInbox,
+)
 from zform.runtime.wire import build_view, plan_message
 from zform.runtime.worker import LatestRequestWorker
 from zform.scenario import Scenario
@@ -97,6 +104,7 @@ class AgentStats:
     plans_superseded: int = 0  # replans never run: a newer one was asked for first (overload)
     plan_duplicates: int = 0  # second copies of an accepted plan (not drops: SequenceFilter)
     plans_missed: int = 0  # gaps in the sequences of robots heard (never reached us)
+    poses_missed: int = 0  # gaps in our mocap frames (lost, or pushed out of the ring)
     replayed_by_stream: dict[str, int] = field(default_factory=dict)  # key topic -> replays
     plan_us: list[float] = field(default_factory=list)  # pose arrival to replan published
     latencies_us: list[float] = field(default_factory=list)
@@ -121,7 +129,7 @@ class AgentStats:
                 "mocap": self.frames,
                 "plan_duplicates": self.plan_duplicates,
             },
-            "missed": {"plan": self.plans_missed},
+            "missed": {"plan": self.plans_missed, "mocap": self.poses_missed},
             "dropped": drops,
             "replayed_by_stream": self.replayed_by_stream,
             "deadline_misses": self.deadline_misses,
@@ -268,6 +276,7 @@ class AgentProcess:
         # Where the plans wait for the replan: zone subscriptions feed one ring (scoped), or
         # Zenoh queues them (transport.PullInbox). Set in start().
         self._plans: Inbox | PullInbox
+        self._mocap: WaitInbox | Inbox
         self._zone_inbox: Inbox
         self._heartbeat = Heartbeat.from_env()
         self._world_seen = False  # the world's presence token reaches us: the router routes
@@ -301,7 +310,9 @@ class AgentProcess:
                 retry.drops = self.drops  # one counter for the process's whole life
                 self.transport = retry
         s = self.swarm
-        self._mocap = t.subscribe_ring(keys.mocap(s, self.robot_id), capacity=8)
+        # The pose stream this loop waits for: Zenoh's receive thread wakes it directly
+        # (transport.WaitInbox); poses it pushes out show as gaps in the frame sequence.
+        self._mocap = t.subscribe_wait(keys.mocap(s, self.robot_id), capacity=8)
         # Plans queue as raw bytes and are decoded at each replan: Zenoh's threads never
         # compete with the control loop for the GIL for long. Unscoped, they wait in Zenoh's
         # own ring (no Python callback per plan: transport.PullInbox); plans it pushes out
@@ -443,11 +454,16 @@ class AgentProcess:
             if item is None:
                 continue
             # Latency counts from the pose's arrival in this process, so time spent queued
-            # behind a replan or a preempted loop is in it.
+            # behind a replan or a preempted loop is in it (an upper bound of it for a pose
+            # that was already waiting: transport.WaitInbox).
             _, payload, received = item
             pose = decode_counted(decode_mocap, payload, self.robot_id, self.drops)
-            if pose is None or not self.mocap_filter.accept(self.robot_id, pose.seq):
+            if pose is None:
                 continue
+            skipped = self.mocap_filter.accept_counting_gap(self.robot_id, pose.seq)
+            if skipped is None:
+                continue
+            self.stats.poses_missed += skipped
             self._on_pose(pose.time, pose.position, pose.attitude, pose.frame, received)
 
     def _on_pose(self, t: float, position: Any, attitude: Any, frame: int, received: float) -> None:

@@ -36,6 +36,7 @@ Transport is therefore closed from a pre-join hook
 from __future__ import annotations
 
 import atexit
+import contextlib
 import heapq
 import itertools
 import json
@@ -49,7 +50,7 @@ import threading
 import time
 import weakref
 from collections import deque
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any, Final
@@ -99,6 +100,9 @@ FAULT_TOPICS_ALLOWED: Final = ("mocap", "cmd", "plan", "trade", "ack", "world")
 
 MAX_FAULT_DELAY_MS: Final = 10_000.0
 """Largest injected delay + jitter, ms: beyond it a sample is as good as lost."""
+
+WAIT_TICK_S: Final = 0.05
+"""How often a :class:`WaitInbox`'s watchdog looks for a wait past its timeout, s."""
 
 SCHEDULER_JOIN_S: Final = 1.0
 """How long :meth:`FaultInjector.close` waits for the scheduler thread, s."""
@@ -523,6 +527,99 @@ class PullInbox:
         _undeclare(self._subscriber)
 
 
+class WaitInbox:
+    """Samples of one subscription queued by Zenoh in a native ring, for one consumer that
+    blocks for each of them (:meth:`recv_stamped`) with the GIL released.
+
+    Why: an :class:`Inbox` hands every sample from a Python callback thread to the consumer
+    through a condition variable: two thread switches and two GIL hand-overs per sample. An
+    agent's 150 Hz mocap stream is the one it waits for; here Zenoh's receive thread wakes the
+    consumer directly.
+
+    Timeouts: Zenoh's native ring has no timed receive, so one watchdog thread of this inbox
+    ends a wait that outlasts its timeout by sending this session a wake-up (a DELETE on the
+    same key that never leaves the session, carrying a token only this inbox knows). The
+    watchdog looks every :data:`WAIT_TICK_S`: a timeout ends up to that much late, which
+    only matters when the stream is silent.
+
+    Arrival stamps: a sample the consumer waited for is stamped when Zenoh hands it over. A
+    sample that was already queued when the consumer asked (it fell behind) is stamped with
+    the last time the consumer found the ring empty, an earlier time than its real arrival:
+    latencies counted from the stamp may be too long, never too short. In neither case does
+    the stamp include the wait for the GIL after the wake-up (an :class:`Inbox` callback
+    also stamps after taking the GIL).
+    """
+
+    def __init__(self, subscriber: Any, wake: Callable[[bytes], None]) -> None:
+        self._subscriber = subscriber
+        # Waits go to the handler, a separate object: a blocked recv() on the subscriber
+        # itself would keep it borrowed, and undeclaring it from another thread would fail.
+        self._ring = subscriber.handler
+        self._wake = wake
+        self._token = os.urandom(16)
+        self._closed = threading.Event()
+        self._deadline = math.inf  # perf_counter() at which the running wait must end
+        self._empty_since = time.perf_counter()
+        self._watchdog = threading.Thread(target=self._watch, name="wait-inbox", daemon=True)
+        self._watchdog.start()
+
+    def _watch(self) -> None:
+        while not self._closed.wait(WAIT_TICK_S):
+            if time.perf_counter() > self._deadline:
+                self._deadline = math.inf
+                with _suppress_zenoh_errors():
+                    self._wake(self._token)
+
+    def recv_stamped(self, timeout_s: float) -> tuple[str, bytes, float] | None:
+        """The next ``(key, payload, arrival)`` (``time.perf_counter()``, see the class
+        docstring), waiting up to about ``timeout_s`` s; None on timeout or after close."""
+        item = self._take(blocking=False)
+        if item is not None or self._closed.is_set():
+            return item
+        self._empty_since = time.perf_counter()
+        if timeout_s < WAIT_TICK_S:
+            # Shorter than the watchdog can time: poll once after a sleep.
+            time.sleep(timeout_s)
+            return self._take(blocking=False)
+        self._deadline = self._empty_since + timeout_s
+        try:
+            return self._take(blocking=True)
+        finally:
+            self._deadline = math.inf
+
+    def _take(self, *, blocking: bool) -> tuple[str, bytes, float] | None:
+        try:
+            while True:
+                sample = self._ring.recv() if blocking else self._ring.try_recv()
+                if sample is None:
+                    return None
+                if sample.kind == zenoh.SampleKind.PUT:
+                    stamp = time.perf_counter() if blocking else self._empty_since
+                    return str(sample.key_expr), sample.payload.to_bytes(), stamp
+                attachment = sample.attachment
+                if attachment is not None and attachment.to_bytes() == self._token:
+                    return None  # our watchdog: the wait timed out
+                # Any other DELETE carries no data (the Inbox callbacks skip them too).
+        except zenoh.ZError:
+            return None  # undeclared: the subscription and its queue are gone
+
+    def close(self) -> None:
+        """Undeclare the subscription and end a running wait (idempotent)."""
+        self._closed.set()
+        _undeclare(self._subscriber)
+        if self._watchdog is not threading.current_thread():
+            self._watchdog.join(timeout=2 * WAIT_TICK_S)
+
+
+@contextlib.contextmanager
+def _suppress_zenoh_errors() -> Iterator[None]:
+    # A wake-up on a session that is closing: the wait it would end ends with the session.
+    try:
+        yield
+    except zenoh.ZError as exc:
+        _log.debug("wake-up: %s", exc)
+
+
 def _check_capacity(capacity: int) -> None:
     if isinstance(capacity, bool) or not isinstance(capacity, int) or capacity < 1:
         raise InvalidParameter(f"capacity must be a positive int, got {capacity!r}")
@@ -764,6 +861,7 @@ class Transport:
         self._session: zenoh.Session | None = None
         self._publishers: dict[tuple[str, bool], zenoh.Publisher] = {}
         self._entities: list[Any] = []
+        self._wait_inboxes: list[WaitInbox] = []
         self._lock = threading.RLock()
         self._closed = False
 
@@ -840,6 +938,9 @@ class Transport:
             entities = [*self._entities, *self._publishers.values()]
             self._entities.clear()
             self._publishers.clear()
+            waiting, self._wait_inboxes = self._wait_inboxes, []
+        for inbox in waiting:
+            inbox.close()  # its subscriber and its watchdog
         for entity in reversed(entities):
             _undeclare(entity)
         # After the subscribers are gone nothing new is submitted; queued samples are counted.
@@ -1004,6 +1105,33 @@ class Transport:
             f"subscribe_pull {key_expr!r}",
         )
         return PullInbox(subscriber)
+
+    def subscribe_wait(self, key_expr: str, capacity: int) -> WaitInbox | Inbox:
+        """Queue samples on ``key_expr`` in Zenoh's own ring of ``capacity`` (oldest dropped
+        when full, uncounted: the consumer counts gaps in the sequence numbers), for one
+        consumer that waits for each sample (:class:`WaitInbox`).
+
+        On a topic with injected faults, a :class:`subscribe_ring` inbox instead (faults act on
+        a sample's arrival, which only a callback sees).
+        """
+        _check_capacity(capacity)
+        if self.faults.affects(key_expr):
+            return self.subscribe_ring(key_expr, capacity)
+        session = self._require()
+
+        def wake(token: bytes) -> None:
+            session.delete(
+                key_expr, attachment=token, allowed_destination=zenoh.Locality.SESSION_LOCAL
+            )
+
+        subscriber = self._declare(
+            lambda s: s.declare_subscriber(key_expr, zenoh.handlers.RingChannel(capacity)),
+            f"subscribe_wait {key_expr!r}",
+        )
+        inbox = WaitInbox(subscriber, wake)
+        with self._lock:
+            self._wait_inboxes.append(inbox)
+        return inbox
 
     def ring(self, capacity: int) -> Inbox:
         """An empty ring inbox fed by :meth:`subscribe_into` (several key expressions, one
