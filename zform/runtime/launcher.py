@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import shutil
 import signal
@@ -42,6 +43,8 @@ from zform.runtime.security import MONITOR, load_credentials, load_team, transpo
 from zform.runtime.transport import (
     NO_FAULTS,
     FaultConfig,
+    Inbox,
+    PullInbox,
     Transport,
     TransportConfig,
     free_tcp_ports,
@@ -153,7 +156,7 @@ class Launcher:
         self.kills: list[dict[str, Any]] = []
         self._lock = threading.Lock()
         self.drops = DropCounter()
-        self._raw_plans: dict[int, bytes] = {}
+        self._plan_inboxes: list[PullInbox | Inbox] = []
         self.transport: Transport | None = None
         self.started_wall = time.time()
         self._flight_cpu_s: dict[str, float] | None = None  # this process's, world start-exit
@@ -239,8 +242,14 @@ class Launcher:
                 self.transport = Transport(cfg)
         t = self.transport
         t.subscribe(keys.world_status(self.swarm), self._on_status)
-        t.subscribe(keys.plans_all(self.swarm), self._on_plan)
-        t.subscribe(keys.zone_plans_all(self.swarm), self._on_plan)
+        # Plans wait in Zenoh's own rings until the loop reads them (no Python callback per
+        # plan: transport.PullInbox); only each robot's latest counts, and the ring keeps the
+        # newest, two reading periods of the whole team.
+        capacity = 2 * self.agents * math.ceil(self.scenario.rates.plan_hz * PLAN_DECODE_PERIOD_S)
+        self._plan_inboxes = [
+            t.subscribe_pull(keys.plans_all(self.swarm), capacity + self.agents),
+            t.subscribe_pull(keys.zone_plans_all(self.swarm), capacity + self.agents),
+        ]
         t.watch_presence(keys.presence_all(self.swarm), self._on_presence)
 
     def _priority_args(self, offset: int) -> list[str]:
@@ -317,22 +326,20 @@ class Launcher:
             self.live.near_misses = st.near_misses
             self.live.done = self.live.done or st.done
 
-    def _on_plan(self, key: str, payload: bytes) -> None:
-        # Kept raw: the launcher needs only each robot's latest role and slot, a few times a
-        # second (the table, --kill-leader-at); decoding all N x 40 plans/s cost it a tenth
-        # of a core at N = 4, taken from the team it watches.
-        try:
-            rid = keys.parse_robot_id(key)
-        except Exception:
-            return
-        if rid > 0:
-            with self._lock:
-                self._raw_plans[rid] = payload
-
     def _decode_plans(self) -> None:
         """Roles and slots from each robot's latest plan received since the last call."""
-        with self._lock:
-            raw, self._raw_plans = self._raw_plans, {}
+        # Only the latest of each robot is decoded: the launcher needs roles and slots a few
+        # times a second (the table, --kill-leader-at); decoding all N x 40 plans/s cost it a
+        # tenth of a core at N = 4, taken from the team it watches.
+        raw: dict[int, bytes] = {}
+        for inbox in self._plan_inboxes:
+            for key, payload in inbox.drain():  # oldest first: the latest wins
+                try:
+                    rid = keys.parse_robot_id(key)
+                except Exception:
+                    continue
+                if rid > 0:
+                    raw[rid] = payload
         for rid, payload in raw.items():
             m = decode_counted(decode_plan, payload, rid, self.drops)
             if m is not None:
