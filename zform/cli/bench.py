@@ -282,7 +282,11 @@ DESCRIPTIONS = {
     "world_physics is what the world reports it ran. Third baseline in the same run, N = 4 on "
     "the default scheduler: replans aligned on the 40 Hz ticks (ZFORM_ALIGNED_REPLANS=1, as "
     "`zform sim` and lockstep) against staggered by one mocap frame per robot (i - 1 mod 3, "
-    "realtime's default), alternating; replans is what the agents report.",
+    "realtime's default), alternating; replans is what the agents report. Fourth baseline in "
+    "the same run, N = 4 under SCHED_FIFO: agents taking their poses from a Python callback "
+    "thread through a condition variable (ZFORM_MOCAP_CALLBACK=1, the earlier intake) against "
+    "waiting for them in Zenoh's own ring (zform.runtime.transport.WaitInbox, the default), "
+    "alternating; mocap_intake is what the agents report.",
     "failover": "SIGKILL of the leader robot of `leader-follow`, repeated, at t = 6 s (holding "
     "a V) and t = 9 s (in the middle of the V -> line change, 8-12 s) in turn; times from the "
     "kill. Each run twice, alternating: on the default scheduler and under SCHED_FIFO "

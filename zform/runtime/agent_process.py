@@ -87,6 +87,9 @@ SLOW_FRAME_S = 0.1  # a frame this slow is logged: it starves the vehicle of com
 PLAN_RING_PER_PEER = 8  # queued plans per possible sender between two replans (1 expected)
 # Virtual-leader sequence numbers count simulated milliseconds (frames are 6.7 ms apart).
 VL_SEQ_PER_S = 1000
+# Set to 1: poses come through a Python callback and a condition variable (transport.Inbox),
+# as before transport.WaitInbox; the benchmark's baseline.
+MOCAP_CALLBACK_ENV = "ZFORM_MOCAP_CALLBACK"
 
 
 @dataclass
@@ -113,6 +116,7 @@ class AgentStats:
     host_since_wall: float | None = None
     zone_subscribes: int = 0  # zone subscriptions declared (neighbour-scoped traffic)
     replan_phase_s: float = 0.0  # offset of this robot's 40 Hz replans from the ticks, s
+    mocap_intake: str = ""  # "zenoh ring" (transport.WaitInbox) or "callback" (Inbox)
     # CPU time at the start of the flight loop: the report counts the flight, not the imports.
     cpu_at_run: dict[str, float] = field(default_factory=lambda: {"user": 0.0, "system": 0.0})
     scheduling: Scheduling = field(default_factory=lambda: Scheduling(0, "other", 0))
@@ -142,6 +146,7 @@ class AgentStats:
             "host_since_wall": self.host_since_wall,
             "zone_subscribes": self.zone_subscribes,
             "replan_phase_s": self.replan_phase_s,
+            "mocap_intake": self.mocap_intake,
             "scheduling": self.scheduling.to_json() | {"replan_priority": self.replan_priority},
             "slow_commands": self.slow,
             "cpu_s": {k: v - self.cpu_at_run[k] for k, v in cpu_seconds().items()},
@@ -312,7 +317,12 @@ class AgentProcess:
         s = self.swarm
         # The pose stream this loop waits for: Zenoh's receive thread wakes it directly
         # (transport.WaitInbox); poses it pushes out show as gaps in the frame sequence.
-        self._mocap = t.subscribe_wait(keys.mocap(s, self.robot_id), capacity=8)
+        mocap_key = keys.mocap(s, self.robot_id)
+        if os.environ.get(MOCAP_CALLBACK_ENV, "") not in ("", "0"):
+            self._mocap = t.subscribe_ring(mocap_key, capacity=8)
+        else:
+            self._mocap = t.subscribe_wait(mocap_key, capacity=8)
+        self.stats.mocap_intake = "zenoh ring" if isinstance(self._mocap, WaitInbox) else "callback"
         # Plans queue as raw bytes and are decoded at each replan: Zenoh's threads never
         # compete with the control loop for the GIL for long. Unscoped, they wait in Zenoh's
         # own ring (no Python callback per plan: transport.PullInbox); plans it pushes out

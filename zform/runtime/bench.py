@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from zform.cli.bench import BenchOptions
+from zform.runtime.agent_process import MOCAP_CALLBACK_ENV
 from zform.runtime.launcher import Launcher
 from zform.runtime.realtime import PLANNING_PRIORITY_OFFSET
 from zform.scenario import load_scenario
@@ -128,6 +129,8 @@ def _run(
         "replans": (
             "staggered" if any(a.get("replan_phase_s", 0.0) > 0.0 for a in agents) else "aligned"
         ),
+        # How the agents took their poses, as they report it (transport.WaitInbox or Inbox).
+        "mocap_intake": "/".join(sorted({str(a.get("mocap_intake") or "?") for a in agents})),
         "frames": frames,
         "deadline_misses": misses,
         "miss_rate": misses / max(frames, 1),
@@ -246,6 +249,13 @@ def bench_runtime(pairs: int = 2, sizes: tuple[int, ...] = SCALE_SIZES) -> dict[
             with _env("ZFORM_ALIGNED_REPLANS", "1" if aligned else None):
                 row = _run("square-to-line", 4, 0)
             rows.append(row | {"scenario": "square-to-line (replan baseline)"})
+    # Poses through a Python callback and a condition variable (the earlier intake) against
+    # waited for in Zenoh's own ring (transport.WaitInbox), SCHED_FIFO, in turn.
+    for _ in range(pairs):
+        for callback in (True, False):
+            with _env(MOCAP_CALLBACK_ENV, "1" if callback else None):
+                row = _run("square-to-line", 4, RT_PRIORITY)
+            rows.append(row | {"scenario": "square-to-line (mocap baseline)"})
     largest_ok = 0
     with tempfile.TemporaryDirectory() as tmp:
         # The world's physics, numpy (one call per 1 kHz tick) against the compiled frame
