@@ -450,6 +450,12 @@ _CHILD = textwrap.dedent(
         # Leave main without closing: the exit hook must close the session.
         time.sleep(0.3)
         sys.exit(0)
+    if mode == "wait":
+        # Blocked in Zenoh's ring on a stream nobody publishes (the world stopped): only the
+        # watchdog's wake-ups bring the main thread back to Python to see the signal.
+        poses = t.subscribe_wait(keys.mocap(swarm, 42), 8)
+        while True:
+            poses.recv_stamped(0.2)
     while True:
         t.put(keys.plan(swarm, 42), b"alive")
         time.sleep(0.02)
@@ -549,11 +555,12 @@ def test_frozen_peer_is_declared_dead_by_lease_expiry(
         _kill(proc)
 
 
+@pytest.mark.parametrize("mode", ["loop", "wait"])
 def test_sigterm_exits_cleanly_and_promptly(
-    watcher: tuple[Transport, int, list[tuple[float, str, bool]]],
+    watcher: tuple[Transport, int, list[tuple[float, str, bool]]], mode: str
 ) -> None:
     _, port, events = watcher
-    proc = _spawn_child(free_tcp_port(), port, "loop")
+    proc = _spawn_child(free_tcp_port(), port, mode)
     try:
         _wait_ready(proc)
         assert wait_for(lambda: any(k == CHILD_KEY and v for _, k, v in events), 5.0)

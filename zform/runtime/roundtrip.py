@@ -1,4 +1,4 @@
-"""Pose-to-command round trips timed by the world, and the CPU time of a process.
+"""Pose-to-command round trips timed by the world, its stalls, and the CPU time of a process.
 
 Why: an agent times its own pose-to-command latency from the moment the pose reaches its inbox
 to the moment its command has been handed to Zenoh. That leaves out the pose's way through
@@ -14,7 +14,9 @@ world later than one mocap period after its pose is counted as late by the world
 from __future__ import annotations
 
 import math
+import os
 import resource
+import time
 from array import array
 from typing import Any, Final
 
@@ -97,6 +99,93 @@ def cpu_seconds() -> dict[str, float]:
     """User and system CPU time of this process so far (all its threads), s."""
     ru = resource.getrusage(resource.RUSAGE_SELF)
     return {"user": ru.ru_utime, "system": ru.ru_stime}
+
+
+class StolenTime:
+    """CPU time the hypervisor gave to others while this virtual machine wanted it (``steal``
+    in ``/proc/stat``, all CPUs together), read cheaply and often.
+
+    Why: now and then every process of a team stalls at once for tens of milliseconds; a
+    stall that coincides with stolen time is the host's, not ours. :meth:`seconds` is None
+    where the kernel does not say (no ``/proc/stat``, or no steal column).
+    """
+
+    def __init__(self) -> None:
+        self._fd: int | None = None
+        try:
+            self._fd = os.open("/proc/stat", os.O_RDONLY)
+        except OSError:
+            return
+        self._ticks_per_s = float(os.sysconf("SC_CLK_TCK"))
+
+    def seconds(self) -> float | None:
+        """Stolen time since the machine booted, s (10 ms steps on most kernels)."""
+        if self._fd is None:
+            return None
+        try:
+            head = os.pread(self._fd, 256, 0).split(b"\n", 1)[0].split()
+            return int(head[8]) / self._ticks_per_s  # cpu user nice system idle ... steal
+        except (OSError, ValueError, IndexError):
+            return None
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+STALLS_KEPT: Final = 100
+"""Stalls listed in a report (the count goes on)."""
+
+
+class StallLog:
+    """The world's runs of late frames (stalls), each with the time stolen around it.
+
+    The world calls :meth:`mark` every few frames while it keeps time, :meth:`late` for a frame
+    that missed its deadline and :meth:`on_time` for one that did not. A stall's ``steal_ms``
+    is the time stolen (:class:`StolenTime`) from the last mark before it to its last late
+    frame, a window ``window_ms`` long that holds the stall and up to a few frames before it.
+    """
+
+    def __init__(self, stolen: StolenTime) -> None:
+        self._stolen = stolen
+        self._first = stolen.seconds()
+        self._mark: tuple[float | None, float] = (self._first, time.monotonic())
+        self._open: dict[str, Any] | None = None
+        self._stall_mark: tuple[float | None, float] = self._mark
+        self.stalls: list[dict[str, Any]] = []
+        self.count = 0
+
+    def mark(self) -> None:
+        if self._open is None:
+            self._mark = (self._stolen.seconds(), time.monotonic())
+
+    def late(self, t: float, behind_s: float) -> None:
+        """Frame at simulated time ``t`` published ``behind_s`` s after its deadline."""
+        if self._open is None:
+            self.count += 1
+            self._stall_mark = self._mark
+            self._open = {"t": round(t, 3), "frames_late": 0, "behind_ms": 0.0}
+            if len(self.stalls) < STALLS_KEPT:
+                self.stalls.append(self._open)
+        stall = self._open
+        stall["frames_late"] += 1
+        stall["behind_ms"] = round(max(stall["behind_ms"], behind_s * 1e3), 2)
+        steal_then, wall_then = self._stall_mark
+        steal_now = self._stolen.seconds()
+        stall["window_ms"] = round((time.monotonic() - wall_then) * 1e3, 1)
+        if steal_now is not None and steal_then is not None:
+            stall["steal_ms"] = round((steal_now - steal_then) * 1e3, 1)
+
+    def on_time(self) -> None:
+        self._open = None
+
+    def to_json(self) -> dict[str, Any]:
+        now = self._stolen.seconds()
+        total = None if now is None or self._first is None else (now - self._first) * 1e3
+        # Copies: a partial report is serialised on another thread while stalls go on.
+        listed = [dict(stall) for stall in self.stalls]
+        return {"count": self.count, "listed": listed, "steal_ms": total}
 
 
 def peak_memory_mb() -> float:

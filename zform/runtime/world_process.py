@@ -49,7 +49,13 @@ from zform.runtime.realtime import (
     apply_realtime_priority,
     check_priority,
 )
-from zform.runtime.roundtrip import RoundTripMeter, cpu_seconds, peak_memory_mb
+from zform.runtime.roundtrip import (
+    RoundTripMeter,
+    StallLog,
+    StolenTime,
+    cpu_seconds,
+    peak_memory_mb,
+)
 from zform.runtime.transport import Transport, TransportConfig
 from zform.scenario import Scenario
 from zform.sim.simulator import CONVERGED_TOLERANCE_M, RunSummary, TrialResult, initial_slots
@@ -61,6 +67,7 @@ from zform.vehicle.quadrotor import AttitudeCommand
 from zform.vehicle.safety import SafetyMonitor
 
 STATUS_HZ = 10.0
+STEAL_MARK_FRAMES = 10  # stolen time read every 10 frames (67 ms) while the world keeps time
 METRICS_HZ = 40.0
 RECORD_HZ = 20.0
 PLAN_RING_PER_ROBOT = 16  # plans held per sender between two frames (one expected)
@@ -176,6 +183,8 @@ class WorldProcess:
         self._frame_seq = 0
         # The whole pose-to-command loop on the world's clock (zform.runtime.roundtrip).
         self.round_trips = RoundTripMeter(self.n, 1.0 / scenario.rates.mocap_hz)
+        self._stolen = StolenTime()
+        self._stalls = StallLog(self._stolen)  # started again with the flight (run)
         self._cpu_at_run = cpu_seconds()
         self._writer: threading.Thread | None = None
         self.started_wall: float | None = None
@@ -215,6 +224,7 @@ class WorldProcess:
     def close(self) -> None:
         self._heartbeat.clear()
         self.transport.close()
+        self._stolen.close()
 
     # ------------------------------------------------------------------ callbacks
     def _key_id(self, key: str) -> int | None:
@@ -396,6 +406,7 @@ class WorldProcess:
         duration = sc.duration_s
         self.started_wall = time.time()
         self._cpu_at_run = cpu_seconds()
+        self._stalls = StallLog(self._stolen)
         start = time.monotonic()
         step = 0
         frame = 0
@@ -442,8 +453,13 @@ class WorldProcess:
                 wait = next_frame - time.monotonic()
                 if wait > 0:
                     time.sleep(wait)
-                elif wait < -frame_dt:
+                if wait < -frame_dt:
                     self.stats.deadline_misses += 1
+                    self._stalls.late(t, -wait)
+                else:
+                    self._stalls.on_time()
+                    if frame % STEAL_MARK_FRAMES == 0:
+                        self._stalls.mark()
             else:
                 if report_due:
                     self._write_report(t, partial=True, background=True)
@@ -716,6 +732,8 @@ class WorldProcess:
                 "scheduling": self.scheduling.to_json(),
                 # Pose handed to Zenoh -> the command answering it in the world's inbox.
                 "round_trip_us": self.round_trips.to_json(),
+                # Runs of late frames, with the time the hypervisor stole around each.
+                "stalls": self._stalls.to_json(),
                 "cpu_s": {k: v - self._cpu_at_run[k] for k, v in cpu_seconds().items()},
                 "peak_memory_mb": peak_memory_mb(),
                 # The 1 kHz tick: compiled (zform.vehicle.compiled) or numpy (ZFORM_NO_JIT=1).
