@@ -317,15 +317,14 @@ def test_wait_inbox_wakes_on_arrival_and_times_out(pair: tuple[Transport, Transp
     assert item is not None and item[:2] == (key, b"pose")
     assert sent and 0.0 <= item[2] - sent[0] < 0.1
 
-    # A sample that waited for the consumer is stamped no later than it arrived: latencies
-    # measured from the stamp may be too long, never too short.
-    assert inbox.recv_stamped(0.0) is None  # the consumer finds the ring empty ...
-    found_empty = time.perf_counter()
+    # A sample that came while the consumer was busy is stamped when taken, and counted.
+    before = inbox.found_waiting  # the probes taken above were waiting too
     b.put(key, b"queued")
-    time.sleep(0.3)  # ... and comes back late
+    time.sleep(0.3)  # the consumer comes back late
+    taken = time.perf_counter()
     item = inbox.recv_stamped(1.0)
     assert item is not None and item[1] == b"queued"
-    assert item[2] <= found_empty
+    assert item[2] >= taken and inbox.found_waiting == before + 1
 
 
 def test_wait_inbox_ignores_foreign_deletes_and_ends_on_close(

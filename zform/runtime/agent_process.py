@@ -108,6 +108,9 @@ class AgentStats:
     plan_duplicates: int = 0  # second copies of an accepted plan (not drops: SequenceFilter)
     plans_missed: int = 0  # gaps in the sequences of robots heard (never reached us)
     poses_missed: int = 0  # gaps in our mocap frames (lost, or pushed out of the ring)
+    # Poses already queued when the loop came for them (it fell behind): their wait in
+    # Zenoh's ring is not in latencies_us (transport.WaitInbox); the world's round trip has it.
+    poses_found_waiting: int = 0
     replayed_by_stream: dict[str, int] = field(default_factory=dict)  # key topic -> replays
     plan_us: list[float] = field(default_factory=list)  # pose arrival to replan published
     latencies_us: list[float] = field(default_factory=list)
@@ -147,6 +150,7 @@ class AgentStats:
             "zone_subscribes": self.zone_subscribes,
             "replan_phase_s": self.replan_phase_s,
             "mocap_intake": self.mocap_intake,
+            "poses_found_waiting": self.poses_found_waiting,
             "scheduling": self.scheduling.to_json() | {"replan_priority": self.replan_priority},
             "slow_commands": self.slow,
             "cpu_s": {k: v - self.cpu_at_run[k] for k, v in cpu_seconds().items()},
@@ -363,6 +367,9 @@ class AgentProcess:
         if self._planner is not None:
             self._planner.close()
             self.stats.plans_superseded = self._planner.superseded
+        poses = getattr(self, "_mocap", None)  # absent if start() failed before it
+        if isinstance(poses, WaitInbox):
+            self.stats.poses_found_waiting = poses.found_waiting
         # Transport first: samples still held by the fault injector are counted as it closes,
         # so the counters written next are the final ones.
         self.transport.close()
@@ -463,9 +470,9 @@ class AgentProcess:
             item = self._mocap.recv_stamped(0.2 if started else 0.005)
             if item is None:
                 continue
-            # Latency counts from the pose's arrival in this process, so time spent queued
-            # behind a replan or a preempted loop is in it (an upper bound of it for a pose
-            # that was already waiting: transport.WaitInbox).
+            # Latency counts from the pose's arrival in this process: time spent behind a
+            # replan or a preempted loop is in it, but not the wait of a pose that came while
+            # this loop was still busy with the one before (counted: poses_found_waiting).
             _, payload, received = item
             pose = decode_counted(decode_mocap, payload, self.robot_id, self.drops)
             if pose is None:

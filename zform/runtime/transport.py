@@ -543,11 +543,13 @@ class WaitInbox:
     only matters when the stream is silent.
 
     Arrival stamps: a sample the consumer waited for is stamped when Zenoh hands it over. A
-    sample that was already queued when the consumer asked (it fell behind) is stamped with
-    the last time the consumer found the ring empty, an earlier time than its real arrival:
-    latencies counted from the stamp may be too long, never too short. In neither case does
-    the stamp include the wait for the GIL after the wake-up (an :class:`Inbox` callback
-    also stamps after taking the GIL).
+    sample that was already queued when the consumer asked (it fell behind) is stamped when
+    taken, so its wait in the ring is not in latencies counted from the stamp: such samples
+    are counted instead (:attr:`found_waiting`). In neither case does the stamp include the
+    wait for the GIL after the wake-up (an :class:`Inbox` callback also stamps after taking
+    the GIL). Why not an earlier stamp for a queued sample, such as the last time the ring
+    was found empty: that may precede the sample's publication, and a latency longer than
+    the loop its publisher times (the world's round trip) would be no measurement at all.
     """
 
     def __init__(self, subscriber: Any, wake: Callable[[bytes], None]) -> None:
@@ -559,7 +561,7 @@ class WaitInbox:
         self._token = os.urandom(16)
         self._closed = threading.Event()
         self._deadline = math.inf  # perf_counter() at which the running wait must end
-        self._empty_since = time.perf_counter()
+        self.found_waiting = 0  # samples already queued when the consumer asked for one
         self._watchdog = threading.Thread(target=self._watch, name="wait-inbox", daemon=True)
         self._watchdog.start()
 
@@ -574,14 +576,16 @@ class WaitInbox:
         """The next ``(key, payload, arrival)`` (``time.perf_counter()``, see the class
         docstring), waiting up to about ``timeout_s`` s; None on timeout or after close."""
         item = self._take(blocking=False)
-        if item is not None or self._closed.is_set():
+        if item is not None:
+            self.found_waiting += 1
             return item
-        self._empty_since = time.perf_counter()
+        if self._closed.is_set():
+            return None
         if timeout_s < WAIT_TICK_S:
             # Shorter than the watchdog can time: poll once after a sleep.
             time.sleep(timeout_s)
             return self._take(blocking=False)
-        self._deadline = self._empty_since + timeout_s
+        self._deadline = time.perf_counter() + timeout_s
         try:
             return self._take(blocking=True)
         finally:
@@ -594,8 +598,7 @@ class WaitInbox:
                 if sample is None:
                     return None
                 if sample.kind == zenoh.SampleKind.PUT:
-                    stamp = time.perf_counter() if blocking else self._empty_since
-                    return str(sample.key_expr), sample.payload.to_bytes(), stamp
+                    return str(sample.key_expr), sample.payload.to_bytes(), time.perf_counter()
                 attachment = sample.attachment
                 if attachment is not None and attachment.to_bytes() == self._token:
                     return None  # our watchdog: the wait timed out
