@@ -258,7 +258,9 @@ DESCRIPTIONS = {
     "trial; the kinematic bound of this geometry is Δ/√2 = 0.7071 m (1/√2 m), only 7 mm above d_r.",
     "runtime": "World + N agents as separate processes on loopback, realtime clock. Control "
     "deadline: a command leaves within one mocap period (6.67 ms) of its pose's arrival in the "
-    "agent (the time a pose waits in the agent's inbox counts); the world publishes each frame "
+    "agent (the time a pose waits behind a replan or a preempted loop counts; a pose that came "
+    "while the loop was still busy with the one before is stamped when taken and counted in the "
+    "agents' poses_found_waiting, and world_rtt has its wait); the world publishes each frame "
     "on time. Latency: pose arrival to command sent, worst agent's percentile. Replans run on "
     "their own thread (zform.runtime.worker); a replan is late if it is out more than 25 ms "
     "after its pose, superseded if a newer one was asked for before it started (both count in "

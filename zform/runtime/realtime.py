@@ -33,9 +33,10 @@ PLANNING_PRIORITY_OFFSET: Final = -1
 """By default an agent replans one level below its control priority (rate-monotonic order:
 the 150 Hz pose-to-command path above the 40 Hz replan). Under SCHED_FIFO a task of equal
 priority is never preempted, so a replan (about a millisecond) at control priority holds back
-the command of any robot whose pose arrives meanwhile on that core: with N = 4, the agents'
-pose-to-command p99 was 1.3-1.5 ms with replans one below and 2.2-2.6 ms at control priority
-(2 pairs, 2026-12-14). Larger teams are the other way round (see :func:`planning_priority`)."""
+the command of any robot whose pose arrives meanwhile on that core: with N = 4 (Study 1,
+4 alternating pairs, 2026-12-14) the agents' pose-to-command p99 was 1.3-2.1 ms with replans
+one below and 1.4-2.3 ms at control priority; the sweep of ``zform bench runtime`` compares
+the two at every size (BENCHMARKS.md). See :func:`planning_priority`."""
 
 GIL_SWITCH_INTERVAL_S: Final = 0.0001
 """``sys.setswitchinterval`` of the world and the agents: a thread waiting for the interpreter
