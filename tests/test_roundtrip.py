@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import json
+import sys
+import threading
+import time
 
 import numpy as np
 import pytest
@@ -14,7 +17,9 @@ from zform.runtime.roundtrip import (
     RoundTripMeter,
     StallLog,
     StolenTime,
+    cpu_by_role,
     cpu_seconds,
+    thread_cpu_seconds,
 )
 
 PERIOD = 1.0 / 150.0
@@ -172,3 +177,46 @@ def test_stolen_time_of_this_machine_never_goes_back() -> None:
     finally:
         stolen.close()
     assert stolen.seconds() is None  # closed
+
+
+def test_cpu_by_role_names_threads_by_id_then_zenoh_by_name_else_other() -> None:
+    before = {1: ("python3", 1.0), 2: ("python3", 0.5), 3: ("tx-0", 0.2)}
+    after = {
+        1: ("python3", 1.25),  # the control loop
+        2: ("python3", 2.5),  # the replan thread
+        3: ("tx-0", 0.45),
+        4: ("app-0", 0.3),  # started after the first reading: all of it counts
+        5: ("python3", 0.05),  # a callback thread
+    }
+    got = cpu_by_role(before, after, {1: "control", 2: "replan"})
+    assert got == pytest.approx({"control": 0.25, "replan": 2.0, "zenoh": 0.55, "other": 0.05})
+    assert cpu_by_role({}, {}, {1: "control"}) == {"control": 0.0, "zenoh": 0.0, "other": 0.0}
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/task")
+def test_thread_cpu_sees_a_busy_thread_of_this_process() -> None:
+    spin_s = 0.3
+    ids: list[int] = []
+    spun, done = threading.Event(), threading.Event()
+
+    def spin() -> None:
+        ids.append(threading.get_native_id())
+        end = time.thread_time() + spin_s
+        while time.thread_time() < end:
+            pass
+        spun.set()
+        done.wait(10.0)  # stay alive, idle, to be read
+
+    before = thread_cpu_seconds()
+    worker = threading.Thread(target=spin)
+    worker.start()
+    try:
+        assert spun.wait(30.0)
+        after = thread_cpu_seconds()
+    finally:
+        done.set()
+        worker.join()
+    assert threading.get_native_id() in before and ids[0] in after
+    got = cpu_by_role(before, after, {ids[0]: "spinner"})
+    # Its CPU as the kernel counts it (clock ticks, 10 ms), not the others'.
+    assert spin_s - 0.05 <= got["spinner"] <= spin_s + 0.05

@@ -174,6 +174,11 @@ def test_realtime_priority_runs_as_reported_and_replans_off_the_control_loop(
         assert a["plan_latency_us"]["samples"] == a["sent"]["plan"] > 0
         assert a["plan_latency_us"]["p50"] > 0
         assert a["latency_us"]["samples"] == a["commands"] > 0
+        # The flight's CPU by thread: both loops ran, and the parts add up to no more than
+        # the process's own total (read a little later, at close).
+        by_thread = a["cpu_s_by_thread"]
+        assert by_thread["replan"] > 0 and by_thread["control"] > 0
+        assert sum(by_thread.values()) <= sum(a["cpu_s"].values()) + 0.05
     assert doc["summary"]["collisions"] == 0
     # The world timed the same loop from outside (zform.runtime.roundtrip): every command it
     # received answered a frame it published, and each robot's worst round trip contains that

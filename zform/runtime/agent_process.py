@@ -60,7 +60,12 @@ from zform.runtime.realtime import (
     planning_priority,
     set_this_thread_priority,
 )
-from zform.runtime.roundtrip import cpu_seconds, peak_memory_mb
+from zform.runtime.roundtrip import (
+    cpu_by_role,
+    cpu_seconds,
+    peak_memory_mb,
+    thread_cpu_seconds,
+)
 from zform.runtime.transport import (
     Handle,
     Inbox,
@@ -122,6 +127,10 @@ class AgentStats:
     mocap_intake: str = ""  # "zenoh ring" (transport.WaitInbox) or "callback" (Inbox)
     # CPU time at the start of the flight loop: the report counts the flight, not the imports.
     cpu_at_run: dict[str, float] = field(default_factory=lambda: {"user": 0.0, "system": 0.0})
+    # Each thread's CPU at the start of the flight loop, and which thread does what.
+    threads_at_run: dict[int, tuple[str, float]] = field(default_factory=dict)
+    threads_at_end: dict[int, tuple[str, float]] | None = None
+    thread_roles: dict[int, str] = field(default_factory=dict)
     scheduling: Scheduling = field(default_factory=lambda: Scheduling(0, "other", 0))
     replan_priority: int = 0  # SCHED_FIFO priority the replan thread ran at (0: default)
 
@@ -154,6 +163,12 @@ class AgentStats:
             "scheduling": self.scheduling.to_json() | {"replan_priority": self.replan_priority},
             "slow_commands": self.slow,
             "cpu_s": {k: v - self.cpu_at_run[k] for k, v in cpu_seconds().items()},
+            # The same flight's CPU by thread: the control loop, the replans, Zenoh's own.
+            "cpu_s_by_thread": cpu_by_role(
+                self.threads_at_run,
+                thread_cpu_seconds() if self.threads_at_end is None else self.threads_at_end,
+                self.thread_roles,
+            ),
             "peak_memory_mb": peak_memory_mb(),
         }
 
@@ -358,6 +373,7 @@ class AgentProcess:
 
     def _set_replan_thread_priority(self) -> None:
         # On the replan thread, before its first replan.
+        self.stats.thread_roles[threading.get_native_id()] = "replan"
         sched = self.stats.scheduling
         self.stats.replan_priority = set_this_thread_priority(sched, self.plan_priority)
         self._cede_cpu = sched.policy == "fifo" and self.stats.replan_priority >= sched.priority
@@ -454,34 +470,40 @@ class AgentProcess:
         """Serve mocap frames until the world says the run is done (or SIGTERM)."""
         start = time.monotonic()
         self.stats.cpu_at_run = cpu_seconds()
+        self.stats.thread_roles[threading.get_native_id()] = "control"
+        self.stats.threads_at_run = thread_cpu_seconds()
         # Everything allocated so far (modules, the core, the solver) lives for the whole
         # run: out of the collector's full passes, which otherwise paused the loop for ms.
         gc.freeze()
-        while not self._done.is_set():
-            if max_wall_s is not None and time.monotonic() - start > max_wall_s:
-                break
-            self._heartbeat.beat(self._world_seen)
-            if self._ready_token is None and self._team_seen.is_set():
-                self._ready_token = self.transport.declare_presence(
-                    keys.presence(self.swarm, "ready", self.robot_id)
-                )
-            # Until ready, wake often: the world waits for this token before its first frame.
-            started = self._ready_token is not None or self.stats.frames > 0
-            item = self._mocap.recv_stamped(0.2 if started else 0.005)
-            if item is None:
-                continue
-            # Latency counts from the pose's arrival in this process: time spent behind a
-            # replan or a preempted loop is in it, but not the wait of a pose that came while
-            # this loop was still busy with the one before (counted: poses_found_waiting).
-            _, payload, received = item
-            pose = decode_counted(decode_mocap, payload, self.robot_id, self.drops)
-            if pose is None:
-                continue
-            skipped = self.mocap_filter.accept_counting_gap(self.robot_id, pose.seq)
-            if skipped is None:
-                continue
-            self.stats.poses_missed += skipped
-            self._on_pose(pose.time, pose.position, pose.attitude, pose.frame, received)
+        try:
+            while not self._done.is_set():
+                if max_wall_s is not None and time.monotonic() - start > max_wall_s:
+                    break
+                self._heartbeat.beat(self._world_seen)
+                if self._ready_token is None and self._team_seen.is_set():
+                    self._ready_token = self.transport.declare_presence(
+                        keys.presence(self.swarm, "ready", self.robot_id)
+                    )
+                # Until ready, wake often: the world waits for this token before its first frame.
+                started = self._ready_token is not None or self.stats.frames > 0
+                item = self._mocap.recv_stamped(0.2 if started else 0.005)
+                if item is None:
+                    continue
+                # Latency counts from the pose's arrival in this process: time spent behind a
+                # replan or a preempted loop is in it, but not the wait of a pose that came while
+                # this loop was still busy with the one before (counted: poses_found_waiting).
+                _, payload, received = item
+                pose = decode_counted(decode_mocap, payload, self.robot_id, self.drops)
+                if pose is None:
+                    continue
+                skipped = self.mocap_filter.accept_counting_gap(self.robot_id, pose.seq)
+                if skipped is None:
+                    continue
+                self.stats.poses_missed += skipped
+                self._on_pose(pose.time, pose.position, pose.attitude, pose.frame, received)
+        finally:
+            # The flight's end, before close() ends the replan thread and the watchdog.
+            self.stats.threads_at_end = thread_cpu_seconds()
 
     def _on_pose(self, t: float, position: Any, attitude: Any, frame: int, received: float) -> None:
         core = self.core

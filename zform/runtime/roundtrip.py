@@ -101,6 +101,55 @@ def cpu_seconds() -> dict[str, float]:
     return {"user": ru.ru_utime, "system": ru.ru_stime}
 
 
+ZENOH_THREAD_PREFIXES: Final = ("app-", "tx-", "rx-", "net-", "acc-")
+"""Names Zenoh gives the threads of its runtimes (``ZENOH_RUNTIME``)."""
+
+
+def thread_cpu_seconds() -> dict[int, tuple[str, float]]:
+    """Each thread of this process: native id -> (its OS name, user + system CPU so far, s).
+
+    From ``/proc/self/task``; empty where there is none. A thread that ends between the
+    listing and its read is left out.
+    """
+    try:
+        tids = os.listdir("/proc/self/task")
+    except OSError:
+        return {}
+    ticks_per_s = float(os.sysconf("SC_CLK_TCK"))
+    out: dict[int, tuple[str, float]] = {}
+    for tid in tids:
+        try:
+            with open(f"/proc/self/task/{tid}/stat", encoding="ascii", errors="replace") as f:
+                text = f.read()
+            name = text[text.index("(") + 1 : text.rindex(")")]
+            fields = text[text.rindex(")") + 2 :].split()
+            # Fields 14 and 15 of proc(5) (utime, stime), counted after the name.
+            out[int(tid)] = (name, (int(fields[11]) + int(fields[12])) / ticks_per_s)
+        except (OSError, ValueError, IndexError):
+            continue
+    return out
+
+
+def cpu_by_role(
+    before: dict[int, tuple[str, float]],
+    after: dict[int, tuple[str, float]],
+    roles: dict[int, str],
+) -> dict[str, float]:
+    """CPU time each role of thread used between two :func:`thread_cpu_seconds`, s.
+
+    ``roles`` names some threads by native id (e.g. the control loop, the replan thread);
+    Zenoh's are recognised by name (:data:`ZENOH_THREAD_PREFIXES`); every other thread counts
+    as ``"other"`` (Python callback threads, watchdogs).
+    """
+    out = dict.fromkeys([*dict.fromkeys(roles.values()), "zenoh", "other"], 0.0)
+    for tid, (name, cpu) in after.items():
+        role = roles.get(tid)
+        if role is None:
+            role = "zenoh" if name.startswith(ZENOH_THREAD_PREFIXES) else "other"
+        out[role] += cpu - before.get(tid, (name, 0.0))[1]
+    return {k: round(v, 4) for k, v in out.items()}
+
+
 class StolenTime:
     """CPU time the hypervisor gave to others while this virtual machine wanted it (``steal``
     in ``/proc/stat``, all CPUs together), read cheaply and often.
