@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-import sys
+import os
 import threading
 import time
 
@@ -193,7 +193,9 @@ def test_cpu_by_role_names_threads_by_id_then_zenoh_by_name_else_other() -> None
     assert cpu_by_role({}, {}, {1: "control"}) == {"control": 0.0, "zenoh": 0.0, "other": 0.0}
 
 
-@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc/self/task")
+@pytest.mark.skipif(
+    not os.path.isdir("/proc/self/task"), reason="per-thread CPU comes from /proc/self/task"
+)
 def test_thread_cpu_sees_a_busy_thread_of_this_process() -> None:
     spin_s = 0.3
     ids: list[int] = []

@@ -200,8 +200,7 @@ class StallLog:
         self._stolen = stolen
         self._first = stolen.seconds()
         self._mark: tuple[float | None, float] = (self._first, time.monotonic())
-        self._open: dict[str, Any] | None = None
-        self._stall_mark: tuple[float | None, float] = self._mark
+        self._open: dict[str, Any] | None = None  # the stall going on; it freezes the mark
         self.stalls: list[dict[str, Any]] = []
         self.count = 0
 
@@ -213,14 +212,13 @@ class StallLog:
         """Frame at simulated time ``t`` published ``behind_s`` s after its deadline."""
         if self._open is None:
             self.count += 1
-            self._stall_mark = self._mark
             self._open = {"t": round(t, 3), "frames_late": 0, "behind_ms": 0.0}
             if len(self.stalls) < STALLS_KEPT:
                 self.stalls.append(self._open)
         stall = self._open
         stall["frames_late"] += 1
         stall["behind_ms"] = round(max(stall["behind_ms"], behind_s * 1e3), 2)
-        steal_then, wall_then = self._stall_mark
+        steal_then, wall_then = self._mark
         steal_now = self._stolen.seconds()
         stall["window_ms"] = round((time.monotonic() - wall_then) * 1e3, 1)
         if steal_now is not None and steal_then is not None:

@@ -36,7 +36,6 @@ Transport is therefore closed from a pre-join hook
 from __future__ import annotations
 
 import atexit
-import contextlib
 import heapq
 import itertools
 import json
@@ -50,7 +49,7 @@ import threading
 import time
 import weakref
 from collections import deque
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from types import TracebackType
 from typing import Any, Final
@@ -569,8 +568,11 @@ class WaitInbox:
         while not self._closed.wait(WAIT_TICK_S):
             if time.perf_counter() > self._deadline:
                 self._deadline = math.inf
-                with _suppress_zenoh_errors():
+                try:
                     self._wake(self._token)
+                except zenoh.ZError as exc:
+                    # The session is closing: the wait ends with it.
+                    _log.debug("wake-up: %s", exc)
 
     def recv_stamped(self, timeout_s: float) -> tuple[str, bytes, float] | None:
         """The next ``(key, payload, arrival)`` (``time.perf_counter()``, see the class
@@ -612,15 +614,6 @@ class WaitInbox:
         _undeclare(self._subscriber)
         if self._watchdog is not threading.current_thread():
             self._watchdog.join(timeout=2 * WAIT_TICK_S)
-
-
-@contextlib.contextmanager
-def _suppress_zenoh_errors() -> Iterator[None]:
-    # A wake-up on a session that is closing: the wait it would end ends with the session.
-    try:
-        yield
-    except zenoh.ZError as exc:
-        _log.debug("wake-up: %s", exc)
 
 
 def _check_capacity(capacity: int) -> None:
