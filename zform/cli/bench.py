@@ -218,6 +218,7 @@ RUNNERS: dict[str, Callable[[BenchOptions], dict[str, Any]]] = {
     "runtime": _lazy("zform.runtime.bench", "bench_runtime_cli"),
     "failover": _lazy("zform.runtime.bench", "bench_failover_cli"),
     "scoped": _lazy("zform.runtime.bench", "bench_scoped"),
+    "floor": _lazy("zform.runtime.bench", "bench_floor"),
     "rotorpy": lambda o: bench_rotorpy(),
     "faults": _lazy("zform.sim.bench", "bench_faults"),
     "fuzz": _lazy("zform.runtime.fuzz", "bench_fuzz_cli"),
@@ -243,6 +244,17 @@ DESCRIPTIONS = {
     "(plans keyed by zone, agents subscribed to the zones within max(h, hazard radius) + 0.25 m): "
     "ring scenario, lockstep clock, one run per N and design. CPU is the agent's user + system "
     "time during the flight (imports excluded) per simulated second.",
+    "floor": "The transport floor (zform.runtime.floor): a world and N agents as separate "
+    "processes on loopback, peered as `zform up` peers them, exchanging the team's messages at "
+    "the paper's rates (a pose per robot at 150 Hz, a command per robot at 50 Hz, a plan per "
+    "robot at 40 Hz to every agent and the world) through the real processes' intakes, with "
+    "nothing else running: no estimator, controller, planner or physics. Patterns: poses only; "
+    "poses and commands; all three as bytes (real messages encoded once, never decoded); all "
+    "three encoded and decoded each time (codec). CPU: user + system time of each process over "
+    "its measured 8 s, per second; cpu_share: all of them over all cores. Baseline in the same "
+    "run: the full team (`zform bench runtime`'s ring scenario, realtime clock, default "
+    "scheduler, launcher included) at N = 4 and 8; above_floor is its share minus the "
+    "bytes-only floor's of the same N.",
     "planner": "Replan time per robot, 4 axes. Baseline in the same run: the paper's Schur "
     "formula evaluated naively in float64 each call (it is also ~1e-4 m wrong, PAPER-NOTES §4). "
     "Budget: the 25 ms planning period.",

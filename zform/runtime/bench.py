@@ -24,6 +24,7 @@ from zform.cli.bench import BenchOptions
 from zform.runtime.agent_process import MOCAP_CALLBACK_ENV
 from zform.runtime.launcher import Launcher
 from zform.runtime.realtime import PLANNING_PRIORITY_OFFSET
+from zform.runtime.roundtrip import usable_cpus
 from zform.scenario import load_scenario
 
 MISS_LIMIT = 0.01
@@ -151,7 +152,7 @@ def _run(
         "agent_cpu_ms_per_s": 1000.0 * sum(agent_cpu) / max(len(agent_cpu), 1) / sim_s,
         "world_cpu_ms_per_s": 1000.0 * world_cpu / sim_s,
         "launcher_cpu_ms_per_s": 1000.0 * launcher_cpu / sim_s,
-        "cpu_share": (sum(agent_cpu) + world_cpu + launcher_cpu) / (_usable_cpus() * sim_s),
+        "cpu_share": (sum(agent_cpu) + world_cpu + launcher_cpu) / (usable_cpus() * sim_s),
         # Peak resident memory: the largest agent's and the world's, MB.
         "agent_peak_mb": max(
             (float(a["peak_memory_mb"]) for a in agents if "peak_memory_mb" in a), default=None
@@ -190,13 +191,6 @@ def _meets_failover_targets(r: dict[str, Any]) -> bool:
         and r["back_within_0_1m_after_s"] is not None
         and r["back_within_0_1m_after_s"] <= 3.0
     )
-
-
-def _usable_cpus() -> int:
-    """CPUs this process (and the team it starts) may run on."""
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
 
 
 def _cpu_s(process: dict[str, Any]) -> float:
@@ -415,3 +409,63 @@ def bench_scoped(opts: BenchOptions, duration_s: float = 8.0) -> dict[str, Any]:
                 r["flat_over_scoped_cpu"] = ratio_cpu
             rows += [flat, scoped]
     return {"rows": rows}
+
+
+FLOOR_SIZES = (4, 8, 12, 16)
+FLOOR_TEAM_SIZES = (4, 8)
+
+
+def bench_floor(opts: BenchOptions, duration_s: float = 8.0) -> dict[str, Any]:
+    """``zform bench floor``: the team's message pattern with nothing computed, N = 4..16.
+
+    Per N, in turn (zform.runtime.floor): poses only; poses and commands; poses, commands and
+    plans as bytes; the same with every message encoded and decoded. Baseline in the same run:
+    the full team (world + agents, ring scenario, realtime, default scheduler) at N = 4 and 8,
+    after the floor rows of that N; ``above_floor`` is its share minus the bytes-only floor's.
+    """
+    from zform.runtime.floor import FloorSpec, measure_floor
+
+    del opts
+    variants = (  # (commands, plans, codec)
+        (False, False, False),
+        (True, False, False),
+        (True, True, False),
+        (True, True, True),
+    )
+    rows: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for n in FLOOR_SIZES:
+            floor = {}
+            for commands, plans, codec in variants:
+                spec = FloorSpec(n, duration_s, commands=commands, plans=plans, codec=codec)
+                row = measure_floor(spec)
+                row.pop("pids")
+                rows.append(row | {"run": "floor"})
+                floor[(row["pattern"], row["codec"])] = row
+            if n in FLOOR_TEAM_SIZES:
+                path = Path(tmp) / f"ring-{n}.toml"
+                path.write_text(ring_scenario(n))
+                team = _run(str(path), n, 0)
+                bytes_only = floor[("poses + commands + plans", False)]
+                rows.append(
+                    {
+                        "robots": n,
+                        "pattern": "full team (ring, realtime)",
+                        "codec": True,
+                        "world_cpu_ms_per_s": team["world_cpu_ms_per_s"],
+                        "agent_cpu_ms_per_s": team["agent_cpu_ms_per_s"],
+                        # The team's share includes the launcher: the floor has none.
+                        "cpu_share": team["cpu_share"],
+                        "above_floor": team["cpu_share"] - bytes_only["cpu_share"],
+                        "world_late_frames": None,
+                        "miss_rate": team["miss_rate"],
+                        "plan_miss_rate": team["plan_miss_rate"],
+                        "run": "team",
+                    }
+                )
+    full = [r for r in rows if r["pattern"] == "poses + commands + plans" and not r["codec"]]
+    return {
+        "rows": rows,
+        "floor_share_at_largest_n": full[-1]["cpu_share"] if full else None,
+        "largest_n": FLOOR_SIZES[-1],
+    }

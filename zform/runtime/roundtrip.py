@@ -235,6 +235,13 @@ class StallLog:
         return {"count": self.count, "listed": listed, "steal_ms": total}
 
 
+def usable_cpus() -> int:
+    """CPUs this process (and the processes it starts) may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
 def peak_memory_mb() -> float:
     """Peak resident memory of this process so far, MB.
 
