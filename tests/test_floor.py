@@ -26,11 +26,12 @@ def _gone(pid: int) -> bool:
     return False
 
 
-@pytest.mark.parametrize("codec", [False, True])
-def test_full_pattern_flows_at_its_rates(codec: bool) -> None:
+@pytest.mark.parametrize(("codec", "topology"), [(False, "mesh"), (True, "mesh"), (False, "star")])
+def test_full_pattern_flows_at_its_rates(codec: bool, topology: str) -> None:
     n = 3
-    r = measure_floor(FloorSpec(robots=n, duration_s=DURATION_S, codec=codec))
+    r = measure_floor(FloorSpec(robots=n, duration_s=DURATION_S, codec=codec, topology=topology))
     assert r["pattern"] == "poses + commands + plans" and r["codec"] is codec
+    assert r["topology"] == topology
     assert r["world_frames"] == round(150 * DURATION_S)
     # Every agent answered (nearly) every frame of the run; lost poses would show here.
     assert r["agent_poses_min"] >= 0.95 * r["world_frames"]
@@ -69,6 +70,7 @@ def test_ticks_split_the_pose_stream_into_the_slower_rates() -> None:
         {"robots": 2, "duration_s": float("nan")},
         {"robots": 2, "plan_hz": 200.0},
         {"robots": 2, "swarm": "no spaces"},
+        {"robots": 2, "topology": "ring"},
     ],
 )
 def test_bad_specs_are_refused(kw: dict[str, object]) -> None:

@@ -12,6 +12,7 @@ import pytest
 from short_scenarios import short_study1
 from testkit import assert_all_gone
 
+from zform.errors import InvalidParameter
 from zform.runtime.launcher import Launcher
 from zform.scenario import load_scenario
 
@@ -65,3 +66,17 @@ def test_a_passing_zform_up_leaves_no_folder_behind_and_writes_its_outputs(
     assert_all_gone(doc["runtime"]["pids"].values())
     assert any(plots.glob("*.png"))  # the recording was read before the folder went
     assert not [p.name for p in tmp.iterdir() if p.name.startswith("zform-up-")]
+
+
+def test_an_unknown_topology_is_refused_before_anything_starts(tmp_path: Path) -> None:
+    with pytest.raises(InvalidParameter, match="topology"):
+        Launcher(
+            "square-to-line",
+            load_scenario("square-to-line"),
+            agents=4,
+            clock="lockstep",
+            actions=[],
+            workdir=tmp_path / "run",
+            topology="ring",
+        )
+    assert not (tmp_path / "run").exists()  # refused before the work folder is made

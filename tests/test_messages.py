@@ -112,6 +112,8 @@ acks = st.builds(m.AckMessage, robot_id=ids, frame=seqs)
 
 def _assert_same(a: Any, b: Any) -> None:
     assert type(a) is type(b)
+    # Decoders build messages without __init__ (messages._checked): every field, nothing else.
+    assert vars(a).keys() == vars(b).keys() == a.__dataclass_fields__.keys()
     for name in a.__dataclass_fields__:
         x, y = getattr(a, name), getattr(b, name)
         if isinstance(x, np.ndarray):
@@ -119,6 +121,7 @@ def _assert_same(a: Any, b: Any) -> None:
             assert x.shape == y.shape
             assert np.array_equal(x, y), name  # float64 survives msgpack exactly
             assert not y.flags.writeable
+            assert y.base is None  # owns its data: no writeable view of it anywhere
         else:
             assert type(x) is type(y), name
             assert x == y, name

@@ -62,6 +62,7 @@ def fly(
     seed: int = 0,
     rt_priority: int = 0,
     plan_priority: int | None = None,
+    topology: str = "mesh",
 ) -> dict[str, Any]:
     path = tmp_path / "scenario.toml"
     path.write_text(text)
@@ -77,6 +78,7 @@ def fly(
         timeout_s=120.0,
         rt_priority=rt_priority,
         plan_priority=plan_priority,
+        topology=topology,
     )
     doc, pids = run_launcher(launcher)
     assert doc.get("summary"), f"no report; logs in {tmp_path / 'run'}"
@@ -84,9 +86,12 @@ def fly(
     return doc
 
 
-def test_sigkill_of_the_leader_fails_over(tmp_path: Path) -> None:
-    doc = fly(tmp_path, LEADER_SCENARIO, [Action("kill", 0, 3.0)])
+# The star: the world routes, the agents are its clients (zform.runtime.transport.TOPOLOGIES).
+@pytest.mark.parametrize("topology", ["mesh", "star"])
+def test_sigkill_of_the_leader_fails_over(tmp_path: Path, topology: str) -> None:
+    doc = fly(tmp_path, LEADER_SCENARIO, [Action("kill", 0, 3.0)], topology=topology)
     rt = doc["runtime"]
+    assert rt["topology"] == topology
     (fo,) = rt["failovers"]
     assert fo["dead_id"] == 1
     assert fo["new_leader_id"] == 2  # lowest-id live robot

@@ -249,12 +249,15 @@ DESCRIPTIONS = {
     "the paper's rates (a pose per robot at 150 Hz, a command per robot at 50 Hz, a plan per "
     "robot at 40 Hz to every agent and the world) through the real processes' intakes, with "
     "nothing else running: no estimator, controller, planner or physics. Patterns: poses only; "
-    "poses and commands; all three as bytes (real messages encoded once, never decoded); all "
-    "three encoded and decoded each time (codec). CPU: user + system time of each process over "
+    "poses and commands; all three as bytes (real messages encoded once, never decoded), in a "
+    "mesh (every process a peer of every other, as `zform up`) and in a star (the world a "
+    "router, the agents its clients: `zform up --topology star`); all three encoded and "
+    "decoded each time (codec), in a mesh. world_late_frames: frames the world published more "
+    "than a frame late. CPU: user + system time of each process over "
     "its measured 8 s, per second; cpu_share: all of them over all cores. Baseline in the same "
     "run: the full team (`zform bench runtime`'s ring scenario, realtime clock, default "
-    "scheduler, launcher included) at N = 4 and 8; above_floor is its share minus the "
-    "bytes-only floor's of the same N.",
+    "scheduler, mesh, launcher included) at N = 4 and 8; above_floor is its share minus the "
+    "mesh's bytes-only floor of the same N.",
     "planner": "Replan time per robot, 4 axes. Baseline in the same run: the paper's Schur "
     "formula evaluated naively in float64 each call (it is also ~1e-4 m wrong, PAPER-NOTES §4). "
     "Budget: the 25 ms planning period.",

@@ -502,6 +502,14 @@ def up(
     scoped: ScopedOpt = False,
     rt_priority: RtPriorityOpt = 0,
     plan_priority: PlanPriorityOpt = None,
+    topology: Annotated[
+        str,
+        typer.Option(
+            envvar="ZFORM_TOPOLOGY",
+            help="mesh (every process a peer of every other) | star (the world routes, the "
+            "agents are its clients; the secure profile is always a star)",
+        ),
+    ] = "mesh",
 ) -> None:
     """Start the world and N agents as separate processes on loopback and fly the scenario.
 
@@ -550,6 +558,7 @@ def up(
             scoped=scoped,
             rt_priority=rt_priority,
             plan_priority=plan_priority,
+            topology=topology,
         )
     console.print(
         f"zform up: world + {n} agents, swarm {launcher.swarm}, seed peer {launcher.endpoint}, "

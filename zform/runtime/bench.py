@@ -84,7 +84,11 @@ def _env(name: str, value: str | None) -> Iterator[None]:
 
 
 def _run(
-    scenario_arg: str, n: int, rt_priority: int, plan_priority: int | None = None
+    scenario_arg: str,
+    n: int,
+    rt_priority: int,
+    plan_priority: int | None = None,
+    topology: str = "mesh",
 ) -> dict[str, Any]:
     sc = load_scenario(scenario_arg)
     launcher = Launcher(
@@ -95,6 +99,7 @@ def _run(
         actions=[],
         rt_priority=rt_priority,
         plan_priority=plan_priority,
+        topology=topology,
     )
     doc = _run_and_discard(launcher)
     rt = doc.get("runtime", {})
@@ -125,6 +130,7 @@ def _run(
         "scheduling": _scheduling_label(rt.get("scheduling", {})),
         # What the agents' replan threads ran at, as they report it (0: default scheduler).
         "replan_priority": _replan_priority_label(agents),
+        "topology": rt.get("topology"),
         "world_physics": world.get("physics"),
         # Replans staggered by one mocap frame per robot, or all on the 40 Hz ticks.
         "replans": (
@@ -419,53 +425,61 @@ def bench_floor(opts: BenchOptions, duration_s: float = 8.0) -> dict[str, Any]:
     """``zform bench floor``: the team's message pattern with nothing computed, N = 4..16.
 
     Per N, in turn (zform.runtime.floor): poses only; poses and commands; poses, commands and
-    plans as bytes; the same with every message encoded and decoded. Baseline in the same run:
-    the full team (world + agents, ring scenario, realtime, default scheduler) at N = 4 and 8,
-    after the floor rows of that N; ``above_floor`` is its share minus the bytes-only floor's.
+    plans as bytes, in a mesh and in a star; the same in a mesh with every message encoded and
+    decoded. Baseline in the same run: the full team (world + agents, ring scenario, realtime,
+    default scheduler, mesh) at N = 4 and 8, after the floor rows of that N; ``above_floor``
+    is its share minus the mesh's bytes-only floor of the same N.
     """
     from zform.runtime.floor import FloorSpec, measure_floor
 
     del opts
-    variants = (  # (commands, plans, codec)
-        (False, False, False),
-        (True, False, False),
-        (True, True, False),
-        (True, True, True),
+    variants = (  # (commands, plans, codec, topology)
+        (False, False, False, "mesh"),
+        (True, False, False, "mesh"),
+        (True, True, False, "mesh"),
+        (True, True, False, "star"),
+        (True, True, True, "mesh"),
     )
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for n in FLOOR_SIZES:
-            floor = {}
-            for commands, plans, codec in variants:
-                spec = FloorSpec(n, duration_s, commands=commands, plans=plans, codec=codec)
+            bytes_only = None
+            for commands, plans, codec, topology in variants:
+                spec = FloorSpec(
+                    n, duration_s, commands=commands, plans=plans, codec=codec, topology=topology
+                )
                 row = measure_floor(spec)
                 row.pop("pids")
-                rows.append(row | {"run": "floor"})
-                floor[(row["pattern"], row["codec"])] = row
-            if n in FLOOR_TEAM_SIZES:
+                rows.append(row)
+                if plans and not codec and topology == "mesh":
+                    bytes_only = row
+            if n in FLOOR_TEAM_SIZES and bytes_only is not None:
                 path = Path(tmp) / f"ring-{n}.toml"
                 path.write_text(ring_scenario(n))
                 team = _run(str(path), n, 0)
-                bytes_only = floor[("poses + commands + plans", False)]
                 rows.append(
                     {
                         "robots": n,
                         "pattern": "full team (ring, realtime)",
                         "codec": True,
+                        "topology": team["topology"],
                         "world_cpu_ms_per_s": team["world_cpu_ms_per_s"],
                         "agent_cpu_ms_per_s": team["agent_cpu_ms_per_s"],
-                        # The team's share includes the launcher: the floor has none.
+                        # The team's share includes the launcher's: the floor has none.
                         "cpu_share": team["cpu_share"],
                         "above_floor": team["cpu_share"] - bytes_only["cpu_share"],
-                        "world_late_frames": None,
                         "miss_rate": team["miss_rate"],
                         "plan_miss_rate": team["plan_miss_rate"],
-                        "run": "team",
                     }
                 )
-    full = [r for r in rows if r["pattern"] == "poses + commands + plans" and not r["codec"]]
-    return {
-        "rows": rows,
-        "floor_share_at_largest_n": full[-1]["cpu_share"] if full else None,
-        "largest_n": FLOOR_SIZES[-1],
+    largest = [
+        r
+        for r in rows
+        if r["robots"] == FLOOR_SIZES[-1] and r["pattern"] == "poses + commands + plans"
+    ]
+    return {"rows": rows} | {
+        f"floor_share_n{FLOOR_SIZES[-1]} ({r['topology']}, {'codec' if r['codec'] else 'bytes'})": (
+            r["cpu_share"]
+        )
+        for r in largest
     }

@@ -49,7 +49,7 @@ from zform.runtime.messages import (
     encode_mocap,
 )
 from zform.runtime.roundtrip import cpu_seconds, usable_cpus
-from zform.runtime.transport import Transport, TransportConfig, free_tcp_ports
+from zform.runtime.transport import TOPOLOGIES, Transport, TransportConfig, free_tcp_ports
 
 PLAN_ORDER = 10  # the paper's order-10 polynomials: plans carry 4 x 11 coefficients
 JOIN_TIMEOUT_S = 20.0  # every agent present at the world within this, or the run fails
@@ -71,6 +71,9 @@ class FloorSpec:
     plans : agents publish plans at ``plan_hz`` and drain everyone's at each of theirs
     codec : encode and decode every message with the real codecs (else bytes only)
     mocap_hz, command_hz, plan_hz : rates, Hz (the paper's by default)
+    topology : ``"mesh"``: peers, each agent listening and gossip completing the mesh (as
+        ``zform up``); ``"star"``: the world a Zenoh router, the agents its clients (as ``zform
+        up --secure``), so each message crosses one link to the router and is fanned out there
     swarm : Zenoh key scope of the run; None: :func:`measure_floor` draws a fresh one, so
         that two runs on one network never mix
     """
@@ -83,9 +86,12 @@ class FloorSpec:
     mocap_hz: float = 150.0
     command_hz: float = 50.0
     plan_hz: float = 40.0
+    topology: str = "mesh"
     swarm: str | None = None
 
     def __post_init__(self) -> None:
+        if self.topology not in TOPOLOGIES:
+            raise InvalidParameter(f"topology must be one of {TOPOLOGIES}, got {self.topology!r}")
         if isinstance(self.robots, bool) or not isinstance(self.robots, int):
             raise InvalidParameter(f"robots must be an int, got {self.robots!r}")
         if not 1 <= self.robots <= MAX_ROBOTS:
@@ -172,7 +178,9 @@ def _swarm_of(spec: FloorSpec) -> str:
 def run_world(spec: FloorSpec, port: int, out: Path) -> None:
     """Publish every robot's pose at mocap rate for ``duration_s``; take commands and plans."""
     n, swarm = spec.robots, _swarm_of(spec)
-    t = Transport(TransportConfig(swarm=swarm, listen=(f"tcp/127.0.0.1:{port}",))).start()
+    mode = "router" if spec.topology == "star" else "peer"
+    cfg = TransportConfig(swarm=swarm, mode=mode, listen=(f"tcp/127.0.0.1:{port}",))
+    t = Transport(cfg).start()
     try:
         commands = t.subscribe_ring(keys.commands_all(swarm), capacity=8 * n)
         plans = t.subscribe_pull(keys.plans_all(swarm), capacity=8 * (n + 1))
@@ -233,15 +241,29 @@ def run_world(spec: FloorSpec, port: int, out: Path) -> None:
     )
 
 
+def _start_when_listening(cfg: TransportConfig) -> Transport:
+    """A client cannot open its session before the router listens: retry until the join bound."""
+    deadline = time.monotonic() + JOIN_TIMEOUT_S
+    while True:
+        try:
+            return Transport(cfg).start()
+        except TransportError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
+
+
 def run_agent(spec: FloorSpec, robot_id: int, port: int, listen_port: int, out: Path) -> None:
     """Answer poses with commands and plans at their rates until the poses stop."""
     s = _swarm_of(spec)
+    star = spec.topology == "star"
     cfg = TransportConfig(
         swarm=s,
-        listen=(f"tcp/127.0.0.1:{listen_port}",),
+        mode="client" if star else "peer",
+        listen=() if star else (f"tcp/127.0.0.1:{listen_port}",),
         connect=(f"tcp/127.0.0.1:{port}",),
     )
-    t = Transport(cfg).start()
+    t = _start_when_listening(cfg)
     try:
         mocap = t.subscribe_wait(keys.mocap(s, robot_id), capacity=8)
         plans = t.subscribe_pull(
@@ -366,6 +388,7 @@ def measure_floor(spec: FloorSpec) -> dict[str, Any]:
         "robots": spec.robots,
         "pattern": spec.pattern,
         "codec": spec.codec,
+        "topology": spec.topology,
         "world_cpu_ms_per_s": world["cpu_ms_per_s"],
         "agent_cpu_ms_per_s": sum(agent_cpu) / len(agent_cpu),
         "agent_cpu_max_ms_per_s": max(agent_cpu),

@@ -42,6 +42,7 @@ from zform.runtime.roundtrip import cpu_seconds
 from zform.runtime.security import MONITOR, load_credentials, load_team, transport_settings
 from zform.runtime.transport import (
     NO_FAULTS,
+    TOPOLOGIES,
     FaultConfig,
     Inbox,
     PullInbox,
@@ -115,8 +116,11 @@ class Launcher:
         scoped: bool = False,
         rt_priority: int = 0,
         plan_priority: int | None = None,
+        topology: str = "mesh",
     ) -> None:
         self.scenario_arg = scenario_arg
+        if topology not in TOPOLOGIES:
+            raise InvalidParameter(f"topology must be one of {TOPOLOGIES}, got {topology!r}")
         # Agents at rt_priority, the world one level above (zform.runtime.realtime); the
         # agents' replans at plan_priority (None: their default, one below rt_priority).
         self.rt_priority = check_priority(rt_priority)
@@ -139,6 +143,8 @@ class Launcher:
         if self.team is not None and agents > self.team.agents:
             raise InvalidParameter(f"{agents} agents: the credentials hold {self.team.agents}")
         self.swarm = self.team.swarm if self.team else swarm or f"up-{uuid.uuid4().hex[:8]}"
+        # The secure profile is always a star: its router verifies every user (its ACL).
+        self.topology = "star" if self.team else topology
         # Without a folder of the caller's, logs and per-process files go to a temporary one,
         # which :meth:`discard_workdir` removes once the caller no longer needs it.
         self.temporary_workdir = workdir is None
@@ -197,6 +203,7 @@ class Launcher:
                 str(self.workdir / "report.json"),
                 *common,
                 *self._credential_args("world"),
+                *(["--router"] if self.topology == "star" and not self.team else []),
                 *self._priority_args(WORLD_PRIORITY_OFFSET),
             ],
         )
@@ -210,7 +217,7 @@ class Launcher:
                     str(i),
                     "--endpoint",
                     self.endpoint,
-                    *self._listen_args(i),
+                    *self._link_args(i),
                     "--clock",
                     self.clock,
                     "--stats",
@@ -260,10 +267,14 @@ class Launcher:
     def _plan_priority_args(self) -> list[str]:
         return [] if self.plan_priority is None else ["--plan-priority", str(self.plan_priority)]
 
-    def _listen_args(self, robot_id: int) -> list[str]:
-        # A secure agent is a client of the world's router and listens on nothing.
-        port = self._agent_ports[robot_id - 1]
-        return [] if self.team else ["--listen", f"tcp/127.0.0.1:{port}"]
+    def _link_args(self, robot_id: int) -> list[str]:
+        # In a star an agent is a client of the world's router and listens on nothing (the
+        # secure profile's credentials set its mode themselves).
+        if self.team:
+            return []
+        if self.topology == "star":
+            return ["--mode", "client"]
+        return ["--listen", f"tcp/127.0.0.1:{self._agent_ports[robot_id - 1]}"]
 
     def _credential_args(self, principal: str) -> list[str]:
         return ["--credentials", str(self.team.path_of(principal))] if self.team else []
@@ -449,6 +460,7 @@ class Launcher:
         doc: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {}
         runtime = doc.setdefault("runtime", {})
         runtime["pids"] = self.pids()
+        runtime["topology"] = self.topology
         messages: dict[str, Any] = {"sent": {}, "received": {}, "missed": {}, "dropped": {}}
         misses = int(runtime.get("world", {}).get("deadline_misses", 0))
         latencies: list[dict[str, float]] = []

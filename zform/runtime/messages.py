@@ -41,6 +41,7 @@ import math
 import threading
 from collections.abc import Callable, Container, Mapping
 from dataclasses import dataclass, field
+from itertools import repeat
 from typing import Any, Final, TypeVar
 
 import msgpack
@@ -205,11 +206,13 @@ def _float_list(value: Any, name: str, length: int | None) -> list[float]:
         raise InvalidMessage("bad_type", f"{name}: expected array, got {type(value).__name__}")
     if length is not None and len(value) != length:
         raise InvalidMessage("bad_shape", f"{name}: expected {length} elements, got {len(value)}")
-    for element in value:
-        if not isinstance(element, float):
-            raise InvalidMessage(
-                "bad_type", f"{name}: expected float elements, got {type(element).__name__}"
-            )
+    # The check runs in C (map, all); the loop below only finds the culprit for the message.
+    if not all(map(isinstance, value, repeat(float))):
+        for element in value:
+            if not isinstance(element, float):
+                raise InvalidMessage(
+                    "bad_type", f"{name}: expected float elements, got {type(element).__name__}"
+                )
     return value
 
 
@@ -247,6 +250,20 @@ def _matrix(
         raise InvalidMessage("not_finite", name)
     array.setflags(write=False)
     return array
+
+
+def _checked(cls: type[_M], **fields: Any) -> _M:
+    """A message of fields its decoder has just checked (each array float64, read-only, owning
+    its data, of its shape: what ``__post_init__`` would establish).
+
+    Skips the frozen dataclass's ``__init__`` (one ``object.__setattr__`` per field) and the
+    re-checks of ``__post_init__``: about half of a plan's decode (32 µs at 18 fields), run on
+    every plan every agent, the world and the launcher hear, and again in every ``encode``.
+    Every field must be given.
+    """
+    message = object.__new__(cls)
+    message.__dict__.update(fields)
+    return message
 
 
 def _int_list(d: Mapping[str, Any], name: str, lo: int, hi: int) -> list[int]:
@@ -572,7 +589,8 @@ def _ack_dict(m: AckMessage) -> dict[str, Any]:
 def _plan_from(d: Mapping[str, Any], key_id: int | None) -> PlanMessage:
     robot_id = _int(d, "robot_id", 0, MAX_ROBOT_ID)
     _check_sender(robot_id, key_id)
-    return PlanMessage(
+    return _checked(
+        PlanMessage,
         robot_id=robot_id,
         seq=_int(d, "seq", 0),
         t0=_float(d, "t0"),
@@ -604,7 +622,8 @@ def _check_horizon(m: PlanMessage) -> PlanMessage:
 def _mocap_from(d: Mapping[str, Any], key_id: int | None) -> MocapMessage:
     robot_id = _int(d, "robot_id", 0, MAX_ROBOT_ID)
     _check_sender(robot_id, key_id)
-    return MocapMessage(
+    return _checked(
+        MocapMessage,
         robot_id=robot_id,
         seq=_int(d, "seq", 0),
         time=_float(d, "time"),
@@ -617,7 +636,8 @@ def _mocap_from(d: Mapping[str, Any], key_id: int | None) -> MocapMessage:
 def _command_from(d: Mapping[str, Any], key_id: int | None) -> CommandMessage:
     robot_id = _int(d, "robot_id", 0, MAX_ROBOT_ID)
     _check_sender(robot_id, key_id)
-    return CommandMessage(
+    return _checked(
+        CommandMessage,
         robot_id=robot_id,
         seq=_int(d, "seq", 0),
         time=_float(d, "time"),

@@ -65,6 +65,12 @@ _log = logging.getLogger(__name__)
 MODES: Final = ("peer", "client", "router")
 """Zenoh session modes a Transport may use."""
 
+TOPOLOGIES: Final = ("mesh", "star")
+"""How a team's processes link up: ``mesh``, every process a peer linked to every other (gossip
+completes the mesh from one seed; the default, the user's peer-to-peer); ``star``, the world
+a router and every agent its client, so a message crosses one link to the router, which fans it
+out (the secure profile's layout; ``zform bench floor`` measures what each costs)."""
+
 MIN_LEASE_MS: Final = 100
 MAX_LEASE_MS: Final = 1000
 """Allowed transport lease, ms: at most 1 s so a silent peer is declared dead within a second."""
