@@ -96,3 +96,15 @@ def test_replan_priority_label_is_what_the_agents_report() -> None:
     assert _replan_priority_label([agent(10), agent(9)]) == "9/10"
     assert _replan_priority_label([{"scheduling": {}}]) == "0"
     assert _replan_priority_label([]) == "none"
+
+
+def test_a_benchmark_table_has_every_column_any_row_has() -> None:
+    from zform.cli.bench import markdown_section
+
+    text = markdown_section(
+        "floor", {"rows": [{"robots": 4, "share": 0.1}, {"robots": 4, "above_floor": 0.35}]}
+    )
+    header, _, first, second = [line for line in text.splitlines() if line.startswith("|")]
+    assert header == "| robots | share | above_floor |"
+    assert first == "| 4 | 0.1 | None |"
+    assert second == "| 4 | None | 0.35 |"

@@ -350,7 +350,9 @@ def markdown_section(name: str, result: dict[str, Any]) -> str:
     )
     if "rows" in result:
         rows = result["rows"]
-        keys = list(rows[0])
+        # Every column any row has, in the order they first appear (a row of another kind,
+        # such as a baseline, may carry columns the first row lacks).
+        keys = list(dict.fromkeys(k for r in rows for k in r))
         lines = ["| " + " | ".join(keys) + " |", "|" + "---|" * len(keys)]
         for r in rows:
             lines.append("| " + " | ".join(_fmt(r.get(k)) for k in keys) + " |")
