@@ -92,6 +92,7 @@ def test_sigkill_of_the_leader_fails_over(tmp_path: Path, topology: str) -> None
     doc = fly(tmp_path, LEADER_SCENARIO, [Action("kill", 0, 3.0)], topology=topology)
     rt = doc["runtime"]
     assert rt["topology"] == topology
+    assert rt["failovers"], f"no failover; the launcher's actions: {rt.get('actions')}"
     (fo,) = rt["failovers"]
     assert fo["dead_id"] == 1
     assert fo["new_leader_id"] == 2  # lowest-id live robot

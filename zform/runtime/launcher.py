@@ -280,9 +280,10 @@ class Launcher:
         return ["--credentials", str(self.team.path_of(principal))] if self.team else []
 
     def _monitor(self) -> dict[str, Any]:
-        """The launcher's own session: the team's read-only monitor in the secure profile."""
+        """The launcher's own session: the team's read-only monitor in the secure profile, a
+        client of the world's router in a star (as every agent), a peer in a mesh."""
         if self.team is None:
-            return {}
+            return {"mode": "client"} if self.topology == "star" else {}
         return transport_settings(load_credentials(self.team.path_of(MONITOR)))
 
     def _fault_args(self) -> list[str]:
