@@ -84,11 +84,7 @@ def _env(name: str, value: str | None) -> Iterator[None]:
 
 
 def _run(
-    scenario_arg: str,
-    n: int,
-    rt_priority: int,
-    plan_priority: int | None = None,
-    topology: str = "mesh",
+    scenario_arg: str, n: int, rt_priority: int, plan_priority: int | None = None
 ) -> dict[str, Any]:
     sc = load_scenario(scenario_arg)
     launcher = Launcher(
@@ -99,7 +95,6 @@ def _run(
         actions=[],
         rt_priority=rt_priority,
         plan_priority=plan_priority,
-        topology=topology,
     )
     doc = _run_and_discard(launcher)
     rt = doc.get("runtime", {})

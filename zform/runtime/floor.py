@@ -49,7 +49,8 @@ from zform.runtime.messages import (
     encode_mocap,
 )
 from zform.runtime.roundtrip import cpu_seconds, usable_cpus
-from zform.runtime.transport import TOPOLOGIES, Transport, TransportConfig, free_tcp_ports
+from zform.runtime.transport import Transport, TransportConfig, check_topology, free_tcp_ports
+from zform.scenario import RatesSpec
 
 PLAN_ORDER = 10  # the paper's order-10 polynomials: plans carry 4 x 11 coefficients
 JOIN_TIMEOUT_S = 20.0  # every agent present at the world within this, or the run fails
@@ -72,8 +73,9 @@ class FloorSpec:
     codec : encode and decode every message with the real codecs (else bytes only)
     mocap_hz, command_hz, plan_hz : rates, Hz (the paper's by default)
     topology : ``"mesh"``: peers, each agent listening and gossip completing the mesh (as
-        ``zform up``); ``"star"``: the world a Zenoh router, the agents its clients (as ``zform
-        up --secure``), so each message crosses one link to the router and is fanned out there
+        ``zform up``); ``"star"``: the world a Zenoh router, the agents its clients (as
+        ``zform up --topology star`` and the secure profile), so each message crosses one
+        link to the router and is fanned out there
     swarm : Zenoh key scope of the run; None: :func:`measure_floor` draws a fresh one, so
         that two runs on one network never mix
     """
@@ -83,15 +85,14 @@ class FloorSpec:
     commands: bool = True
     plans: bool = True
     codec: bool = False
-    mocap_hz: float = 150.0
-    command_hz: float = 50.0
-    plan_hz: float = 40.0
+    mocap_hz: float = RatesSpec.mocap_hz
+    command_hz: float = RatesSpec.command_hz
+    plan_hz: float = RatesSpec.plan_hz
     topology: str = "mesh"
     swarm: str | None = None
 
     def __post_init__(self) -> None:
-        if self.topology not in TOPOLOGIES:
-            raise InvalidParameter(f"topology must be one of {TOPOLOGIES}, got {self.topology!r}")
+        check_topology(self.topology)
         if isinstance(self.robots, bool) or not isinstance(self.robots, int):
             raise InvalidParameter(f"robots must be an int, got {self.robots!r}")
         if not 1 <= self.robots <= MAX_ROBOTS:
@@ -347,31 +348,34 @@ def measure_floor(spec: FloorSpec) -> dict[str, Any]:
     with tempfile.TemporaryDirectory(prefix="zform-floor-") as tmp:
         folder = Path(tmp)
 
-        def spawn(*args: str) -> subprocess.Popen[bytes]:
-            return subprocess.Popen(
-                [sys.executable, "-m", "zform.runtime.floor", *args],
-                stdin=subprocess.DEVNULL,
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.PIPE,
-                start_new_session=True,
-                env=env,
-            )
+        def spawn(name: str, *args: str) -> tuple[str, subprocess.Popen[bytes]]:
+            # stderr to a file: a pipe nobody reads while the parent waits on another child
+            # would block a chatty child once full.
+            with open(folder / f"{name}.log", "wb") as log:
+                proc = subprocess.Popen(
+                    [sys.executable, "-m", "zform.runtime.floor", *args],
+                    stdin=subprocess.DEVNULL,
+                    stdout=subprocess.DEVNULL,
+                    stderr=log,
+                    start_new_session=True,
+                    env=env,
+                )
+            return name, proc
 
-        named = [("world", spawn("world", spec_json, str(port), str(folder / "world.json")))]
+        named = [spawn("world", "world", spec_json, str(port), str(folder / "world.json"))]
         for i, listen in enumerate(agent_ports, start=1):
             out = str(folder / f"a{i}.json")
             named.append(
-                (f"agent {i}", spawn("agent", spec_json, str(i), str(port), str(listen), out))
+                spawn(f"agent{i}", "agent", spec_json, str(i), str(port), str(listen), out)
             )
         bound_s = JOIN_TIMEOUT_S + spec.duration_s + EXIT_MARGIN_S
         deadline = time.monotonic() + bound_s
         try:
             for name, p in named:
-                _, err = p.communicate(timeout=max(0.1, deadline - time.monotonic()))
+                p.wait(timeout=max(0.1, deadline - time.monotonic()))
                 if p.returncode != 0:
-                    raise TransportError(
-                        f"floor {name} exited {p.returncode}: {err.decode(errors='replace')[-400:]}"
-                    )
+                    err = (folder / f"{name}.log").read_text(errors="replace")[-400:]
+                    raise TransportError(f"floor {name} exited {p.returncode}: {err}")
         except subprocess.TimeoutExpired as exc:
             raise TransportError(f"floor run outlived its {bound_s:.0f} s bound") from exc
         finally:

@@ -42,12 +42,12 @@ from zform.runtime.roundtrip import cpu_seconds
 from zform.runtime.security import MONITOR, load_credentials, load_team, transport_settings
 from zform.runtime.transport import (
     NO_FAULTS,
-    TOPOLOGIES,
     FaultConfig,
     Inbox,
     PullInbox,
     Transport,
     TransportConfig,
+    check_topology,
     free_tcp_ports,
 )
 from zform.scenario import Scenario
@@ -119,8 +119,7 @@ class Launcher:
         topology: str = "mesh",
     ) -> None:
         self.scenario_arg = scenario_arg
-        if topology not in TOPOLOGIES:
-            raise InvalidParameter(f"topology must be one of {TOPOLOGIES}, got {topology!r}")
+        check_topology(topology)
         # Agents at rt_priority, the world one level above (zform.runtime.realtime); the
         # agents' replans at plan_priority (None: their default, one below rt_priority).
         self.rt_priority = check_priority(rt_priority)

@@ -71,6 +71,14 @@ completes the mesh from one seed; the default, the user's peer-to-peer); ``star`
 a router and every agent its client, so a message crosses one link to the router, which fans it
 out (the secure profile's layout; ``zform bench floor`` measures what each costs)."""
 
+
+def check_topology(topology: str) -> str:
+    """Return ``topology`` if it is one of :data:`TOPOLOGIES`, else raise InvalidParameter."""
+    if topology not in TOPOLOGIES:
+        raise InvalidParameter(f"topology must be one of {TOPOLOGIES}, got {topology!r}")
+    return topology
+
+
 MIN_LEASE_MS: Final = 100
 MAX_LEASE_MS: Final = 1000
 """Allowed transport lease, ms: at most 1 s so a silent peer is declared dead within a second."""
