@@ -466,7 +466,7 @@ def trade_step(
     *,
     may_propose: ArrayLike,
     score: ArrayLike,
-    propose_timeout: float = 0.25,
+    propose_timeout: float | ArrayLike = 0.25,
 ) -> TradeState:
     """One tick of the two-sided trade handshake for B robots (pure, vectorised).
 
@@ -500,7 +500,7 @@ def trade_step(
     view : TradeView, (B, K) fields; the column of a robot's own id is ignored
     may_propose : (B,) bool array, robots allowed to start a proposal this tick
     score : (B, K) array, lower is a better partner (e.g. ``v.w``)
-    propose_timeout : float, s
+    propose_timeout : float or (B,) array, s: how long a proposer waits for the answer
 
     Returns
     -------
@@ -561,7 +561,8 @@ def trade_step(
     proposing = phase == PROPOSING
     seen_accept = p_valid & (p_phase == ACCEPTING) & p_points_me & (p_epoch == epoch)
     do_commit = proposing & seen_accept
-    do_abort = proposing & ~seen_accept & (((t - state.since) > propose_timeout) | ~p_alive)
+    timeout = np.asarray(propose_timeout, dtype=np.float64)
+    do_abort = proposing & ~seen_accept & (((t - state.since) > timeout) | ~p_alive)
 
     # --- COMMITTED ------------------------------------------------------------------
     committed = phase == COMMITTED

@@ -80,6 +80,7 @@ SAFE_DECELERATION = 2.0
 # --------------------------------------------------------------------------- exact precomputation
 
 
+@lru_cache(maxsize=16)
 def _exact_operators(
     order: int, horizon: float, kappa: tuple[float, ...], l: int
 ) -> tuple[poly.ExactMatrix, poly.ExactMatrix]:
@@ -190,11 +191,17 @@ class FollowerSolver:
         # would cost ~3e-6 m; the two stages keep the error near 1e-12 m.
         nodes, weights = self._quadrature
         p = self.order
-        n = p + 1
         phi = np.polynomial.legendre.legvander(2.0 * nodes / self.horizon - 1.0, p)  # (Q, n)
         gram = phi.T @ (weights[:, np.newaxis] * phi)
         stage1 = np.linalg.solve(gram, (weights[:, np.newaxis] * phi).T).T  # (Q, n)
         stage1 = np.concatenate([float(k) * stage1 for k in self.kappa], axis=0)  # (K*Q, n)
+        stage2 = poly.to_float(self._stage2_exact)
+        return np.ascontiguousarray(stage1), np.ascontiguousarray(stage2.T)
+
+    @cached_property
+    def _stage2_exact(self) -> poly.ExactMatrix:
+        """D^-1 M_L exactly: monomial coefficients from the Legendre ones of D alpha."""
+        n = self.order + 1
         kap = [Fraction(k) for k in self.kappa]
         dmat = [
             [
@@ -205,10 +212,38 @@ class FollowerSolver:
             ]
             for i in range(n)
         ]
-        stage2 = poly.to_float(
-            poly.exact_solve(dmat, poly.legendre_to_monomial_exact(p, self.horizon))
-        )
-        return np.ascontiguousarray(stage1), np.ascontiguousarray(stage2.T)
+        return poly.exact_solve(dmat, poly.legendre_to_monomial_exact(self.order, self.horizon))
+
+    @cached_property
+    def _feasible_stage2(self) -> FloatArray:
+        # (I - Z E) D^-1 M_L, composed exactly and rounded once: D^-1 alone has entries ~2e8
+        # in the directions (a + b t) exp(-3 t) the cost barely sees, which I - Z E removes.
+        projector, _ = _exact_operators(self.order, self.horizon, self.kappa, self.continuity)
+        composite = poly.to_float(poly.exact_matmul(projector, self._stage2_exact))
+        return np.ascontiguousarray(composite.T)
+
+    def project_feasible(self, samples: ArrayLike) -> FloatArray:
+        """``(I - Z E) project(samples)``, without the projection's large intermediate.
+
+        The follower's plan depends on a target only through this image (``solve`` applies
+        ``I - Z E``, a projector), so ``solve(project_feasible(f), d)`` equals
+        ``solve(project(f), d)``, to ~1e-12 m instead of ~1e-4 m for a target f that is not a
+        polynomial (a kink makes ``project`` put ~1e9 into the near-null directions).
+
+        Parameters
+        ----------
+        samples : (..., len(kappa), Q) array, as for :meth:`project`
+
+        Returns
+        -------
+        (..., p+1) array
+        """
+        s = np.asarray(samples, dtype=np.float64)
+        k, q = len(self.kappa), self.nodes.shape[0]
+        if s.shape[-2:] != (k, q):
+            raise InvalidParameter(f"samples: expected shape (..., {k}, {q}), got {s.shape}")
+        stage1, _ = self._projection_stages
+        return np.matmul(np.matmul(s.reshape(*s.shape[:-2], k * q), stage1), self._feasible_stage2)
 
     def project(self, samples: ArrayLike) -> FloatArray:
         """H-weighted projection of a target f onto order-p polynomials (PAPER-NOTES §6).

@@ -18,7 +18,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
-from zform.errors import InvalidScenario
+from zform.errors import InvalidParameter, InvalidScenario
+from zform.team.separation import SeparationConfig
 
 ALLOWED_TOP = {
     "name",
@@ -36,6 +37,7 @@ ALLOWED_TOP = {
     "network",
     "control",
     "bounds",
+    "safety",
 }
 
 
@@ -75,6 +77,8 @@ class FormationSpec:
     assignment: str  # "local" | "optimal"
     progress: str  # "linear" | "constant-snap"
     shapes: tuple[ShapeStep, ...]
+    # The paper requires h >= Δ; a scenario may fly below it only by saying so (reported).
+    allow_range_below_delta: bool = False
 
 
 @dataclass(frozen=True)
@@ -111,7 +115,10 @@ class NetworkSpec:
 
     loss: float = 0.0
     delay_ms: float = 0.0
-    jitter_ms: float = 0.0
+    jitter_ms: float = 0.0  # the delay is uniform in delay ± jitter (never below 0)
+    # Mean run of consecutive losses (Gilbert-Elliott: all lost in the bad state, none in the
+    # good one, overall loss equal to ``loss``); 0: independent losses.
+    burst_messages: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -156,6 +163,7 @@ class Scenario:
     network: NetworkSpec = field(default_factory=NetworkSpec)
     control: ControlSpec = field(default_factory=ControlSpec)
     bounds: BoundsSpec | None = None
+    safety: SeparationConfig = field(default_factory=SeparationConfig)
     source: str | None = None
 
     @property
@@ -172,13 +180,23 @@ class Scenario:
         loss: float | None = None,
         delay_ms: float | None = None,
         jitter_ms: float | None = None,
+        burst_messages: float | None = None,
         robots: int | None = None,
+        safety: bool | None = None,
+        allow_range_below_delta: bool | None = None,
     ) -> Scenario:
         """Return a copy with CLI overrides applied and validated."""
         s = self
+        if allow_range_below_delta is not None:
+            s = replace(
+                s, formation=replace(s.formation, allow_range_below_delta=allow_range_below_delta)
+            )
         if range_m is not None:
             _check_positive(s.source, "formation.range_m", range_m)
             s = replace(s, formation=replace(s.formation, range_m=float(range_m)))
+            _check_range(s.source, s.formation)
+        if safety is not None:
+            s = replace(s, safety=replace(s.safety, enabled=bool(safety)))
         if assignment is not None:
             _check_choice(s.source, "formation.assignment", assignment, ("local", "optimal"))
             s = replace(s, formation=replace(s.formation, assignment=assignment))
@@ -210,6 +228,9 @@ class Scenario:
         if jitter_ms is not None:
             _check_nonneg(s.source, "network.jitter_ms", jitter_ms)
             net = replace(net, jitter_ms=float(jitter_ms))
+        if burst_messages is not None:
+            _check_burst(s.source, burst_messages)
+            net = replace(net, burst_messages=float(burst_messages))
         s = replace(s, network=net)
         if robots is not None:
             if robots < 2 or robots > 64:
@@ -292,8 +313,10 @@ def scenario_from_mapping(data: dict[str, Any], source: str | None = None) -> Sc
     network = _section(source, "network", data.get("network", {}), NetworkSpec, nonneg=True)
     if network.loss >= 1.0:
         raise InvalidScenario(source, "network.loss", "a probability in [0, 1)", network.loss)
+    _check_burst(source, network.burst_messages)
     control = _section(source, "control", data.get("control", {}), ControlSpec, nonneg=False)
     bounds = _bounds(source, data["bounds"]) if "bounds" in data else None
+    safety = _safety(source, data.get("safety", {}))
     last_end = max((s.start_s + s.duration_s for s in formation.shapes[1:]), default=0.0)
     if last_end > duration:
         raise InvalidScenario(
@@ -315,6 +338,7 @@ def scenario_from_mapping(data: dict[str, Any], source: str | None = None) -> Sc
         network=network,
         control=control,
         bounds=bounds,
+        safety=safety,
         source=source,
     )
 
@@ -396,6 +420,7 @@ def _formation(source: str | None, f: Any, robots: int) -> FormationSpec:
             "assignment",
             "progress",
             "shapes",
+            "allow_range_below_delta",
         },
     )
     d_r = _float(
@@ -463,9 +488,73 @@ def _formation(source: str | None, f: Any, robots: int) -> FormationSpec:
             source, "formation.progress", f.get("progress", "linear"), ("linear", "constant-snap")
         ),
         shapes=tuple(steps),
+        allow_range_below_delta=_bool(
+            source,
+            "formation.allow_range_below_delta",
+            f.get("allow_range_below_delta", False),
+        ),
     )
+    _check_range(source, spec)
     _check_shapes(source, spec, robots)
     return spec
+
+
+def _check_range(source: str | None, spec: FormationSpec) -> None:
+    """h >= Δ (Sect. IV): below it two robots can close in before they hear each other."""
+    if spec.range_m < spec.delta_m - 1e-9 and not spec.allow_range_below_delta:
+        raise InvalidScenario(
+            source,
+            "formation.range_m",
+            f">= formation.delta_m = {spec.delta_m:.4f} m (the paper's h >= Δ), or "
+            "formation.allow_range_below_delta = true (--allow-range-below-delta)",
+            spec.range_m,
+        )
+
+
+def _check_burst(source: str | None, burst: float) -> None:
+    if burst != 0.0 and not 1.0 <= burst <= 1e4:
+        raise InvalidScenario(
+            source,
+            "network.burst_messages",
+            "0 (independent losses) or a mean run in [1, 1e4]",
+            burst,
+        )
+
+
+SAFETY_FLOATS = (
+    "separation_m",
+    "tracking_error_m",
+    "deviation_accel",
+    "max_age_s",
+    "clock_offset_s",
+    "max_accel",
+    "gain",
+    "wall_margin_m",
+    "step_s",
+)
+
+
+def _safety(source: str | None, t: Any) -> SeparationConfig:
+    """The ``[safety]`` section: the separation layer (zform.team.separation)."""
+    _table(source, "safety", t)
+    _no_unknown(source, "safety", t, {"enabled", "box_min", "box_max", *SAFETY_FLOATS})
+    values: dict[str, Any] = {}
+    if "enabled" in t:
+        values["enabled"] = _bool(source, "safety.enabled", t["enabled"])
+    for key in SAFETY_FLOATS:
+        if key in t:
+            values[key] = _float(source, f"safety.{key}", t[key], 0.0, 1e4)
+    for key in ("box_min", "box_max"):
+        if key in t:
+            raw = t[key]
+            if not isinstance(raw, list) or len(raw) != 3:
+                raise InvalidScenario(source, f"safety.{key}", "a list [x, y, z] of numbers", raw)
+            values[key] = tuple(_float(source, f"safety.{key}", v, -1e4, 1e4) for v in raw)
+    try:
+        return replace(SeparationConfig(), **values)
+    except InvalidParameter as exc:
+        field_name = str(exc).split(":", 1)[0]
+        raise InvalidScenario(source, field_name, str(exc).split(": ", 1)[-1]) from exc
 
 
 def _check_shapes(source: str | None, spec: FormationSpec, robots: int) -> None:
@@ -610,6 +699,12 @@ def _float(source: str | None, fld: str, v: Any, lo: float, hi: float) -> float:
     if not math.isfinite(x) or not lo <= x <= hi:
         raise InvalidScenario(source, fld, f"a finite number in [{lo:g}, {hi:g}]", v)
     return x
+
+
+def _bool(source: str | None, fld: str, v: Any) -> bool:
+    if not isinstance(v, bool):
+        raise InvalidScenario(source, fld, "true or false", v)
+    return v
 
 
 def _int(source: str | None, fld: str, v: Any, lo: int, hi: int) -> int:

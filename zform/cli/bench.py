@@ -321,23 +321,19 @@ DESCRIPTIONS = {
     "with each model's drag. Tolerance: 3 ticks of time shift at the run's peak speed and rate "
     "(zform's semi-implicit Euler is first order). Cost per simulated second side by side, 1 ms "
     "ticks: RotorPy steps one vehicle at a time, zform N vehicles in one batch.",
-    "faults": "Study 1 (`square-to-line`) in the in-process simulator with injected plan-message "
-    "loss and one-way delay (quantised to the 25 ms plan period, no jitter); 500 trials per "
-    "cell unless `--trials` is given, seeds 0..trials-1 in every cell. The trade handshake is "
-    "checked at every plan step from the global state: perm_violations counts plan steps "
-    "where the slots held or in transit were not a permutation (two robots holding or heading "
-    "for one slot), owner_conflicts steps where two robots owned one slot; aborts/reclaims "
-    "are proposals given up and acceptors taking their own slot back (max per trial); "
-    "stuck_max counts handshakes longer than 1 s, unfinished_max robots still inside one at "
-    "the end, longest_handshake_s the longest time a robot spent inside one. With a fixed "
-    "leader floor of 0.5 the 100 ms cells collided in 356/149/320 of 500 trials: the formation "
-    "loop itself lost stability (also with the Hungarian rule, no trade at all). The floor now "
-    "grows with the age of the followers' plans (zform.confidence.FOLLOWER_WEIGHT_BOUND), which "
-    "clears 100 ms without loss. What remains at 100 ms with loss is the handshake's latency: "
-    "a trade needs four one-way trips (>= 0.5 s at 100 ms, more with retries after a loss) while "
-    "the two robots keep closing in along the transition; with 4x slower transitions 0.3/100 ms "
-    "had no collision in 100 trials. The handshake guarantees the permutation at every instant "
-    "(perm_violations 0 in every cell), not the separation.",
+    "faults": "The in-process simulator under injected message faults (zform.sim.bench): "
+    "Study 1 (`square-to-line`) over one-way delay x loss, a jitter cell (delay uniform in "
+    "50-150 ms) and a burst cell (Gilbert-Elliott, mean run 5 messages) at loss 0.1, the "
+    "worst cell again on seeds from 10000, then the other scenarios at 0 / 100 / 300 ms with "
+    "loss 0.1 (none at 0 ms). Every cell with the separation layer (`layer` on) and without "
+    "it (off, the baseline), in the same run, on the same seeds. Faults apply to every plan "
+    "message (which carries the trade handshake). `converged_pct`: every scheduled shape "
+    "reached (shape and centroid errors < 0.1 m) before the next change starts and held at "
+    "the end (zform.team.progress); `rms_vs_nofault` and `to_shape_vs_nofault_s` compare "
+    "with the same layer setting's no-fault cell (time to shape: the worst shape's median "
+    "excess; inf when a shape was never reached); `below_0.6m` counts trials whose minimum "
+    "separation fell below 0.6 m; `layer_plans_changed` counts replans whose plan the "
+    "layer changed.",
 }
 
 

@@ -77,7 +77,22 @@ def sim(
     ] = None,
     loss: Annotated[float | None, typer.Option(help="plan message loss probability")] = None,
     delay: Annotated[float | None, typer.Option(help="plan message delay, ms")] = None,
-    jitter: Annotated[float | None, typer.Option(help="plan message delay jitter, ms")] = None,
+    jitter: Annotated[
+        float | None, typer.Option(help="plan message delay jitter: delay ± jitter, ms")
+    ] = None,
+    burst: Annotated[
+        float | None,
+        typer.Option(help="mean run of consecutive losses, messages (Gilbert-Elliott; 0: none)"),
+    ] = None,
+    safety: Annotated[
+        bool | None,
+        typer.Option(
+            "--safety/--no-safety", help="the separation layer (default: the scenario's [safety])"
+        ),
+    ] = None,
+    allow_range_below_delta: Annotated[
+        bool, typer.Option(help="fly with h below Δ (the paper requires h >= Δ); reported")
+    ] = False,
     workers: Annotated[int, typer.Option(min=1, max=64, help="worker processes")] = 2,
     json_path: Annotated[
         Path | None, typer.Option("--json", help="write the JSON report here")
@@ -103,6 +118,9 @@ def sim(
         loss=loss,
         delay_ms=delay,
         jitter_ms=jitter,
+        burst_messages=burst,
+        safety=safety,
+        allow_range_below_delta=allow_range_below_delta or None,
     )
     try:
         with Progress(console=console, transient=True, disable=trials < 2) as bar:

@@ -111,6 +111,13 @@ def json_ready(obj: Any) -> Any:
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
 
+def _seconds(summary: RunSummary) -> str:
+    times = summary.median_time_to_shape_s
+    if not times:
+        return "no shape change"
+    return ", ".join("not reached" if v is None else f"{v:.2f} s" for v in times)
+
+
 def print_summary(scenario: str, summary: RunSummary, console: Console | None = None) -> None:
     """The human summary table at the end of a run."""
     console = console or Console()
@@ -123,10 +130,13 @@ def print_summary(scenario: str, summary: RunSummary, console: Console | None = 
         ("collisions (contact < physical diameter)", f"{summary.collisions}"),
         ("near misses (inside d_r sphere or downwash ellipsoid)", f"{summary.near_misses}"),
         ("minimum separation", _metres(summary.min_separation_m)),
-        ("converged to the target shape", f"{summary.converged}/{summary.trials}"),
+        ("converged: every shape reached in its window", f"{summary.converged}/{summary.trials}"),
+        ("median time to each shape after its change starts", _seconds(summary)),
         ("max final shape error", _metres(summary.max_final_shape_error_m)),
         ("RMS shape error", _metres(summary.rms_shape_error_m)),
+        ("max tracking error of g(t)", _metres(summary.max_tracking_error_m)),
         ("max swaps in a trial", f"{summary.max_swaps}"),
+        ("separation layer: plans changed", f"{summary.safety_interventions}"),
         ("wall time", f"{summary.wall_s:.1f} s"),
         ("verdict", verdict),
     ]

@@ -58,6 +58,9 @@ class MemoryBus:
     plan_period_s : δ (1/40 s)
     loss : probability a message is lost
     delay_s, jitter_s : mean one-way delay and its uniform jitter (± jitter)
+    burst_messages : mean run of consecutive losses on a link (Gilbert-Elliott: a link in
+        its bad state loses every message, in its good state none; the overall loss is
+        ``loss``); 0 for independent losses
     lease_s : a sender silent for longer is declared dead (presence, A3 plus liveliness)
     streams : per-trial random streams
     """
@@ -72,6 +75,7 @@ class MemoryBus:
         loss: float = 0.0,
         delay_s: float = 0.0,
         jitter_s: float = 0.0,
+        burst_messages: float = 0.0,
         lease_s: float = 0.5,
         streams: TrialStreams,
     ) -> None:
@@ -82,6 +86,8 @@ class MemoryBus:
         self.loss = loss
         self.delay_s = delay_s
         self.jitter_s = jitter_s
+        self.burst = burst_loss_rates(loss, burst_messages)
+        self.link_bad = np.zeros((trials, robots, robots + 1), dtype=bool)
         self.lease_ticks = max(1, int(np.ceil(lease_s / plan_period_s)))
         max_age = 1 + int(np.ceil((delay_s + jitter_s) / plan_period_s)) + 1
         self.depth = max_age + 1
@@ -123,7 +129,13 @@ class MemoryBus:
             age = np.rint(np.maximum(delay, 0.0) / self.period).astype(np.int64)
             age = np.minimum(age, self.depth - 1)
             candidate = self.tick - age
-            arrived = self.streams.uniform("loss", shape[1:]) >= self.loss
+            u_loss = self.streams.uniform("loss", shape[1:])
+            if self.burst is None:
+                arrived = u_loss >= self.loss
+            else:
+                enter, leave = self.burst
+                self.link_bad = np.where(self.link_bad, u_loss >= leave, u_loss < enter)
+                arrived = ~self.link_bad
         # A dead sender sends nothing after its last tick; nothing exists before tick 0.
         sent = (candidate <= self.last_sent[:, None, :]) & (candidate >= 0)
         arrived &= sent
@@ -151,3 +163,17 @@ class MemoryBus:
         alive = (self.tick - self.last_sent) <= self.lease_ticks  # (T, K)
         alive_v = np.repeat(alive, self.robots, axis=0)
         return NeighbourView(latest=self.inbox, valid=held, alive=alive_v)
+
+
+def burst_loss_rates(loss: float, burst_messages: float) -> tuple[float, float] | None:
+    """Gilbert-Elliott transition probabilities (good -> bad, bad -> good) per message for an
+    overall ``loss`` and a mean bad run of ``burst_messages``; None for independent losses.
+
+    The bad state lasts a geometric number of messages with mean 1 / leave; its stationary
+    probability ``enter / (enter + leave)`` is the loss.
+    """
+    if burst_messages <= 0.0 or loss <= 0.0:
+        return None
+    leave = 1.0 / burst_messages
+    enter = loss * leave / (1.0 - loss)
+    return min(enter, 1.0), leave

@@ -26,6 +26,7 @@ from zform.sim.bus import MemoryBus, TrialStreams
 from zform.sim.handshake import HandshakeMonitor
 from zform.team.agent_core import AgentBatch, AgentConfig, virtual_leader_broadcast
 from zform.team.broadcast import PlanBroadcast
+from zform.team.progress import CONVERGED_TOLERANCE_M, ShapeProgress, median_or_nan
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.team.world_core import FailsafeConfig, WorldBatch
 from zform.vehicle.params import VehicleParams, load_vehicle
@@ -33,7 +34,8 @@ from zform.vehicle.safety import SafetyMonitor
 
 FloatArray = NDArray[np.float64]
 
-CONVERGED_TOLERANCE_M = 0.1  # final shape error below which a trial counts as converged
+__all__ = ["CONVERGED_TOLERANCE_M", "Recording", "RunSummary", "TrialResult", "run_trials"]
+
 RECORD_HZ = 20.0
 
 
@@ -49,7 +51,16 @@ class TrialResult:
     rms_shape_error_m: float
     rms_shape_error_axis_m: list[float]
     swaps: int
-    converged: bool
+    converged: bool  # every shape reached in its window and held at the end (team.progress)
+    # When each shape change's shape was reached, s after its start (None: not in its window).
+    time_to_shape_s: list[float | None] = field(default_factory=list)
+    max_tracking_error_m: float = 0.0  # the formation's centroid against g(t) + its shape's
+    rms_tracking_error_m: float = 0.0
+    # The separation layer (zform.team.separation), summed over the robots.
+    safety_interventions: int = 0  # replans whose plan it changed
+    safety_filtered_s: float = 0.0  # robot-seconds flown on changed plans
+    safety_max_change_mps2: float = 0.0  # largest change of an acceleration reference
+    safety_max_shift_m: float = 0.0  # largest distance of a changed plan from the QP's
     # The trade handshake, checked at every plan step (zform.sim.handshake); the runtime
     # world does not measure these and leaves the defaults.
     permutation_violations: int = 0  # plan steps where held/in-transit slots were no permutation
@@ -97,6 +108,7 @@ def agent_config(scenario: Scenario, vehicle: VehicleParams) -> AgentConfig:
         leader_mode=scenario.leader,
         trade_timeout_s=scenario.control.trade_timeout_s,
         plan_period_s=1.0 / scenario.rates.plan_hz,
+        separation=scenario.safety,
         vehicle=vehicle,
         gains=_scaled_gains(scenario.control.position_gain_scale),
         bounds=None
@@ -172,6 +184,7 @@ def run_batch(
         loss=scenario.network.loss,
         delay_s=scenario.network.delay_ms / 1000.0,
         jitter_s=scenario.network.jitter_ms / 1000.0,
+        burst_messages=scenario.network.burst_messages,
         streams=streams,
     )
     safety = SafetyMonitor(
@@ -200,6 +213,8 @@ def run_batch(
     sending = np.ones((trials, n + 1), dtype=bool)
     sending[:, 0] = scenario.leader == "virtual"  # a robot-led team has no virtual leader
     handshakes = HandshakeMonitor(trials, n)
+    progress = ShapeProgress(schedule, traj, scenario.duration_s, trials)
+    everyone = np.ones((trials, n), dtype=bool)
     for k in range(steps + 1):
         t = k * dt
         if k >= next_mocap:
@@ -233,6 +248,13 @@ def run_batch(
                 )
                 sq_err += np.mean(e**2, axis=1)
                 err_samples += 1
+                progress.update(
+                    t,
+                    actual,
+                    agents.slot.reshape(trials, n),
+                    everyone,
+                    des.reshape(trials, n, 3) - gt[None, None, :3],
+                )
         if k % command_every == 0:
             world.apply(agents.command(t))
         if record and k % record_every == 0:
@@ -265,6 +287,10 @@ def run_batch(
     summary = safety.summary()
     swaps = agents.trades_completed.reshape(trials, n).sum(axis=1) // 2
     hs = handshakes.counts()
+    converged = progress.converged() & permutation_ok
+    to_shape = progress.time_to_shape_s()
+    sc = agents.safety
+    per_trial = lambda a: a.reshape(trials, n)  # noqa: E731
     results = [
         TrialResult(
             seed=int(seeds[i]),
@@ -275,7 +301,14 @@ def run_batch(
             rms_shape_error_m=float(rms[i]),
             rms_shape_error_axis_m=[float(x) for x in rms_axis[i]],
             swaps=int(swaps[i]),
-            converged=bool(final_err[i] < CONVERGED_TOLERANCE_M and permutation_ok[i]),
+            converged=bool(converged[i]),
+            time_to_shape_s=[float(v) if math.isfinite(v) else None for v in to_shape[i]],
+            max_tracking_error_m=float(progress.max_tracking_m[i]),
+            rms_tracking_error_m=float(progress.rms_tracking_m[i]),
+            safety_interventions=int(per_trial(sc.interventions)[i].sum()),
+            safety_filtered_s=float(per_trial(sc.filtered_s)[i].sum()),
+            safety_max_change_mps2=float(per_trial(sc.max_change_mps2)[i].max()),
+            safety_max_shift_m=float(per_trial(sc.max_shift_m)[i].max()),
             permutation_violations=int(hs.permutation_violations[i]),
             owner_conflicts=int(hs.owner_conflicts[i]),
             aborted_handshakes=int(hs.aborted[i]),
@@ -317,12 +350,27 @@ class RunSummary:
     max_swaps: int
     converged: int
     wall_s: float
+    # Median over trials of the time to reach each change's shape, s (None: no trial did).
+    median_time_to_shape_s: list[float | None] = field(default_factory=list)
+    max_tracking_error_m: float = 0.0
+    safety_interventions: int = 0
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
 
 
 def summarise(results: list[TrialResult], wall_s: float) -> RunSummary:
+    changes = max((len(r.time_to_shape_s) for r in results), default=0)
+    medians = [
+        median_or_nan(
+            [
+                v
+                for r in results
+                if k < len(r.time_to_shape_s) and (v := r.time_to_shape_s[k]) is not None
+            ]
+        )
+        for k in range(changes)
+    ]
     return RunSummary(
         trials=len(results),
         collisions=sum(r.collisions for r in results),
@@ -335,6 +383,9 @@ def summarise(results: list[TrialResult], wall_s: float) -> RunSummary:
         max_swaps=max((r.swaps for r in results), default=0),
         converged=sum(r.converged for r in results),
         wall_s=wall_s,
+        median_time_to_shape_s=[v if math.isfinite(v) else None for v in medians],
+        max_tracking_error_m=max((r.max_tracking_error_m for r in results), default=0.0),
+        safety_interventions=sum(r.safety_interventions for r in results),
     )
 
 

@@ -22,7 +22,14 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
-from zform.assignment import TradeState, TradeView, initial_trade_state, trade_step
+from zform.assignment import (
+    ACCEPTING,
+    PROPOSING,
+    TradeState,
+    TradeView,
+    initial_trade_state,
+    trade_step,
+)
 from zform.confidence import (
     LEADER_WEIGHT_FLOOR,
     confidence_weights,
@@ -48,6 +55,13 @@ from zform.team.broadcast import (
     PlanBroadcast,
 )
 from zform.team.schedule import ShapeSchedule, project_trajectory
+from zform.team.separation import (
+    FilterOutcome,
+    Neighbours,
+    SeparationConfig,
+    SeparationLayer,
+    predict,
+)
 from zform.trajectory import Trajectory
 from zform.vehicle.params import VehicleParams
 from zform.vehicle.quadrotor import AttitudeCommand
@@ -58,11 +72,19 @@ BoolArray = NDArray[np.bool_]
 
 AXES = 4  # x, y, z, yaw (eq. (1))
 MAX_HOLD_HOPS = 3  # how far a safety hold spreads from robots next to a dead one
+# Broadcast hold level of a robot that holds its shape point while a trade of its own is
+# wanted or under way (beyond MAX_HOLD_HOPS: it spreads no hold to its neighbours).
+HOLD_WAITING = MAX_HOLD_HOPS + 1
 OFF_GOAL_M = 0.05  # a shape point this far from its goal still needs Algorithm 2
 # A plan up to this many periods older than one δ counts as on time (transport latency).
 LATE_TOLERANCE_PERIODS = 0.2
 # The held lateness drops by one plan period per 20 replans (0.5 s) once plans are on time.
 LATENESS_RELEASE_PER_PLAN = 0.05
+# Late neighbour plans are continued past their horizon for ages rounded to this, s (the
+# prediction then errs by at most half of it times the neighbour's speed: < 1 mm).
+CONTINUATION_QUANTUM_S = 0.0005
+_NOW = np.zeros(1)  # the one sample time of a prediction of where a neighbour is now
+CONTINUATION_CACHE = 4096  # operators kept per batch (ages up to 2 s at the quantum)
 
 
 @dataclass(frozen=True)
@@ -85,6 +107,7 @@ class AgentConfig:
     leader_weight_floor: float = LEADER_WEIGHT_FLOOR  # least c_i,leader when heard (confidence.py)
     stale_s: float = 0.5  # a neighbour plan older than this is not used (several lost messages)
     plan_period_s: float = 1.0 / 40.0  # δ: replan period, s (A2)
+    separation: SeparationConfig = field(default_factory=SeparationConfig)  # zform.team.separation
 
     @property
     def solver(self) -> FollowerSolver:
@@ -195,6 +218,11 @@ class AgentBatch:
         self.hazard = np.zeros(b, dtype=bool)
         self.lateness = np.zeros(b)  # held plan age of the followers heard, in extra periods
         self.hold_level = np.zeros(b, dtype=np.int64)
+        self.waiting = np.zeros(b, dtype=bool)  # holding the shape point for a trade
+        self.link_age_s = np.zeros(b)  # held age of the robots' plans heard, s
+        self.separation = SeparationLayer(config.separation, self.solver)
+        self._continuations: dict[int, FloatArray] = {}
+        self.safety = SafetyCounters.zeros(b)
 
     @property
     def plan_coefficients(self) -> FloatArray:
@@ -276,8 +304,8 @@ class AgentBatch:
             dead_gap = np.linalg.norm(at - position[:, None, :], axis=-1)
             dead_near = flying_dead & (dead_gap < cfg.hazard_radius_m)
             level = np.where(np.any(dead_near, axis=1), 1, level)
-        self.hold_level = level
         self.hazard = level > 0
+        self.hold_level = np.where(self.hazard, level, np.where(self.waiting, HOLD_WAITING, 0))
         entering = self.hazard & ~was
         if np.any(entering):
             # The plan lags the shape point (by 2/3 s at constant speed with κ of Sect. V):
@@ -287,11 +315,15 @@ class AgentBatch:
             self.shape_point = np.where(entering[:, None], here - g_now[None, :], self.shape_point)
 
         # Own shape point q_i(t) by eq. (8) toward the goal of the owned slot (hold in transit).
+        # Eq. (8) with Algorithm 2 assumes trades take no time; while a trade of this robot is
+        # wanted or under way, it holds its shape point rather than fly on toward a goal it
+        # may be about to give away (docs/safety.md §5), and catches up by eq. (8) after.
+        frozen = self.hazard | self.waiting
         goal = sched.goal(idx, self.slot, hold=self.shape_point)
-        goal = np.where(self.hazard[:, None], self.shape_point, goal)
+        goal = np.where(frozen[:, None], self.shape_point, goal)
         q = sched.advance(self.shape_point, goal, self.shape_time, tb)
-        goal = sched.goal(idx, self.slot, hold=q)
-        goal = np.where(self.hazard[:, None], q, goal)
+        slot_goal = sched.goal(idx, self.slot, hold=q)
+        goal = np.where(frozen[:, None], q, slot_goal)
         self.shape_point, self.shape_time = q, tb
 
         # Neighbours' shape points at t from their broadcast ones (eq. (8) is common knowledge).
@@ -303,15 +335,20 @@ class AgentBatch:
             ],
             latest.slot,
         )
-        goal_j = sched.goal(
+        slot_goal_j = sched.goal(
             np.broadcast_to(idx[:, None], slot_j.shape), slot_j, hold=latest.shape_point
         )
         virtual = latest.role == ROLE_VIRTUAL
-        goal_j = np.where(virtual[..., None], 0.0, goal_j)
+        slot_goal_j = np.where(virtual[..., None], 0.0, slot_goal_j)
         # A holding neighbour stays at its broadcast shape point (it froze it).
-        goal_j = np.where((latest.hold > 0)[..., None], latest.shape_point, goal_j)
+        goal_j = np.where((latest.hold > 0)[..., None], latest.shape_point, slot_goal_j)
         q_j = sched.advance(latest.shape_point, goal_j, latest.t0, tb[:, None])
         q_j = np.where(virtual[..., None], 0.0, q_j)
+        # Trades (eq. (9)) compare the goals of the slots, also of a robot waiting for one;
+        # a robot holding near a dead one offers its shape point, as it cannot move on.
+        near_dead_j = (latest.hold > 0) & (latest.hold <= MAX_HOLD_HOPS)
+        trade_goal_j = np.where(near_dead_j[..., None], q_j, slot_goal_j)
+        trade_goal = np.where(self.hazard[:, None], q, slot_goal)
 
         # Who leads: the lowest-id live robot when the leader is a robot (failover).
         usable = view.valid & view.alive & ((t - latest.t0) <= cfg.stale_s)
@@ -343,6 +380,10 @@ class AgentBatch:
         # Held, and released slowly: with losses the age jumps from tick to tick, and weights
         # switching at that rate destabilise the loop the floor is meant to keep stable.
         self.lateness = np.maximum(now_late, self.lateness - LATENESS_RELEASE_PER_PLAN)
+        age_now = np.max(np.where(in_range, t - latest.t0, 0.0), axis=1, initial=0.0)
+        self.link_age_s = np.maximum(
+            age_now, self.link_age_s - LATENESS_RELEASE_PER_PLAN * cfg.plan_period_s
+        )
         floor = leader_floor_for_age(np.ceil(self.lateness), cfg.leader_weight_floor)
         c = with_leader_floor(c, is_leader_col, floor)
         self.orphan = ~np.any(mask, axis=1) & ~leader
@@ -358,7 +399,9 @@ class AgentBatch:
                 d[:, :3, 1] = velocity
 
         # Target τ_i = Σ_j c_ij (α_j - γ_ij), γ_ij = Q_j - Q_i over the horizon (PAPER-NOTES §1).
-        shifted = shift(latest.coefficients, (t - latest.t0)[..., None])  # (B, K, 4, P)
+        shifted = self._neighbour_targets(
+            latest.coefficients, t - latest.t0, latest.role == ROLE_FOLLOWER
+        )  # (B, K, 4, P)
         tau = np.einsum("bk,bkap->bap", c, shifted)
         beta1, beta2 = sched.horizon_profiles(t, solver)  # (P,), (P,)
         goal_next = np.where(self.hazard[:, None], q, sched.next_goal(tb, self.slot, goal))
@@ -383,16 +426,83 @@ class AgentBatch:
             tau = np.where(self.orphan[:, None, None], hold, tau)
 
         alpha = solver.solve(tau, d) if cfg.bounds is None else self._solve_bounded(tau, d)
+        # The separation layer (zform.team.separation): keep apart from every robot heard,
+        # by its last plan and the age of that plan, whatever the formation asks for.
+        # Heard robots, gated by h at where their plans put them now (their broadcast
+        # position is as old as the message: a fast neighbour would slip out of the gate).
+        now_j, _, _ = predict(latest.coefficients[..., :3, :], t - latest.t0, _NOW, solver.horizon)
+        predicted_gap = np.linalg.norm(now_j[..., 0, :] - position[:, None, :], axis=-1)
+        keep_apart = (
+            view.valid
+            & view.alive
+            & robot_sender
+            & (ids[None, :] != self.robot_ids[:, None])
+            & (np.minimum(distance, predicted_gap) <= cfg.range_m)
+        )
+        outcome = self.separation.apply(
+            alpha, d, position, Neighbours(latest.coefficients, t - latest.t0, keep_apart)
+        )
+        alpha = outcome.coefficients
+        self.safety.record(outcome, self.alive, cfg.plan_period_s)
         self._plan = (
             np.where(self.alive[:, None, None], alpha, coefficients),
             np.where(self.alive, t, plan_t0),
         )
 
         # Algorithm 2 with the two-sided handshake (zform.assignment).
-        self._trade(t, view, latest, usable, in_range, q, goal, q_j, goal_j)
+        self._trade(t, view, latest, usable, in_range, q, trade_goal, q_j, trade_goal_j)
 
         self.seq += 1
         return self.broadcast(position, velocity)
+
+    def _neighbour_targets(
+        self, coefficients: FloatArray, age: FloatArray, robot: BoolArray
+    ) -> FloatArray:
+        """Neighbours' plans (B, K, 4, P) moved to this replan's local time, ``age`` (B, K) s old.
+
+        A plan up to one period late is shifted (eq. (7)'s Y: the paper evaluates it one δ past
+        its horizon, which is harmless). An older plan of a robot (``robot`` (B, K)) is
+        evaluated only up to the end of its own horizon and continued past it at its final
+        velocity (``separation.predict``): a follower's QP leaves its plan free after t_h, and
+        an order-10 polynomial diverges there (metres within half a second). The virtual
+        leader's plan is shifted at any age: it is the projection of g, an order-7 spline,
+        so its extrapolation is g's own within a spline piece (docs/safety.md §6).
+        """
+        limit = self.config.plan_period_s * (1.0 + LATE_TOLERANCE_PERIODS)
+        out = shift(coefficients, age[..., None])
+        late = (age > limit) & robot
+        if not np.any(late):
+            return out
+        keys = np.rint(age[late] / CONTINUATION_QUANTUM_S).astype(np.int64)
+        rows = coefficients[late]  # (L, 4, P)
+        result = np.empty_like(rows)
+        for key in np.unique(keys):
+            pick = keys == key
+            result[pick] = rows[pick] @ self._continuation(int(key)).T
+        out[late] = result
+        return out
+
+    def _continuation(self, key: int) -> FloatArray:
+        """(P, P) map from a plan's coefficients to the follower-QP image of its continuation
+        (``FollowerSolver.project_feasible``), for an age of ``key`` quanta (cached: ages repeat
+        from one replan to the next). The QP responds to the image exactly as to the
+        continued trajectory itself."""
+        op = self._continuations.get(key)
+        if op is None:
+            solver = self.solver
+            basis = np.eye(solver.order + 1)[:, None, :]  # (P, 1, P): one monomial per row
+            p, v, a = predict(
+                basis,
+                np.full(basis.shape[0], key * CONTINUATION_QUANTUM_S),
+                solver.nodes,
+                solver.horizon,
+            )
+            samples = np.stack([p, v, a][: len(solver.kappa)], axis=-1)  # (P, Q, 1, D)
+            samples = np.moveaxis(samples[:, :, 0], 1, -1)  # (P, D, Q)
+            op = solver.project_feasible(samples).T  # column m: the image of monomial m
+            if len(self._continuations) < CONTINUATION_CACHE:
+                self._continuations[key] = op
+        return op
 
     def _solve_bounded(self, tau: FloatArray, d: FloatArray) -> FloatArray:
         """piqp per robot when bounds apply; the safe plan when the QP is infeasible."""
@@ -450,6 +560,11 @@ class AgentBatch:
             want=want,
         )
         before = self.trade.trades
+        # A proposal waits for the partner's answer: one round trip, two of the link's ages.
+        timeout = np.maximum(
+            self.config.trade_timeout_s,
+            2.0 * self.link_age_s + 2.0 * self.config.plan_period_s,
+        )
         self.trade = trade_step(
             self.trade,
             self.robot_ids,
@@ -457,10 +572,12 @@ class AgentBatch:
             tv,
             may_propose=may_propose,
             score=score,
-            propose_timeout=self.config.trade_timeout_s,
+            propose_timeout=timeout,
         )
         self.trades_completed += self.trade.trades - before
         self.slot = self.trade.slot.copy()
+        phase = self.trade.phase
+        self.waiting = moving & (np.any(want, axis=1) | (phase == PROPOSING) | (phase == ACCEPTING))
 
     def broadcast(
         self, position: FloatArray | None = None, velocity: FloatArray | None = None
@@ -514,6 +631,42 @@ class AgentBatch:
             self.config.vehicle,
             self.config.gains,
         )
+
+
+@dataclass
+class SafetyCounters:
+    """What the separation layer did to each robot's plans, (B,) arrays.
+
+    Attributes
+    ----------
+    interventions : replans whose plan the layer changed
+    filtered_s : time flown on changed plans (interventions x δ), s
+    max_change_mps2 : largest change of the acceleration reference, m/s^2
+    max_shift_m : largest distance between a changed plan and the QP's, m
+    """
+
+    interventions: IntArray
+    filtered_s: FloatArray
+    max_change_mps2: FloatArray
+    max_shift_m: FloatArray
+
+    @classmethod
+    def zeros(cls, b: int) -> SafetyCounters:
+        return cls(
+            interventions=np.zeros(b, dtype=np.int64),
+            filtered_s=np.zeros(b),
+            max_change_mps2=np.zeros(b),
+            max_shift_m=np.zeros(b),
+        )
+
+    def record(self, outcome: FilterOutcome, alive: BoolArray, period_s: float) -> None:
+        hit = outcome.filtered & alive
+        self.interventions += hit
+        self.filtered_s += hit * period_s
+        self.max_change_mps2 = np.maximum(
+            self.max_change_mps2, np.where(hit, outcome.change_mps2, 0.0)
+        )
+        self.max_shift_m = np.maximum(self.max_shift_m, np.where(hit, outcome.shift_m, 0.0))
 
 
 def _with_slot(state: TradeState, slot: IntArray) -> TradeState:

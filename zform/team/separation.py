@@ -1,0 +1,442 @@
+"""The separation layer: every robot keeps its distance from what it hears, however late.
+
+Algorithm 2 keeps robots apart only while trades happen at once; with a slow or lossy link a
+trade completes after the two robots have closed in (docs/safety.md). This layer is the
+guarantee behind it. It runs inside each robot's replan (:meth:`AgentBatch.plan`), after the
+follower QP, from the robot's own plan and the plans its neighbours broadcast, each with its
+sender's time stamp t0, so the age of every piece of information is known. It never reads
+another robot's true position.
+
+Per robot i and replan at t (docs/safety.md, sections 2-4):
+
+1. **Predict.** A neighbour j's position over i's horizon is j's last plan heard, evaluated
+   in j's local time ``t - t0_j + s`` up to the end of j's own horizon and continued past it
+   at the end state's velocity (:func:`predict`); never the raw polynomial beyond its horizon,
+   where an order-10 polynomial diverges.
+2. **Margin.** The prediction errs by at most ``rho_j = e_j + A_dev a_j^2 / 2 + |v_j| c``:
+   tracking error, a neighbour departing from its last plan heard with an acceleration of
+   at most A_dev for the age ``a_j = t - t0_j``, and the residual clock offset c. Robot i
+   keeps its own plan at least ``D_ij = D_sep + e_i + rho_j`` from the prediction.
+3. **Barrier.** With ``h = |p_i - p_j| - D_ij``, the plan must satisfy
+   ``h'' + 2 k h' + k^2 h >= 0`` (a second-order control barrier function, critically
+   damped): h can then only approach 0, never cross it. The flight box and the minimum
+   altitude are barriers of the same form.
+4. **Filter.** If the QP's plan satisfies every barrier over the horizon it is kept
+   unchanged. Otherwise the robot's reference is simulated as a double integrator over the
+   horizon, tracking the QP's plan and filtered at each step by the least change of
+   acceleration that satisfies every barrier (Hildreth's projections), within an
+   acceleration authority A; the filtered trajectory is projected back onto an order-p plan
+   with the QP's continuity (:meth:`FollowerSolver.project`, :meth:`FollowerSolver.solve`).
+   So the plan a robot broadcasts is the one it flies, and its neighbours predict it.
+
+Each robot takes the whole constraint on itself, without relying on its neighbour to do its
+share: two robots that both run it keep apart with margin to spare, and a robot whose
+neighbour does not react (late, or its layer off) still keeps apart as long as the
+neighbour stays within its margin. The assumptions (maximum age, A_dev, tracking error,
+clock offset) are checked at run time by :class:`AssumptionMonitor`.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from zform.errors import InvalidParameter
+from zform.planner import FollowerSolver
+
+FloatArray = NDArray[np.float64]
+BoolArray = NDArray[np.bool_]
+
+XYZ = 3
+#: Tolerance of the barrier check on the QP's plan, m/s^2: a plan within it is kept as is.
+CHECK_TOLERANCE = 1e-9
+#: Hildreth sweeps per step; each sweep projects onto every neighbour's half-space in turn.
+PROJECTION_SWEEPS = 3
+#: Gains with which the simulated reference tracks the QP's plan (double pole at -4 1/s).
+TRACK_KP = 16.0
+TRACK_KD = 8.0
+
+
+@dataclass(frozen=True)
+class SeparationConfig:
+    """Parameters of the separation layer (scenario section ``[safety]``); SI units.
+
+    Attributes
+    ----------
+    enabled : bool
+        Off, plans pass unfiltered (the baseline rows of ``zform bench faults``).
+    separation_m : float
+        D_sep: least distance kept between a robot's plan and a neighbour's predicted
+        position, on top of the margins. Contact of two Hummingbirds is at 0.54 m.
+    tracking_error_m : float
+        e: how far a robot's centre may be from its own plan (checked at run time).
+    deviation_accel : float, m/s^2
+        A_dev: bound on the acceleration with which a robot's flight may depart from the
+        last plan its neighbours heard (its later replans and its own layer's action).
+    max_age_s : float
+        The oldest information the argument covers; older is counted (the margin still
+        grows with the true age).
+    clock_offset_s : float
+        Residual disagreement between the robots' clocks (0 on one host, A2).
+    max_accel : float, m/s^2
+        A: acceleration authority of the filter (the robot's acceleration reference).
+    gain : float, 1/s
+        k of the barrier ``h'' + 2 k h' + k^2 h >= 0``.
+    box_min, box_max : (3,) m
+        The flight box; ``box_min[2]`` is the minimum altitude.
+    wall_margin_m : float
+        Distance kept from the faces of the box.
+    step_s : float
+        Step of the simulated reference when the filter acts.
+    """
+
+    enabled: bool = True
+    separation_m: float = 0.58
+    tracking_error_m: float = 0.02
+    deviation_accel: float = 1.0
+    max_age_s: float = 0.6
+    clock_offset_s: float = 0.0
+    max_accel: float = 3.0
+    gain: float = 4.0
+    box_min: tuple[float, float, float] = (-50.0, -50.0, 0.2)
+    box_max: tuple[float, float, float] = (50.0, 50.0, 20.0)
+    wall_margin_m: float = 0.1
+    step_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in (
+            "separation_m",
+            "deviation_accel",
+            "max_age_s",
+            "max_accel",
+            "gain",
+            "step_s",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise InvalidParameter(f"safety.{name}: expected a positive number, got {value!r}")
+        for name in ("tracking_error_m", "clock_offset_s", "wall_margin_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise InvalidParameter(f"safety.{name}: expected a number >= 0, got {value!r}")
+        lo, hi = np.asarray(self.box_min), np.asarray(self.box_max)
+        if lo.shape != (3,) or hi.shape != (3,) or np.any(hi - lo <= 2.0 * self.wall_margin_m):
+            raise InvalidParameter(
+                f"safety.box_min/box_max: expected (3,) corners with max - min > 2 wall "
+                f"margins, got {self.box_min!r} and {self.box_max!r}"
+            )
+
+    def margin(self, age_s: FloatArray, speed: FloatArray) -> FloatArray:
+        """D_ij for neighbours of the given ages (s) and speeds (m/s), m (module docstring)."""
+        return (
+            self.separation_m
+            + 2.0 * self.tracking_error_m
+            + 0.5 * self.deviation_accel * np.square(np.maximum(age_s, 0.0))
+            + speed * self.clock_offset_s
+        )
+
+
+@dataclass
+class FilterOutcome:
+    """What the layer did at one replan, per robot (B,).
+
+    Attributes
+    ----------
+    coefficients : (B, 4, p+1) the plans to fly (the QP's where ``filtered`` is False)
+    filtered : bool, the plan was changed
+    change_mps2 : largest change of the acceleration reference over the horizon, m/s^2
+    shift_m : largest distance between the filtered plan and the QP's over the horizon, m
+    """
+
+    coefficients: FloatArray
+    filtered: BoolArray
+    change_mps2: FloatArray
+    shift_m: FloatArray
+
+
+@dataclass(frozen=True)
+class Neighbours:
+    """The neighbours a robot keeps apart from, (B, K) rows.
+
+    Attributes
+    ----------
+    coefficients : (B, K, 4, p+1) last plan heard per sender, local time from its t0
+    age_s : (B, K) t - t0 of that plan, s
+    mask : (B, K) bool, senders to keep apart from (robots heard, alive, not self)
+    """
+
+    coefficients: FloatArray
+    age_s: FloatArray
+    mask: BoolArray
+
+
+def predict(
+    coefficients: FloatArray,
+    age_s: FloatArray,
+    times_s: FloatArray,
+    horizon_s: float,
+    extrapolation_s: float = 0.0,
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Position, velocity and acceleration of plans at ``age + times``, continued past t_h.
+
+    A plan is evaluated in its own local time ``u = age + s`` while ``u <= t_h``; beyond its
+    horizon the sender is assumed to go on at the velocity its plan ends with (acceleration
+    0): a bounded continuation, where the polynomial itself would diverge.
+
+    Parameters
+    ----------
+    coefficients : (..., A, p+1) monomial coefficients (A axes)
+    age_s : (...) s, broadcast against the leading axes
+    times_s : (S,) s, offsets from now
+    horizon_s : t_h
+
+    Returns
+    -------
+    three (..., S, A) arrays: position, velocity, acceleration.
+    """
+    n = coefficients.shape[-1]
+    u = age_s[..., None] + times_s  # (..., S)
+    end = horizon_s + extrapolation_s
+    inside = np.minimum(u, end)
+    beyond = np.maximum(u - end, 0.0)
+    k = np.arange(n, dtype=np.float64)
+    powers = inside[..., None] ** k  # (..., S, n)
+    d1 = np.zeros_like(powers)
+    d1[..., 1:] = k[1:] * powers[..., :-1]
+    d2 = np.zeros_like(powers)
+    d2[..., 2:] = (k[2:] * (k[2:] - 1.0)) * powers[..., :-2]
+    c = coefficients
+    p = np.einsum("...sn,...an->...sa", powers, c)
+    v = np.einsum("...sn,...an->...sa", d1, c)
+    a = np.einsum("...sn,...an->...sa", d2, c)
+    p = p + beyond[..., None] * v
+    a = np.where((beyond > 0.0)[..., None], 0.0, a)
+    return p, v, a
+
+
+def _barrier_bounds(
+    config: SeparationConfig,
+    p: FloatArray,
+    v: FloatArray,
+    pj: FloatArray,
+    vj: FloatArray,
+    aj: FloatArray,
+    margin: FloatArray,
+) -> tuple[FloatArray, FloatArray]:
+    """Half-spaces ``n . u >= b`` on robot i's acceleration u, one per neighbour.
+
+    p, v : (..., 3) robot i; pj, vj, aj : (..., K, 3) neighbours' predictions; margin (..., K).
+    Returns unit normals n (..., K, 3) pointing from j to i, and b (..., K), from
+    ``h'' + 2 k h' + k^2 h >= 0`` with ``h = |p - pj| - margin``.
+    """
+    dp = p[..., None, :] - pj
+    dv = v[..., None, :] - vj
+    dist = np.sqrt(np.einsum("...i,...i->...", dp, dp))
+    dist = np.maximum(dist, 1e-6)
+    n = dp / dist[..., None]
+    h = dist - margin
+    hd = np.einsum("...i,...i->...", n, dv)
+    tangential = (np.einsum("...i,...i->...", dv, dv) - hd * hd) / dist
+    k = config.gain
+    b = np.einsum("...i,...i->...", n, aj) - tangential - 2.0 * k * hd - k * k * h
+    return n, b
+
+
+def _wall_bounds(
+    config: SeparationConfig, p: FloatArray, v: FloatArray
+) -> tuple[FloatArray, FloatArray]:
+    """Per-axis acceleration bounds lo <= u <= hi that keep the box (same barrier form)."""
+    k = config.gain
+    lo_wall = np.asarray(config.box_min) + config.wall_margin_m
+    hi_wall = np.asarray(config.box_max) - config.wall_margin_m
+    # h = p - lo_wall >= 0: u >= -2 k v - k^2 h; h = hi_wall - p: u <= -2 k v + k^2 h.
+    lo = -2.0 * k * v - k * k * (p - lo_wall)
+    hi = -2.0 * k * v + k * k * (hi_wall - p)
+    return lo, np.maximum(hi, lo)
+
+
+def _project(
+    u_nom: FloatArray,
+    n: FloatArray,
+    b: FloatArray,
+    active: BoolArray,
+    lo: FloatArray,
+    hi: FloatArray,
+    limit: float,
+) -> FloatArray:
+    """The least change of u_nom (R, 3) with ``n . u >= b`` where active, inside the box
+    bounds and the authority ``|u| <= limit`` (Hildreth's method, a few sweeps)."""
+    u = u_nom.copy()
+    lam = np.zeros(b.shape)
+    b = np.where(active, b, -np.inf)
+    for _ in range(PROJECTION_SWEEPS):
+        for j in range(b.shape[-1]):
+            nj = n[:, j]
+            gap = b[:, j] - np.einsum("ri,ri->r", nj, u)
+            new = np.maximum(0.0, lam[:, j] + np.where(np.isfinite(gap), gap, -np.inf))
+            u = u + (new - lam[:, j])[:, None] * nj
+            lam[:, j] = new
+        u = np.clip(u, lo, hi)
+    norm = np.sqrt(np.einsum("ri,ri->r", u, u))
+    scale = np.minimum(1.0, limit / np.maximum(norm, 1e-12))
+    return u * scale[:, None]
+
+
+@dataclass
+class SeparationLayer:
+    """The layer for one solver (order, horizon): precomputed sample times and operators."""
+
+    config: SeparationConfig
+    solver: FollowerSolver
+    _steps: FloatArray = field(init=False, repr=False)
+    _node_step: NDArray[np.intp] = field(init=False, repr=False)
+    _node_offset: FloatArray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        count = max(2, math.ceil(self.solver.horizon / self.config.step_s))
+        h = self.solver.horizon / count
+        self._steps = np.arange(count, dtype=np.float64) * h
+        nodes = self.solver.nodes
+        step = np.clip((nodes / h).astype(np.intp), 0, count - 1)
+        self._node_step = step
+        self._node_offset = nodes - self._steps[step]
+
+    @property
+    def step_s(self) -> float:
+        return float(self._steps[1] - self._steps[0])
+
+    def apply(
+        self, alpha: FloatArray, d: FloatArray, position: FloatArray, neighbours: Neighbours
+    ) -> FilterOutcome:
+        """Filter the QP's plans ``alpha`` (B, 4, p+1) of robots at ``position`` (B, 3).
+
+        ``d`` (B, 4, l) are the plans' continuity values (position, velocity, acceleration
+        at local time 0); the filtered plans keep them.
+        """
+        b = alpha.shape[0]
+        out = FilterOutcome(
+            coefficients=alpha,
+            filtered=np.zeros(b, dtype=bool),
+            change_mps2=np.zeros(b),
+            shift_m=np.zeros(b),
+        )
+        cfg = self.config
+        if not cfg.enabled or b == 0:
+            return out
+        steps = self._steps
+        zero = np.zeros(b)
+        own_p, own_v, own_a = predict(alpha[:, :XYZ], zero, steps, self.solver.horizon)
+        # (B, S, 3) plan samples; neighbours (B, K, S, 3)
+        mask = neighbours.mask
+        rows = np.nonzero(np.any(mask, axis=1))[0]
+        wall_lo, wall_hi = _wall_bounds(cfg, own_p, own_v)
+        wall_bad = np.any(
+            (own_a < wall_lo - CHECK_TOLERANCE) | (own_a > wall_hi + CHECK_TOLERANCE), axis=(1, 2)
+        )
+        bad = wall_bad.copy()
+        pred: tuple[FloatArray, FloatArray, FloatArray] | None = None
+        margin = np.zeros(mask.shape)
+        if rows.size:
+            sub = neighbours.coefficients[rows][..., :XYZ, :]
+            pj, vj, aj = predict(sub, neighbours.age_s[rows], steps, self.solver.horizon)
+            speed = np.sqrt(np.einsum("rki,rki->rk", vj[:, :, 0], vj[:, :, 0]))
+            margin_r = cfg.margin(neighbours.age_s[rows], speed)
+            margin[rows] = margin_r
+            n, bound = _barrier_bounds(
+                cfg,
+                own_p[rows],
+                own_v[rows],
+                np.moveaxis(pj, 1, 2),
+                np.moveaxis(vj, 1, 2),
+                np.moveaxis(aj, 1, 2),
+                margin_r[:, None, :],
+            )  # (R, S, K, 3), (R, S, K)
+            lhs = np.einsum("rski,rsi->rsk", n, own_a[rows])
+            violated = (lhs < bound - CHECK_TOLERANCE) & mask[rows][:, None, :]
+            bad[rows] |= np.any(violated, axis=(1, 2))
+            pred = (pj, vj, aj)
+        if not np.any(bad):
+            return out
+        idx = np.nonzero(bad)[0]
+        filtered = self._simulate(
+            alpha, d, idx, own_p, own_v, own_a, neighbours, margin, pred, rows
+        )
+        return filtered
+
+    def _simulate(
+        self,
+        alpha: FloatArray,
+        d: FloatArray,
+        idx: NDArray[np.intp],
+        own_p: FloatArray,
+        own_v: FloatArray,
+        own_a: FloatArray,
+        neighbours: Neighbours,
+        margin: FloatArray,
+        pred: tuple[FloatArray, FloatArray, FloatArray] | None,
+        pred_rows: NDArray[np.intp],
+    ) -> FilterOutcome:
+        cfg = self.config
+        b = alpha.shape[0]
+        steps = self._steps
+        h = self.step_s
+        count = steps.shape[0]
+        r_count = idx.shape[0]
+        k_count = neighbours.mask.shape[1]
+        # Neighbour predictions for the rows being filtered (rows without any neighbour
+        # only meet the walls).
+        pj = np.zeros((r_count, k_count, count, XYZ))
+        vj = np.zeros_like(pj)
+        aj = np.zeros_like(pj)
+        if pred is not None:
+            where = np.searchsorted(pred_rows, idx)
+            has = (where < pred_rows.shape[0]) & (
+                pred_rows[np.minimum(where, pred_rows.shape[0] - 1)] == idx
+            )
+            sel = where[has]
+            pj[has], vj[has], aj[has] = pred[0][sel], pred[1][sel], pred[2][sel]
+        active = neighbours.mask[idx]
+        marg = margin[idx]
+        p = d[idx, :XYZ, 0].copy()
+        v = d[idx, :XYZ, 1].copy() if d.shape[-1] > 1 else own_v[idx, 0].copy()
+        traj_p = np.empty((r_count, count, XYZ))
+        traj_v = np.empty_like(traj_p)
+        traj_a = np.empty_like(traj_p)
+        change = np.zeros(r_count)
+        for s in range(count):
+            u_nom = own_a[idx, s] + TRACK_KP * (own_p[idx, s] - p) + TRACK_KD * (own_v[idx, s] - v)
+            n, bound = _barrier_bounds(cfg, p, v, pj[:, :, s], vj[:, :, s], aj[:, :, s], marg)
+            lo, hi = _wall_bounds(cfg, p, v)
+            u = _project(u_nom, n, bound, active, lo, hi, cfg.max_accel)
+            change = np.maximum(
+                change, np.sqrt(np.einsum("ri,ri->r", u - own_a[idx, s], u - own_a[idx, s]))
+            )
+            traj_p[:, s], traj_v[:, s], traj_a[:, s] = p, v, u
+            p = p + v * h + 0.5 * u * h * h
+            v = v + u * h
+        # Samples at the projection's nodes from the piecewise-constant acceleration.
+        k = self._node_step
+        sigma = self._node_offset[None, :, None]
+        node_p = traj_p[:, k] + traj_v[:, k] * sigma + 0.5 * traj_a[:, k] * sigma**2
+        node_v = traj_v[:, k] + traj_a[:, k] * sigma
+        node_a = traj_a[:, k]
+        derivs = len(self.solver.kappa)
+        samples = np.stack([node_p, node_v, node_a][:derivs], axis=-1)  # (R, Q, 3, D)
+        samples = np.moveaxis(samples, 1, -1)  # (R, 3, D, Q)
+        tau = self.solver.project(samples)
+        new = alpha.copy()
+        new[idx, :XYZ] = self.solver.solve(tau, d[idx, :XYZ])
+        moved_p, _, _ = predict(new[idx, :XYZ], np.zeros(r_count), steps, self.solver.horizon)
+        shift = np.max(np.linalg.norm(moved_p - own_p[idx], axis=-1), axis=1)
+        filtered = np.zeros(b, dtype=bool)
+        filtered[idx] = True
+        change_all = np.zeros(b)
+        change_all[idx] = change
+        shift_all = np.zeros(b)
+        shift_all[idx] = shift
+        return FilterOutcome(
+            coefficients=new, filtered=filtered, change_mps2=change_all, shift_m=shift_all
+        )
