@@ -159,7 +159,7 @@ def test_loss_rate_matches_the_probability_and_every_loss_is_counted() -> None:
     assert other.payloads() != sink.payloads()
 
 
-def test_delay_lies_within_delay_and_delay_plus_jitter() -> None:
+def test_delay_lies_within_delay_minus_and_plus_jitter() -> None:
     delay_ms, jitter_ms, n = 40.0, 30.0, 60
     inj = FaultInjector(FaultConfig(delay_ms=delay_ms, jitter_ms=jitter_ms, seed=5), DropCounter())
     sink = Sink()
@@ -173,11 +173,31 @@ def test_delay_lies_within_delay_and_delay_plus_jitter() -> None:
     finally:
         inj.close()
     waits = np.array([t - sent[p] for t, _, p in sink.items])
-    assert np.all(waits >= delay_ms / 1000.0)
+    assert np.all(waits >= (delay_ms - jitter_ms) / 1000.0)
     assert np.all(waits <= (delay_ms + jitter_ms) / 1000.0 + SCHEDULING_SLACK_S)
-    # The jitter is really drawn: U(0, 30 ms) over 60 samples spans well over 10 ms.
-    assert np.ptp(waits) > 0.010
+    # The jitter is really drawn on both sides of the delay, as in the simulator's bus.
+    assert np.any(waits < (delay_ms - 10.0) / 1000.0)
+    assert np.any(waits > (delay_ms + 10.0) / 1000.0)
     assert inj.stats()["delayed"] == n and inj.stats()["delivered_delayed"] == n
+
+
+def test_burst_losses_come_in_runs_of_the_asked_mean() -> None:
+    loss, burst, n = 0.3, 5.0, 20000
+    drops = DropCounter()
+    inj = FaultInjector(FaultConfig(loss=loss, burst_messages=burst, seed=3), drops)
+    sink = Sink()
+    try:
+        for i in range(n):
+            inj.submit(PLAN_KEY, _payload(i), sink)
+    finally:
+        inj.close()
+    kept = {p for _, _, p in sink.items}
+    lost = np.array([_payload(i) not in kept for i in range(n)])
+    assert abs(lost.mean() - loss) < 0.03
+    runs = np.count_nonzero(lost[1:] & ~lost[:-1])
+    assert abs(np.count_nonzero(lost) / runs - burst) < 0.6
+    # Independent losses of the same rate come in runs of 1 / (1 - loss) ~ 1.4.
+    assert np.count_nonzero(lost) / runs > 3.0
 
 
 def test_fixed_delay_without_loss_keeps_every_sample_in_order() -> None:
@@ -355,7 +375,9 @@ def test_cli_reads_fault_options_from_the_environment(monkeypatch: pytest.Monkey
 
 def test_launcher_passes_faults_to_agents_only(tmp_path: Path) -> None:
     sc = load_scenario("square-to-line")
-    faults = FaultConfig(loss=0.1, delay_ms=50.0, jitter_ms=5.0, topics=("plan", "cmd"))
+    faults = FaultConfig(
+        loss=0.1, delay_ms=50.0, jitter_ms=5.0, topics=("plan", "cmd"), burst_messages=4.0
+    )
     launcher = Launcher(
         "square-to-line",
         sc,
@@ -373,6 +395,8 @@ def test_launcher_passes_faults_to_agents_only(tmp_path: Path) -> None:
         "50.0",
         "--jitter",
         "5.0",
+        "--burst",
+        "4.0",
         "--fault-topics",
         "plan,cmd",
     ]
@@ -382,6 +406,7 @@ def test_launcher_passes_faults_to_agents_only(tmp_path: Path) -> None:
         delay_ms=float(parsed["--delay"]),
         jitter_ms=float(parsed["--jitter"]),
         topics=tuple(parsed["--fault-topics"].split(",")),
+        burst_messages=float(parsed["--burst"]),
     ) == replace(faults, seed=0)
     off = Launcher("square-to-line", sc, agents=4, clock="lockstep", actions=[], workdir=tmp_path)
     assert off._fault_args() == []

@@ -86,6 +86,12 @@ def test_good_file_loads(tmp_path: Path) -> None:
         (lambda s: s + "\n[rates]\nplan_hz = 5000.0\n", "rates.plan_hz"),
         (lambda s: s + "\n[network]\nloss = 1.5\n", "network.loss"),
         (lambda s: s.replace("robots = 4", "robots = nan"), "robots"),
+        (lambda s: s.replace('range_m = "delta"', "range_m = 0.8"), "formation.range_m"),
+        (lambda s: s + "\n[network]\nburst_messages = 0.5\n", "network.burst_messages"),
+        (lambda s: s + "\n[safety]\nseparation_m = 0.0\n", "safety.separation_m"),
+        (lambda s: s + "\n[safety]\nenabled = 1\n", "safety.enabled"),
+        (lambda s: s + "\n[safety]\nbox_min = [0.0, 0.0]\n", "safety.box_min"),
+        (lambda s: s + "\n[safety]\nbogus = 1.0\n", "safety.bogus"),
     ],
 )
 def test_each_mistake_names_file_and_field(tmp_path: Path, edit, field: str) -> None:  # type: ignore[no-untyped-def]
@@ -109,3 +115,25 @@ def test_cli_bad_scenario_exits_2_with_one_clear_error(tmp_path: Path) -> None:
     result = CliRunner().invoke(app, ["sim", str(path)])
     assert result.exit_code == 2
     assert "robots" in result.output and str(path.name) in result.output
+
+
+def test_range_below_delta_needs_an_explicit_opt_in(tmp_path: Path) -> None:
+    below = GOOD.replace('range_m = "delta"', "range_m = 0.8")
+    opted = below.replace(
+        "[[formation.shapes]]", "allow_range_below_delta = true\n[[formation.shapes]]", 1
+    )
+    sc = load_scenario(str(write(tmp_path, opted)))
+    assert sc.formation.range_m == 0.8 and sc.formation.allow_range_below_delta
+    with pytest.raises(InvalidScenario) as err:
+        load_scenario("square-to-line").with_overrides(range_m=0.8)
+    assert err.value.field == "formation.range_m"
+    sc2 = load_scenario("square-to-line").with_overrides(range_m=0.8, allow_range_below_delta=True)
+    assert sc2.formation.range_m == 0.8
+
+
+def test_the_safety_section_is_read_and_can_be_switched_off(tmp_path: Path) -> None:
+    text = GOOD + "\n[safety]\nenabled = false\nseparation_m = 0.65\nbox_min = [-5.0, -5.0, 0.5]\n"
+    sc = load_scenario(str(write(tmp_path, text)))
+    assert not sc.safety.enabled
+    assert sc.safety.separation_m == 0.65 and sc.safety.box_min == (-5.0, -5.0, 0.5)
+    assert load_scenario("square-to-line").with_overrides(safety=False).safety.enabled is False

@@ -235,7 +235,22 @@ DelayOpt = Annotated[
 ]
 JitterOpt = Annotated[
     float,
-    typer.Option(envvar="ZFORM_JITTER_MS", help="extra injected delay U(0, jitter), ms"),
+    typer.Option(envvar="ZFORM_JITTER_MS", help="injected delay jitter: delay ± jitter, ms"),
+]
+BurstOpt = Annotated[
+    float,
+    typer.Option(
+        envvar="ZFORM_BURST",
+        help="mean run of consecutive injected losses, messages (Gilbert-Elliott; 0: none)",
+    ),
+]
+SafetyOpt = Annotated[
+    bool | None,
+    typer.Option(
+        "--safety/--no-safety",
+        envvar="ZFORM_SAFETY",
+        help="the agents' separation layer (default: the scenario's [safety] enabled)",
+    ),
 ]
 FaultTopicsOpt = Annotated[
     str,
@@ -246,13 +261,20 @@ FaultTopicsOpt = Annotated[
 ]
 
 
-def _faults(loss: float, delay: float, jitter: float, topics: str, seed: int) -> FaultConfig:
+def _faults(
+    loss: float, delay: float, jitter: float, topics: str, seed: int, burst: float = 0.0
+) -> FaultConfig:
     """A validated FaultConfig (exit 2 on a bad value)."""
     from zform.runtime.transport import FaultConfig
 
     with _bad_input():
         return FaultConfig(
-            loss=loss, delay_ms=delay, jitter_ms=jitter, seed=seed, topics=_split(topics)
+            loss=loss,
+            delay_ms=delay,
+            jitter_ms=jitter,
+            seed=seed,
+            topics=_split(topics),
+            burst_messages=burst,
         )
 
 
@@ -450,22 +472,24 @@ def agent(
     loss: LossOpt = 0.0,
     delay: DelayOpt = 0.0,
     jitter: JitterOpt = 0.0,
+    burst: BurstOpt = 0.0,
     fault_topics: FaultTopicsOpt = "plan",
     scoped: ScopedOpt = False,
     rt_priority: RtPriorityOpt = 0,
     plan_priority: PlanPriorityOpt = None,
+    safety: SafetyOpt = None,
 ) -> None:
     """One robot: estimation, planning at 40 Hz, trades, SE(3) control, over Zenoh."""
     from zform.runtime.agent_process import AgentProcess
     from zform.runtime.transport import exit_on_signals
 
     _check_clock(clock)
-    sc = _load(scenario, range_m=h)
+    sc = _load(scenario, range_m=h, safety=safety)
     con = _split(connect) + ((endpoint,) if endpoint else ())
     cfg = _transport(swarm, _split(listen), con, multicast, gossip=gossip, mode=mode)
     cfg = _secure(cfg, credentials, role="agent", robot_id=robot_id)
     # Each robot its own fault stream: seed + robot id.
-    cfg = replace(cfg, faults=_faults(loss, delay, jitter, fault_topics, seed + robot_id))
+    cfg = replace(cfg, faults=_faults(loss, delay, jitter, fault_topics, seed + robot_id, burst))
     exit_on_signals()
     with _bad_input():
         ap = AgentProcess(
@@ -516,10 +540,12 @@ def up(
     loss: LossOpt = 0.0,
     delay: DelayOpt = 0.0,
     jitter: JitterOpt = 0.0,
+    burst: BurstOpt = 0.0,
     fault_topics: FaultTopicsOpt = "plan",
     scoped: ScopedOpt = False,
     rt_priority: RtPriorityOpt = 0,
     plan_priority: PlanPriorityOpt = None,
+    safety: SafetyOpt = None,
     topology: Annotated[
         str,
         typer.Option(
@@ -544,7 +570,7 @@ def up(
     # SIGTERM, like Ctrl-C, unwinds through the launcher, which stops every process it
     # started (the default action would end this process and leave the team flying).
     exit_on_signals()
-    sc = _load(scenario)
+    sc = _load(scenario, safety=safety)
     n = agents or sc.robots
     if n != sc.robots:
         console.print(f"[bold red]error:[/] --agents {n}: this scenario flies {sc.robots} robots")
@@ -571,12 +597,13 @@ def up(
             actions=actions,
             seed=seed,
             workdir=workdir,
-            faults=_faults(loss, delay, jitter, fault_topics, seed),
+            faults=_faults(loss, delay, jitter, fault_topics, seed, burst),
             credentials=credentials,
             scoped=scoped,
             rt_priority=rt_priority,
             plan_priority=plan_priority,
             topology=topology,
+            safety=safety,
         )
     console.print(
         f"zform up: world + {n} agents, swarm {launcher.swarm}, seed peer {launcher.endpoint}, "

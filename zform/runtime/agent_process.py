@@ -399,6 +399,7 @@ class AgentProcess:
             }
             doc = self.stats.to_json(self.drops.snapshot())
             doc["faults"] = self.transport.fault_stats()
+            doc["separation"] = self.core.safety.row(0)
             # Best effort at exit: a full disk must not turn a clean stop into a crash.
             with contextlib.suppress(OSError):
                 write_json_atomic(self.stats_path, doc)

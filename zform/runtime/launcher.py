@@ -117,8 +117,10 @@ class Launcher:
         rt_priority: int = 0,
         plan_priority: int | None = None,
         topology: str = "mesh",
+        safety: bool | None = None,
     ) -> None:
         self.scenario_arg = scenario_arg
+        self.safety = safety  # the agents' separation layer; None: the scenario's setting
         check_topology(topology)
         # Agents at rt_priority, the world one level above (zform.runtime.realtime); the
         # agents' replans at plan_priority (None: their default, one below rt_priority).
@@ -225,6 +227,11 @@ class Launcher:
                     *self._fault_args(),
                     *self._credential_args(f"robot-{i}"),
                     *(["--scoped"] if self.scoped else []),
+                    *(
+                        []
+                        if self.safety is None
+                        else ["--safety" if self.safety else "--no-safety"]
+                    ),
                     *self._priority_args(0),
                     *self._plan_priority_args(),
                 ],
@@ -296,6 +303,8 @@ class Launcher:
             repr(f.delay_ms),
             "--jitter",
             repr(f.jitter_ms),
+            "--burst",
+            repr(f.burst_messages),
             "--fault-topics",
             ",".join(f.topics),
         ]
@@ -485,6 +494,9 @@ class Launcher:
         runtime["plan_deadline_misses"] = sum(int(a.get("plan_deadline_misses", 0)) for a in agents)
         runtime["commands"] = sum(int(a.get("commands", 0)) for a in agents)
         runtime["agents"] = agents
+        runtime["separation"] = _separation_totals(agents)
+        if "summary" in doc:
+            doc["summary"]["safety_interventions"] = runtime["separation"].get("interventions", 0)
         runtime["actions"] = self.kills
         runtime["faults"] = self._faults_report(agents, messages["dropped"])
         if latencies:
@@ -555,3 +567,15 @@ class Launcher:
                 }
             )
         return out
+
+
+def _separation_totals(agents: list[dict[str, Any]]) -> dict[str, float | int]:
+    """The agents' separation-layer counters over the team: counts summed, maxima of max_*."""
+    out: dict[str, float | int] = {}
+    for a in agents:
+        for name, value in a.get("separation", {}).items():
+            if name.startswith("max_"):
+                out[name] = max(float(out.get(name, 0.0)), float(value))
+            else:
+                out[name] = out.get(name, 0) + value
+    return out

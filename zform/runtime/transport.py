@@ -57,6 +57,7 @@ from typing import Any, Final
 import zenoh
 
 from zform.errors import InvalidMessage, InvalidParameter, TransportError
+from zform.network import burst_loss_rates
 from zform.runtime import keys
 from zform.runtime.messages import DropCounter
 
@@ -129,10 +130,13 @@ class FaultConfig:
     ----------
     loss : probability in [0, 1) that a sample on an affected topic is dropped
     delay_ms : fixed extra delay before delivery, ms, >= 0
-    jitter_ms : extra uniform delay, ms, >= 0: a sample is delivered after
-        ``delay_ms + U(0, jitter_ms)`` ms (the simulator's bus uses ``delay ± jitter``
-        quantised to the plan period instead). With jitter, samples may arrive out of order;
-        the receivers' sequence filters then drop the older one (counted ``"replayed"``).
+    jitter_ms : ms, >= 0: a sample is delivered after ``delay_ms + U(-jitter_ms,
+        jitter_ms)`` ms, never before it arrived (the simulator's bus draws the same, quantised
+        to the plan period). With jitter, samples may arrive out of order; the receivers'
+        sequence filters then drop the older one (counted ``"replayed"``).
+    burst_messages : mean run of consecutive losses per sender key (Gilbert-Elliott: a key
+        in its bad state loses every sample, in its good state none; overall loss ``loss``,
+        as :func:`zform.sim.bus.burst_loss_rates`); 0 for independent losses
     seed : seed of this process's random stream (the CLI uses ``--seed`` + robot id)
     topics : topics affected, a subset of :data:`FAULT_TOPICS_ALLOWED`
 
@@ -145,9 +149,10 @@ class FaultConfig:
     jitter_ms: float = 0.0
     seed: int = 0
     topics: tuple[str, ...] = FAULT_TOPICS_DEFAULT
+    burst_messages: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("loss", "delay_ms", "jitter_ms"):
+        for name in ("loss", "delay_ms", "jitter_ms", "burst_messages"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise InvalidParameter(f"faults {name} must be a number, got {value!r}")
@@ -164,6 +169,10 @@ class FaultConfig:
             raise InvalidParameter(
                 f"faults delay_ms + jitter_ms must be <= {MAX_FAULT_DELAY_MS:g}, "
                 f"got {self.delay_ms + self.jitter_ms:g}"
+            )
+        if self.burst_messages != 0.0 and not 1.0 <= self.burst_messages <= 1e4:
+            raise InvalidParameter(
+                f"faults burst_messages must be 0 or in [1, 1e4], got {self.burst_messages}"
             )
         if isinstance(self.seed, bool) or not isinstance(self.seed, int):
             raise InvalidParameter(f"faults seed must be an int, got {self.seed!r}")
@@ -190,6 +199,7 @@ class FaultConfig:
             "loss": self.loss,
             "delay_ms": self.delay_ms,
             "jitter_ms": self.jitter_ms,
+            "burst_messages": self.burst_messages,
             "seed": self.seed,
             "topics": list(self.topics),
         }
@@ -704,6 +714,8 @@ class FaultInjector:
         self.drops = drops  # Transport.drops re-points it when the counter is swapped
         self._topics = frozenset(faults.topics)
         self._rng = random.Random(faults.seed)
+        self._burst = burst_loss_rates(faults.loss, faults.burst_messages)
+        self._bad: dict[str, bool] = {}  # Gilbert-Elliott state per sender key
         self._cv = threading.Condition()
         self._heap: list[tuple[float, int, str, bytes, Deliver]] = []
         self._order = itertools.count()
@@ -733,8 +745,14 @@ class FaultInjector:
                 return
             # Two draws per sample whatever the outcome, so the loss pattern does not depend
             # on the delay settings.
-            lose = self._rng.random() < f.loss
-            wait_ms = f.delay_ms + f.jitter_ms * self._rng.random()
+            u = self._rng.random()
+            if self._burst is None:
+                lose = u < f.loss
+            else:
+                enter, leave = self._burst
+                lose = u >= leave if self._bad.get(key, False) else u < enter
+                self._bad[key] = lose
+            wait_ms = max(0.0, f.delay_ms + f.jitter_ms * (2.0 * self._rng.random() - 1.0))
             if lose:
                 self.lost += 1
             elif wait_ms <= 0.0:

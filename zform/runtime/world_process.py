@@ -58,7 +58,9 @@ from zform.runtime.roundtrip import (
 )
 from zform.runtime.transport import Transport, TransportConfig
 from zform.scenario import Scenario
-from zform.sim.simulator import CONVERGED_TOLERANCE_M, RunSummary, TrialResult, initial_slots
+from zform.sim.simulator import RunSummary, TrialResult, initial_slots
+from zform.team.agent_core import MAX_HOLD_HOPS
+from zform.team.progress import ShapeProgress
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.team.world_core import FailsafeConfig, WorldBatch
 from zform.vehicle import compiled
@@ -175,6 +177,7 @@ class WorldProcess:
         self._ack_filter = SequenceFilter(self.drops)  # a replayed or old ack is counted
         self._sq_err = np.zeros(3)
         self._err_samples = 0
+        self.progress = ShapeProgress(self.schedule, self.trajectory, scenario.duration_s, 1)
         self._err_series: list[tuple[float, float, float]] = []  # (sim t, wall, max error m)
         self._rec_t: list[float] = []
         self._rec_pos: list[np.ndarray] = []
@@ -568,7 +571,9 @@ class WorldProcess:
                 self._unheld[r] = (offsets[active, m.slot], t)
                 continue
             moving.append(r)
-            if m.hold > 0 and m.slot >= 0 and r in self._unheld:
+            # A robot holding near a dead one is off its shape; one waiting for a trade of
+            # its own (hold above MAX_HOLD_HOPS) is where Algorithm 2 under delay puts it.
+            if 0 < m.hold <= MAX_HOLD_HOPS and m.slot >= 0 and r in self._unheld:
                 q_prev, t_prev = self._unheld[r]
                 start.append(q_prev)
                 goal.append(offsets[active, m.slot])
@@ -596,6 +601,19 @@ class WorldProcess:
         # The assignment must stay a permutation at every instant (PAPER-NOTES §8).
         if len(live_slots) != len(set(live_slots)):
             self.stats.slot_conflicts += 1
+        slots = np.full(self.n, -1, dtype=np.int64)
+        with self._lock:
+            for r, m in self._plans.items():
+                if 1 <= r <= self.n and r in self._alive:
+                    slots[r - 1] = m.slot
+        g = self.trajectory.evaluate(t)[:3]
+        self.progress.update(
+            t,
+            self.world.state.position[None],
+            slots[None],
+            flying[None],
+            np.where(np.isfinite(des), des - g[None, :], 0.0)[None],
+        )
         if np.count_nonzero(flying) < 2:
             return
         x = self.world.state.position[flying]
@@ -705,7 +723,12 @@ class WorldProcess:
             rms_shape_error_m=rms,
             rms_shape_error_axis_m=[float(v) for v in rms_axis],
             swaps=swaps,
-            converged=bool(np.isfinite(final_err) and final_err < CONVERGED_TOLERANCE_M and unique),
+            converged=bool(np.isfinite(final_err) and unique and self.progress.converged()[0]),
+            time_to_shape_s=[
+                float(v) if np.isfinite(v) else None for v in self.progress.time_to_shape_s()[0]
+            ],
+            max_tracking_error_m=float(self.progress.max_tracking_m[0]),
+            rms_tracking_error_m=float(self.progress.rms_tracking_m[0]),
         )
         wall = time.time() - (self.started_wall or time.time())
         summary = RunSummary(
@@ -718,6 +741,8 @@ class WorldProcess:
             max_swaps=swaps,
             converged=int(trial.converged),
             wall_s=wall,
+            median_time_to_shape_s=trial.time_to_shape_s,
+            max_tracking_error_m=trial.max_tracking_error_m,
         )
         runtime = {
             "clock": self.clock,

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from zform.network import burst_loss_rates
 from zform.team.broadcast import NeighbourView, PlanBroadcast
 
 IntArray = NDArray[np.int64]
@@ -164,16 +165,3 @@ class MemoryBus:
         alive_v = np.repeat(alive, self.robots, axis=0)
         return NeighbourView(latest=self.inbox, valid=held, alive=alive_v)
 
-
-def burst_loss_rates(loss: float, burst_messages: float) -> tuple[float, float] | None:
-    """Gilbert-Elliott transition probabilities (good -> bad, bad -> good) per message for an
-    overall ``loss`` and a mean bad run of ``burst_messages``; None for independent losses.
-
-    The bad state lasts a geometric number of messages with mean 1 / leave; its stationary
-    probability ``enter / (enter + leave)`` is the loss.
-    """
-    if burst_messages <= 0.0 or loss <= 0.0:
-        return None
-    leave = 1.0 / burst_messages
-    enter = loss * leave / (1.0 - loss)
-    return min(enter, 1.0), leave

@@ -61,6 +61,13 @@ class TrialResult:
     safety_filtered_s: float = 0.0  # robot-seconds flown on changed plans
     safety_max_change_mps2: float = 0.0  # largest change of an acceleration reference
     safety_max_shift_m: float = 0.0  # largest distance of a changed plan from the QP's
+    # The layer's assumptions checked at run time (zform.team.separation.AssumptionMonitor).
+    stale_information: int = 0  # neighbour-replans with information older than max_age_s
+    mispredicted_plans: int = 0  # plans heard farther from their sender's last than allowed
+    max_prediction_error_m: float = 0.0
+    off_plan: int = 0  # replans with a robot farther from its plan than tracking_error_m
+    max_off_plan_m: float = 0.0
+    future_stamps: int = 0
     # The trade handshake, checked at every plan step (zform.sim.handshake); the runtime
     # world does not measure these and leaves the defaults.
     permutation_violations: int = 0  # plan steps where held/in-transit slots were no permutation
@@ -309,6 +316,12 @@ def run_batch(
             safety_filtered_s=float(per_trial(sc.filtered_s)[i].sum()),
             safety_max_change_mps2=float(per_trial(sc.max_change_mps2)[i].max()),
             safety_max_shift_m=float(per_trial(sc.max_shift_m)[i].max()),
+            stale_information=int(per_trial(sc.stale)[i].sum()),
+            mispredicted_plans=int(per_trial(sc.mispredicted)[i].sum()),
+            max_prediction_error_m=float(per_trial(sc.max_prediction_error_m)[i].max()),
+            off_plan=int(per_trial(sc.off_plan)[i].sum()),
+            max_off_plan_m=float(per_trial(sc.max_off_plan_m)[i].max()),
+            future_stamps=int(per_trial(sc.future_stamps)[i].sum()),
             permutation_violations=int(hs.permutation_violations[i]),
             owner_conflicts=int(hs.owner_conflicts[i]),
             aborted_handshakes=int(hs.aborted[i]),

@@ -56,7 +56,8 @@ from zform.team.broadcast import (
 )
 from zform.team.schedule import ShapeSchedule, project_trajectory
 from zform.team.separation import (
-    FilterOutcome,
+    AssumptionMonitor,
+    LayerCounters,
     Neighbours,
     SeparationConfig,
     SeparationLayer,
@@ -222,7 +223,10 @@ class AgentBatch:
         self.link_age_s = np.zeros(b)  # held age of the robots' plans heard, s
         self.separation = SeparationLayer(config.separation, self.solver)
         self._continuations: dict[int, FloatArray] = {}
-        self.safety = SafetyCounters.zeros(b)
+        self.safety = LayerCounters.zeros(b)
+        self.assumptions = AssumptionMonitor(
+            config.separation, b, senders, config.order, config.horizon_s
+        )
 
     @property
     def plan_coefficients(self) -> FloatArray:
@@ -444,6 +448,9 @@ class AgentBatch:
         )
         alpha = outcome.coefficients
         self.safety.record(outcome, self.alive, cfg.plan_period_s)
+        self.assumptions.check(
+            t, latest, keep_apart & self.alive[:, None], own[0, :, :3], position, self.safety
+        )
         self._plan = (
             np.where(self.alive[:, None, None], alpha, coefficients),
             np.where(self.alive, t, plan_t0),
@@ -631,42 +638,6 @@ class AgentBatch:
             self.config.vehicle,
             self.config.gains,
         )
-
-
-@dataclass
-class SafetyCounters:
-    """What the separation layer did to each robot's plans, (B,) arrays.
-
-    Attributes
-    ----------
-    interventions : replans whose plan the layer changed
-    filtered_s : time flown on changed plans (interventions x δ), s
-    max_change_mps2 : largest change of the acceleration reference, m/s^2
-    max_shift_m : largest distance between a changed plan and the QP's, m
-    """
-
-    interventions: IntArray
-    filtered_s: FloatArray
-    max_change_mps2: FloatArray
-    max_shift_m: FloatArray
-
-    @classmethod
-    def zeros(cls, b: int) -> SafetyCounters:
-        return cls(
-            interventions=np.zeros(b, dtype=np.int64),
-            filtered_s=np.zeros(b),
-            max_change_mps2=np.zeros(b),
-            max_shift_m=np.zeros(b),
-        )
-
-    def record(self, outcome: FilterOutcome, alive: BoolArray, period_s: float) -> None:
-        hit = outcome.filtered & alive
-        self.interventions += hit
-        self.filtered_s += hit * period_s
-        self.max_change_mps2 = np.maximum(
-            self.max_change_mps2, np.where(hit, outcome.change_mps2, 0.0)
-        )
-        self.max_shift_m = np.maximum(self.max_shift_m, np.where(hit, outcome.shift_m, 0.0))
 
 
 def _with_slot(state: TradeState, slot: IntArray) -> TradeState:

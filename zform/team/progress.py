@@ -98,6 +98,7 @@ class ShapeProgress:
         # Tracking of g: the centroid against the desired one, g + mean q (eq. (8) moving).
         desired = np.einsum("tn,tni->ti", w, shape_points) / count[:, None]
         tracking = np.linalg.norm(centre - (g[None, :] + desired), axis=-1)
+        tracking = np.where(np.any(in_formation, axis=1), tracking, 0.0)  # nobody flies yet
         self.max_tracking_m = np.maximum(self.max_tracking_m, tracking)
         self._tracking_sq += tracking**2
         self._samples += 1
@@ -106,7 +107,8 @@ class ShapeProgress:
             (sorted_slots[:, 1:] == sorted_slots[:, :-1]) & (sorted_slots[:, 1:] >= 0), axis=1
         )
         ok = (
-            ~repeated
+            np.any(in_formation, axis=1)
+            & ~repeated
             & np.all(owned | ~in_formation, axis=1)
             & (shape_err < self.tolerance_m)
             & (at_goal < self.tolerance_m)

@@ -46,9 +46,11 @@ from numpy.typing import NDArray
 
 from zform.errors import InvalidParameter
 from zform.planner import FollowerSolver
+from zform.team.broadcast import PlanBroadcast
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+IntArray = NDArray[np.int64]
 
 XYZ = 3
 #: Tolerance of the barrier check on the QP's plan, m/s^2: a plan within it is kept as is.
@@ -94,8 +96,8 @@ class SeparationConfig:
     """
 
     enabled: bool = True
-    separation_m: float = 0.58
-    tracking_error_m: float = 0.02
+    separation_m: float = 0.56
+    tracking_error_m: float = 0.03
     deviation_accel: float = 1.0
     max_age_s: float = 0.6
     clock_offset_s: float = 0.0
@@ -440,3 +442,127 @@ class SeparationLayer:
         return FilterOutcome(
             coefficients=new, filtered=filtered, change_mps2=change_all, shift_m=shift_all
         )
+
+
+@dataclass
+class LayerCounters:
+    """What the layer did and which of its assumptions failed, per robot, (B,) arrays.
+
+    Attributes
+    ----------
+    interventions : replans whose plan the layer changed
+    filtered_s : time flown on changed plans (interventions x δ), s
+    max_change_mps2 : largest change of the acceleration reference, m/s^2
+    max_shift_m : largest distance between a changed plan and the QP's, m
+    stale : replans x neighbours kept apart from with information older than max_age_s
+    mispredicted : new plans heard whose sender was farther from its previous plan's
+        prediction than the margin allows (A_dev, tracking error or clock offset broken)
+    max_prediction_error_m : largest such distance, m (also below the margin)
+    off_plan : replans at which the robot was farther from its own plan than tracking_error_m
+    max_off_plan_m : largest distance of the robot from its own plan, m
+    future_stamps : plans heard stamped later than now + clock_offset_s
+    """
+
+    interventions: IntArray
+    filtered_s: FloatArray
+    max_change_mps2: FloatArray
+    max_shift_m: FloatArray
+    stale: IntArray
+    mispredicted: IntArray
+    max_prediction_error_m: FloatArray
+    off_plan: IntArray
+    max_off_plan_m: FloatArray
+    future_stamps: IntArray
+
+    @classmethod
+    def zeros(cls, b: int) -> LayerCounters:
+        zi, zf = np.zeros(b, dtype=np.int64), np.zeros(b)
+        return cls(
+            interventions=zi.copy(),
+            filtered_s=zf.copy(),
+            max_change_mps2=zf.copy(),
+            max_shift_m=zf.copy(),
+            stale=zi.copy(),
+            mispredicted=zi.copy(),
+            max_prediction_error_m=zf.copy(),
+            off_plan=zi.copy(),
+            max_off_plan_m=zf.copy(),
+            future_stamps=zi.copy(),
+        )
+
+    def row(self, index: int) -> dict[str, float | int]:
+        """One robot's counters by name (the agent process's report)."""
+        return {
+            name: (int if value.dtype.kind == "i" else float)(value[index])
+            for name, value in vars(self).items()
+        }
+
+    def record(self, outcome: FilterOutcome, alive: BoolArray, period_s: float) -> None:
+        hit = outcome.filtered & alive
+        self.interventions += hit
+        self.filtered_s += hit * period_s
+        self.max_change_mps2 = np.maximum(
+            self.max_change_mps2, np.where(hit, outcome.change_mps2, 0.0)
+        )
+        self.max_shift_m = np.maximum(self.max_shift_m, np.where(hit, outcome.shift_m, 0.0))
+
+
+class AssumptionMonitor:
+    """Checks at run time what the layer's argument assumes (docs/safety.md §3).
+
+    - **Age**: every neighbour kept apart from was heard within ``max_age_s``.
+    - **Departure**: when a sender's next plan arrives, its broadcast position at the new
+      t0 is within ``2 e + A_dev dt^2 / 2 + |v| c`` of where its previous plan put it
+      (dt between the two plans' t0). This tests A_dev, the tracking error and the clock
+      offset together, from what the receiver hears.
+    - **Tracking**: the robot itself is within ``e`` of its own plan.
+    - **Clock**: no plan is stamped in the future beyond ``clock_offset_s``.
+    """
+
+    def __init__(
+        self, config: SeparationConfig, b: int, senders: int, order: int, horizon_s: float
+    ) -> None:
+        self.config = config
+        self.horizon_s = horizon_s
+        self._coefficients = np.zeros((b, senders, XYZ, order + 1))
+        self._t0 = np.zeros((b, senders))
+        self._seq = np.full((b, senders), -1, dtype=np.int64)
+
+    def check(
+        self,
+        t: float,
+        latest: PlanBroadcast,
+        mask: BoolArray,
+        own_reference: FloatArray,
+        position: FloatArray,
+        counters: LayerCounters,
+    ) -> None:
+        """One replan at t: ``latest`` the held messages (B, K), ``mask`` the neighbours kept
+        apart from, ``own_reference`` (B, 3) the robot's plan now, ``position`` its estimate."""
+        cfg = self.config
+        age = t - latest.t0
+        counters.stale += np.sum(mask & (age > cfg.max_age_s), axis=1)
+        counters.future_stamps += np.sum(mask & (age < -cfg.clock_offset_s), axis=1)
+        new = mask & (latest.seq != self._seq) & (self._seq >= 0) & (latest.t0 > self._t0)
+        if np.any(new):
+            dt = (latest.t0 - self._t0)[new]
+            then, velocity, _ = predict(self._coefficients[new], dt, np.zeros(1), self.horizon_s)
+            error = np.linalg.norm(latest.position[new] - then[:, 0], axis=-1)
+            speed = np.linalg.norm(velocity[:, 0], axis=-1)
+            bound = (
+                2.0 * cfg.tracking_error_m
+                + 0.5 * cfg.deviation_accel * dt**2
+                + speed * cfg.clock_offset_s
+            )
+            rows = np.nonzero(new)[0]
+            np.add.at(counters.mispredicted, rows, (error > bound).astype(np.int64))
+            np.maximum.at(counters.max_prediction_error_m, rows, error)
+        off = np.linalg.norm(position - own_reference, axis=-1)
+        counters.off_plan += off > cfg.tracking_error_m
+        counters.max_off_plan_m = np.maximum(counters.max_off_plan_m, off)
+        held = latest.seq >= 0
+        self._coefficients = np.where(
+            held[..., None, None], latest.coefficients[..., :XYZ, :], self._coefficients
+        )
+        self._t0 = np.where(held, latest.t0, self._t0)
+        self._seq = np.where(held, latest.seq, self._seq)
