@@ -19,6 +19,7 @@ from zform.runtime.agent_process import AgentProcess
 from zform.runtime.messages import encode_mocap
 
 SWARM = "intake-test"
+NOW_S = 1.2  # the receiver's clock: just after the plans below (stamped 1.0 s on)
 
 
 def _agent(robot_id: int) -> tuple[AgentProcess, RecordingTransport]:
@@ -39,13 +40,13 @@ def test_gaps_in_a_neighbours_plan_sequence_are_counted_as_missed() -> None:
     agent, _ = _agent(2)
     plans = _plans_of(3, 6)
     for i in (0, 1, 4):  # plans 3 and 4 never arrive
-        agent._on_plan(*plans[i])
+        agent._on_plan(*plans[i], NOW_S)
     assert agent.stats.plans_missed == 2
-    agent._on_plan(*plans[5])
+    agent._on_plan(*plans[5], NOW_S)
     assert agent.stats.plans_missed == 2  # 5 -> 6: no gap
     assert agent.stats.plans_received == 4
     # A replay is a drop, not a gap, and moves nothing.
-    agent._on_plan(*plans[2])
+    agent._on_plan(*plans[2], NOW_S)
     assert agent.stats.plans_missed == 2
     assert agent.stats.to_json({})["missed"] == {"plan": 2, "mocap": 0}
 
@@ -53,12 +54,12 @@ def test_gaps_in_a_neighbours_plan_sequence_are_counted_as_missed() -> None:
 def test_a_restarted_or_first_heard_robot_is_no_gap() -> None:
     agent, _ = _agent(2)
     first = _plans_of(3, 5)
-    agent._on_plan(*first[3])  # first plan heard from robot 3 is its 4th: nothing to compare
+    agent._on_plan(*first[3], NOW_S)  # first plan heard from robot 3 is its 4th: nothing to compare
     assert agent.stats.plans_missed == 0
     agent._on_presence(keys.presence(SWARM, "agent", 3), True)
     agent._on_presence(keys.presence(SWARM, "agent", 3), False)  # it died...
     again = _plans_of(3, 1)  # ... and restarted: its numbers begin again
-    agent._on_plan(*again[0])
+    agent._on_plan(*again[0], NOW_S)
     assert agent.stats.plans_missed == 0
     assert agent.stats.plans_received == 2
 
@@ -72,7 +73,7 @@ def test_the_virtual_leaders_time_stamped_sequence_is_no_gap() -> None:
     refs = [(key, p) for key, p in host_out.puts if key == keys.plan(SWARM, 0)]
     assert len(refs) == 3
     for ref in refs:
-        agent._on_plan(*ref)
+        agent._on_plan(*ref, NOW_S)
     assert agent.stats.plans_received == 3
     assert agent.stats.plans_missed == 0
 
@@ -133,3 +134,42 @@ def test_gaps_in_the_pose_sequence_are_counted_as_missed() -> None:
     assert agent.stats.poses_missed == 4
     assert agent.stats.to_json({})["missed"]["mocap"] == 4
     assert agent.mocap_filter.replayed == 1
+
+
+def test_forged_plans_are_rejected_and_cannot_silence_their_sender() -> None:
+    """Outside the secure profile anyone can publish under robot 3's key; what its stamp or
+    its motion betrays is dropped and counted, and a huge sequence number silences nobody."""
+    import dataclasses
+
+    import numpy as np
+
+    from zform.runtime import messages as m
+
+    agent, _ = _agent(2)
+    plans = _plans_of(3, 8)  # stamped 1.0, 1.025, ... 1.175 s
+    real = [m.decode_plan(p, 3) for _, p in plans]
+    key = plans[0][0]
+
+    def forged(**fields: object) -> bytes:
+        return m.encode(dataclasses.replace(real[1], **fields))  # type: ignore[arg-type]
+
+    agent._on_plan(*plans[0], 1.0)
+    agent._on_plan(key, forged(t0=5.0, seq=2), 1.03)  # stamped in the future
+    agent._on_plan(key, forged(t0=1.02, seq=10**9), 3.5)  # far in the past
+    far = real[1].position + np.array([5.0, 0.0, 0.0])
+    agent._on_plan(key, forged(t0=1.025, seq=2, position=far), 1.03)  # a 5 m jump in 25 ms
+    assert agent.drops.get(m.FUTURE_STAMP) == 1
+    assert agent.drops.get(m.STALE_STAMP) == 1
+    assert agent.drops.get(m.IMPOSSIBLE_JUMP) == 1
+    # A forged plan that passes every check, with a huge sequence number ...
+    agent._on_plan(key, forged(t0=1.03, seq=10**9), 1.04)
+    assert agent._latest[3].seq == 10**9
+    # ... does not make the real plans that follow look replayed.
+    for k in range(2, 8):
+        agent._on_plan(*plans[k], 1.2)
+    assert agent._latest[3].t0 == real[7].t0 and agent._latest[3].seq == real[7].seq
+    assert agent.drops.get(m.REPLAYED) == 0
+    assert agent.stats.plans_missed == 0  # the forged number is no gap either
+    # A replay of an old real plan is still a replay.
+    agent._on_plan(*plans[1], 1.2)
+    assert agent.drops.get(m.REPLAYED) == 1

@@ -124,15 +124,15 @@ def test_two_hosts_of_one_frame_send_one_group_reference_taken_once() -> None:
     assert key1 == key2 == keys.plan(SWARM, 0)
     assert ref1 == ref2  # the same bytes: the group reference depends on t only
     # A third robot takes the first copy and counts the second as a duplicate, not a replay.
-    three._on_plan(key1, ref1)
-    three._on_plan(key2, ref2)
+    three._on_plan(key1, ref1, t)
+    three._on_plan(key2, ref2, t)
     assert three._latest[0].t0 == pytest.approx(t)
     assert (three.plan_filter.duplicates, three.drops.get(m.REPLAYED)) == (1, 0)
     # Each host hears the other's copy of what it sent itself.
-    one._on_plan(key2, ref2)
+    one._on_plan(key2, ref2, t)
     assert (one.plan_filter.duplicates, one.drops.get(m.REPLAYED)) == (1, 0)
     # A copy of an older reference is still a replay.
     two._host_group_reference(t + 1 / 40, {2, 3, 4})
-    three._on_plan(key2, two_out.puts[-1][1])
-    three._on_plan(key1, ref1)
+    three._on_plan(key2, two_out.puts[-1][1], t + 1 / 40)
+    three._on_plan(key1, ref1, t + 1 / 40)
     assert (three.plan_filter.duplicates, three.drops.get(m.REPLAYED)) == (1, 1)

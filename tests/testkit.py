@@ -101,7 +101,7 @@ def offline_agent(
     """A real AgentProcess (``kw`` as its constructor's) whose transport is a
     :class:`RecordingTransport`: its planning and messaging run without Zenoh."""
     from zform.runtime.agent_process import AgentProcess
-    from zform.runtime.messages import SequenceFilter
+    from zform.runtime.messages import PlanFilter, SequenceFilter
     from zform.runtime.transport import TransportConfig
     from zform.scenario import load_scenario
 
@@ -114,6 +114,7 @@ def offline_agent(
     rec = RecordingTransport()
     agent.transport = rec
     agent.drops = rec.drops
-    agent.plan_filter = SequenceFilter(rec.drops)
+    agent.plan_filter = PlanFilter(agent.plan_filter.bounds, rec.drops)
+    agent.mocap_filter = SequenceFilter(rec.drops)
     agent._plans = rec.plans
     return agent, rec

@@ -44,6 +44,8 @@ from zform.runtime.messages import (
     OWN_KEY,
     AckMessage,
     CommandMessage,
+    PlanBounds,
+    PlanFilter,
     PlanMessage,
     SequenceFilter,
     decode_counted,
@@ -78,14 +80,16 @@ from zform.runtime.wire import build_view, plan_message
 from zform.runtime.worker import LatestRequestWorker
 from zform.scenario import Scenario
 from zform.sim.simulator import agent_config, initial_slots
-from zform.team.agent_core import AgentBatch, virtual_leader_broadcast, yaw_of
+from zform.team.agent_core import MAX_HOLD_HOPS, AgentBatch, virtual_leader_broadcast, yaw_of
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.team.zones import Zone, ZoneGrid, update_zones
 from zform.vehicle.params import load_vehicle
 
 EPS_S = 1e-6
 SCOPED_FORGET_S = 1.5  # a live robot unheard this long has left our zones (lease: 0.5 s)
-HAZARD_SILENCE_S = 0.15  # 6 plan periods without a plan: treat the peer as an obstacle
+HAZARD_SILENCE_S = 0.15  # 6 plan periods with no plan heard: treat the peer as an obstacle
+PLAN_STAMP_SLACK_PERIODS = 2.0  # a plan may be stamped this many periods ahead of our clock
+PLAN_STAMP_PAST_S = 2.0  # ... and at most this far behind it (a plan is 1 s long)
 SLOW_COMMAND_S = 0.002  # commands later than the p99 budget are listed in the report ...
 SLOW_COMMANDS_KEPT = 100  # ... the first this many, with their simulated time: when they happen
 SLOW_FRAME_S = 0.1  # a frame this slow is logged: it starves the vehicle of commands
@@ -233,10 +237,18 @@ class AgentProcess:
         self.stats_path = stats_path
         self.stats = AgentStats(robot_id=robot_id, pid=os.getpid())
         self.drops = self.transport.drops
-        self.plan_filter = SequenceFilter(self.drops)
         self.mocap_filter = SequenceFilter(self.drops)
         vehicle = load_vehicle(scenario.vehicle_file)
         self.config = agent_config(scenario, vehicle)
+        period = self.config.plan_period_s
+        self.plan_filter = PlanFilter(
+            PlanBounds(
+                future_s=scenario.safety.clock_offset_s + PLAN_STAMP_SLACK_PERIODS * period,
+                past_s=PLAN_STAMP_PAST_S,
+                period_s=period,
+            ),
+            self.drops,
+        )
         self.schedule = ShapeSchedule.from_scenario(scenario)
         self.trajectory = build_group_trajectory(scenario)
         slot = int(initial_slots(scenario, seed)[robot_id - 1])
@@ -255,6 +267,7 @@ class AgentProcess:
         self._team = set(range(1, scenario.robots + 1))
         self._lock = threading.Lock()
         self._latest: dict[int, PlanMessage] = {}
+        self._heard_at: dict[int, float] = {}  # when each sender's last plan was accepted, s
         self._alive: set[int] = set()
         self._landed: set[int] = set()
         self._unpiloted: dict[int, np.ndarray] = {}  # id -> position the world last reported
@@ -405,7 +418,7 @@ class AgentProcess:
                 write_json_atomic(self.stats_path, doc)
 
     # ------------------------------------------------------------------ callbacks (zenoh threads)
-    def _on_plan(self, key: str, payload: bytes) -> None:
+    def _on_plan(self, key: str, payload: bytes, now: float) -> None:
         try:
             sender = keys.parse_robot_id(key)
         except Exception:
@@ -418,7 +431,7 @@ class AgentProcess:
         msg = decode_counted(decode_plan, payload, sender, self.drops, known=self._known)
         if msg is None:
             return
-        skipped = self.plan_filter.accept_counting_gap(sender, msg.seq, payload)
+        skipped = self.plan_filter.accept(sender, msg, now, payload)
         if skipped is None:
             return
         with self._lock:
@@ -429,6 +442,7 @@ class AgentProcess:
             if sender != 0 and sender in self._latest:
                 self.stats.plans_missed += skipped
             self._latest[sender] = msg
+            self._heard_at[sender] = now
             self.stats.plans_received += 1
 
     def _on_status(self, key: str, payload: bytes) -> None:
@@ -459,7 +473,7 @@ class AgentProcess:
                     self._team_seen.set()
             else:
                 self._alive.discard(rid)
-                # A restarted peer starts its sequence numbers again.
+                # A restarted peer starts its plans again.
                 self.plan_filter.reset(rid)
                 # Failover within one replan: replan at the next pose instead of the next 40 Hz
                 # tick, so a new leader (or virtual-leader host) speaks up to δ sooner.
@@ -615,7 +629,7 @@ class AgentProcess:
             # Our own puts do not come back: move the filter on ourselves, or a replayed old
             # group reference would pass it and replace ours.
             payload = encode(vl_msg)
-            self.plan_filter.accept(0, vl_msg.seq, payload)
+            self.plan_filter.accept(0, vl_msg, t, payload)
             self.transport.put(keys.plan(self.swarm, 0), payload)
             with self._lock:
                 self._latest[0] = vl_msg
@@ -624,7 +638,7 @@ class AgentProcess:
         if self.scoped:
             self._update_zones()
         for key, payload in self._plans.drain():
-            self._on_plan(key, payload)
+            self._on_plan(key, payload, t)
         with self._lock:
             alive = set(self._alive) | {self.robot_id}
         if self.scenario.leader == "virtual":
@@ -638,6 +652,7 @@ class AgentProcess:
                     if t - self._latest[k].t0 > SCOPED_FORGET_S:
                         del self._latest[k]
             latest = dict(self._latest)
+            heard_at = dict(self._heard_at)
             landed = set(self._landed)
             unpiloted = dict(self._unpiloted)
         view = build_view(
@@ -651,7 +666,9 @@ class AgentProcess:
         flying_dead = np.zeros((1, self.senders), dtype=bool)
         dead_at = np.full((1, self.senders, 3), np.nan)
         for k, m in latest.items():
-            silent = t - m.t0 > HAZARD_SILENCE_S
+            # Silent: nothing heard from it for a while (by when its plans arrived, not by
+            # their stamps: on a slow link every plan is old when it arrives).
+            silent = t - heard_at.get(k, m.t0) > HAZARD_SILENCE_S
             if 0 < k < self.senders and (k not in alive or silent) and k not in landed:
                 flying_dead[0, k] = True
                 if k in unpiloted:
@@ -676,11 +693,12 @@ class AgentProcess:
             key = keys.plan(self.swarm, self.robot_id)
         self.transport.put(key, encode(msg))
         self.stats.plans_sent += 1
-        if msg.hold != self._hold_logged:
-            self._hold_logged = msg.hold
+        hazard_hold = msg.hold if msg.hold <= MAX_HOLD_HOPS else 0  # not a wait for a trade
+        if hazard_hold != self._hold_logged:
+            self._hold_logged = hazard_hold
             near = sorted(int(k) for k in np.nonzero(flying_dead[0])[0])
             _log_event(
-                f"agent {self.robot_id}: safety hold level {msg.hold} at t={t:.3f} s "
+                f"agent {self.robot_id}: safety hold level {hazard_hold} at t={t:.3f} s "
                 f"(flying dead: {near or 'none'})"
             )
         if self.core.role[0] == 1 and self.stats.leader_since_wall is None:

@@ -72,6 +72,13 @@ REASONS: Final = (
 REPLAYED: Final = "replayed"
 """Drop reason counted by :class:`SequenceFilter`."""
 
+FUTURE_STAMP: Final = "future_stamp"
+"""Drop reason of a plan stamped later than the receiver's clock allows (:class:`PlanFilter`)."""
+STALE_STAMP: Final = "stale_stamp"
+"""Drop reason of a plan stamped too far in the past to say anything about now."""
+IMPOSSIBLE_JUMP: Final = "impossible_jump"
+"""Drop reason of a plan that puts its sender farther from its previous plan than it can fly."""
+
 BAD_KEY: Final = "bad_key"
 """Drop reason of a message whose key does not parse (``keys.parse_robot_id`` failed)."""
 
@@ -925,6 +932,103 @@ class SequenceFilter:
         """Last accepted sequence number of ``sender``, or None."""
         with self._lock:
             return self._last.get(sender)
+
+
+@dataclass(frozen=True)
+class PlanBounds:
+    """What :class:`PlanFilter` accepts of a plan's time stamp and of its sender's motion.
+
+    Attributes
+    ----------
+    future_s : a plan may be stamped at most this far after the receiver's now, s (the
+        clocks' residual offset and one plan period)
+    past_s : ... and at most this far before it, s (older says nothing about now)
+    jump_m, jump_accel : a sender's next plan within ``jump_m + jump_accel dt^2 / 2`` of
+        where its previous plan put it (dt between their stamps): far beyond what any
+        vehicle flies, so only a forgery or a restart breaks it
+    jump_window_s : the jump test applies for dt up to this; after it a plan re-synchronises
+        (a forged first plan cannot silence its sender for longer)
+    period_s : the sender's plan period (a plausible gap of sequence numbers is dt / period)
+    """
+
+    future_s: float
+    past_s: float
+    period_s: float
+    jump_m: float = 1.0
+    jump_accel: float = 20.0
+    jump_window_s: float = 0.5
+
+
+class PlanFilter:
+    """Accepts each sender's plans in the order of their time stamps, counting the rest.
+
+    A plan is accepted when its t0 is within the bounds of now and later than the last plan
+    accepted from its sender, and when its position is one its sender can have flown to
+    since (:class:`PlanBounds`). Order by t0, not by sequence number: a forged plan with a huge
+    sequence number cannot make its sender's real plans look replayed, and a forged t0 is
+    bounded by ``future_s``. Sequence numbers only count the plans that never came, when
+    their gap is one the sender's period explains. Outside the secure profile a sender is not
+    authenticated: a forgery can be rejected only where it contradicts what is held.
+    """
+
+    def __init__(self, bounds: PlanBounds, counter: DropCounter | None = None) -> None:
+        self.bounds = bounds
+        self.counter = counter if counter is not None else DropCounter()
+        self._last: dict[int, tuple[PlanMessage, bytes | None]] = {}
+        self._lock = threading.Lock()
+        self.duplicates = 0
+        self.replayed = 0
+
+    def accept(
+        self, sender: int, msg: PlanMessage, now: float, payload: bytes | None = None
+    ) -> int | None:
+        """How many plans ``sender`` skipped since its last accepted one (0 for its first),
+        or None if ``msg`` is not accepted (its reason counted, a duplicate not)."""
+        b = self.bounds
+        reason = None
+        skipped = 0
+        with self._lock:
+            held = self._last.get(sender)
+            if held is not None and msg.t0 <= held[0].t0:
+                if msg.t0 == held[0].t0 and payload is not None and payload == held[1]:
+                    self.duplicates += 1
+                    return None
+                reason = REPLAYED
+                self.replayed += 1
+            elif msg.t0 > now + b.future_s:
+                reason = FUTURE_STAMP
+            elif msg.t0 < now - b.past_s:
+                reason = STALE_STAMP
+            elif held is not None and _jumped(held[0], msg, b):
+                reason = IMPOSSIBLE_JUMP
+            else:
+                if held is not None:
+                    gap = msg.seq - held[0].seq - 1
+                    plausible = (msg.t0 - held[0].t0) / b.period_s + 1.0
+                    skipped = gap if 0 <= gap <= plausible else 0
+                self._last[sender] = (msg, payload)
+        if reason is not None:
+            self.counter.count(reason)
+            return None
+        return skipped
+
+    def reset(self, sender: int) -> None:
+        """Forget ``sender`` (it restarted: presence lost and regained)."""
+        with self._lock:
+            self._last.pop(sender, None)
+
+
+def _jumped(held: PlanMessage, msg: PlanMessage, b: PlanBounds) -> bool:
+    dt = msg.t0 - held.t0
+    if dt > b.jump_window_s or held.robot_id == 0:
+        return False
+    u = min(dt, held.horizon)
+    powers = u ** np.arange(held.coefficients.shape[1])
+    then = held.coefficients[:3] @ powers
+    if dt > held.horizon:
+        rate = held.coefficients[:3, 1:] @ (np.arange(1, powers.shape[0]) * powers[:-1])
+        then = then + (dt - held.horizon) * rate
+    return bool(np.linalg.norm(msg.position - then) > b.jump_m + 0.5 * b.jump_accel * dt * dt)
 
 
 def decode_counted(
