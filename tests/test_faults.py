@@ -181,6 +181,25 @@ def test_delay_lies_within_delay_minus_and_plus_jitter() -> None:
     assert inj.stats()["delayed"] == n and inj.stats()["delivered_delayed"] == n
 
 
+def test_on_a_simulated_clock_a_delay_is_simulated_time() -> None:
+    inj = FaultInjector(FaultConfig(delay_ms=300.0, jitter_ms=0.0), DropCounter())
+    sim_now = [1.0]
+    inj.use_clock(lambda: sim_now[0])
+    sink = Sink()
+    try:
+        inj.submit(PLAN_KEY, _payload(1), sink)
+        sim_now[0] = 1.1
+        inj.submit(PLAN_KEY, _payload(2), sink)
+        time.sleep(0.4)  # wall time passes: nothing is due on the simulated clock
+        assert len(sink) == 0
+        assert inj.release(1.29) == 0
+        assert inj.release(1.31) == 1 and [p for _, _, p in sink.items] == [_payload(1)]
+        assert inj.release(1.41) == 1 and len(sink) == 2
+    finally:
+        inj.close()
+    assert inj.stats()["delivered_delayed"] == 2
+
+
 def test_burst_losses_come_in_runs_of_the_asked_mean() -> None:
     loss, burst, n = 0.3, 5.0, 20000
     drops = DropCounter()

@@ -91,6 +91,9 @@ class RecordingTransport:
         self.puts.append((key, payload))
         return True
 
+    def release_faults(self, now: float) -> int:
+        return 0  # nothing is injected offline
+
     def declare_presence(self, key: str) -> Any:
         return None
 

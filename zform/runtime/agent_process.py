@@ -268,6 +268,7 @@ class AgentProcess:
         self._lock = threading.Lock()
         self._latest: dict[int, PlanMessage] = {}
         self._heard_at: dict[int, float] = {}  # when each sender's last plan was accepted, s
+        self._sim_time = 0.0  # time of the latest pose, s (the team's clock)
         self._alive: set[int] = set()
         self._landed: set[int] = set()
         self._unpiloted: dict[int, np.ndarray] = {}  # id -> position the world last reported
@@ -346,6 +347,8 @@ class AgentProcess:
                 retry = Transport(self.transport.cfg)
                 retry.drops = self.drops  # one counter for the process's whole life
                 self.transport = retry
+        if self.lockstep:
+            t.fault_clock(lambda: self._sim_time)
         s = self.swarm
         # The pose stream this loop waits for: Zenoh's receive thread wakes it directly
         # (transport.WaitInbox); poses it pushes out show as gaps in the frame sequence.
@@ -525,6 +528,7 @@ class AgentProcess:
         rates = self.scenario.rates
         self.stats.frames += 1
         core.on_pose(t, np.asarray(position)[None, :], np.asarray(attitude)[None, :])
+        self._sim_time = t
         if t + EPS_S >= self._next_command:
             cmd = core.command(t)
             self._cmd_seq += 1
@@ -637,6 +641,9 @@ class AgentProcess:
     def _plan(self, t: float) -> None:
         if self.scoped:
             self._update_zones()
+        if self.lockstep:
+            # Injected delays count in simulated time under lockstep (FaultInjector.use_clock).
+            self.transport.release_faults(t)
         for key, payload in self._plans.drain():
             self._on_plan(key, payload, t)
         with self._lock:

@@ -140,8 +140,9 @@ class FaultConfig:
     seed : seed of this process's random stream (the CLI uses ``--seed`` + robot id)
     topics : topics affected, a subset of :data:`FAULT_TOPICS_ALLOWED`
 
-    Delays are wall-clock time: under the lockstep clock, simulated time may run slower or
-    faster than the wall, so a delay then stands for a different simulated delay.
+    Delays are wall-clock time, unless the injector counts them on a simulated clock
+    (:meth:`FaultInjector.use_clock`): agents do under the lockstep clock, where simulated
+    time runs slower or faster than the wall.
     """
 
     loss: float = 0.0
@@ -707,6 +708,11 @@ class FaultInjector:
     delivers. It is a daemon thread and :meth:`close` stops it, so neither a forgotten close
     nor a pending sample can hold the interpreter at exit; samples still queued at close are
     counted under ``"injected_pending_at_close"``.
+
+    On a simulated clock (:meth:`use_clock`, the lockstep runs) a delay is simulated time: a
+    sample is due at the simulated time of its arrival plus its delay, and the owner's loop
+    hands due samples on with :meth:`release` as its time advances (no scheduler thread), so
+    a run means the same on a fast machine and a slow one.
     """
 
     def __init__(self, faults: FaultConfig, drops: DropCounter) -> None:
@@ -720,6 +726,7 @@ class FaultInjector:
         self._heap: list[tuple[float, int, str, bytes, Deliver]] = []
         self._order = itertools.count()
         self._thread: threading.Thread | None = None
+        self._clock: Callable[[], float] | None = None
         self._closed = False
         self.lost = 0
         self.delayed = 0
@@ -759,8 +766,11 @@ class FaultInjector:
                 self.passed += 1
             else:
                 self.delayed += 1
-                due = time.monotonic() + wait_ms / 1000.0
+                now = time.monotonic() if self._clock is None else self._clock()
+                due = now + wait_ms / 1000.0
                 heapq.heappush(self._heap, (due, next(self._order), key, payload, deliver))
+                if self._clock is not None:
+                    return
                 if self._thread is None:
                     self._thread = threading.Thread(
                         target=self._serve, name="zform-fault-scheduler", daemon=True
@@ -772,6 +782,23 @@ class FaultInjector:
             self.drops.count(INJECTED_LOSS)
         else:
             deliver(key, payload)
+
+    def use_clock(self, now: Callable[[], float]) -> None:
+        """Count delays on ``now`` (simulated time, s) from here on; see the class docstring."""
+        with self._cv:
+            self._clock = now
+
+    def release(self, now: float) -> int:
+        """Hand on the delayed samples due at simulated time ``now``; how many."""
+        due: list[tuple[str, bytes, Deliver]] = []
+        with self._cv:
+            while self._heap and self._heap[0][0] <= now and not self._closed:
+                _, _, key, payload, deliver = heapq.heappop(self._heap)
+                due.append((key, payload, deliver))
+            self.delivered_delayed += len(due)
+        for key, payload, deliver in due:
+            deliver(key, payload)
+        return len(due)
 
     def _serve(self) -> None:
         while True:
@@ -1061,6 +1088,15 @@ class Transport:
             self.faults.submit(key, payload, deliver)
         else:
             deliver(key, payload)
+
+    def fault_clock(self, now: Callable[[], float]) -> None:
+        """Injected delays count on ``now`` (simulated time) and are handed on by
+        :meth:`release_faults` (FaultInjector.use_clock)."""
+        self.faults.use_clock(now)
+
+    def release_faults(self, now: float) -> int:
+        """Deliver the injected-delay samples due at simulated time ``now``."""
+        return self.faults.release(now)
 
     def fault_stats(self) -> dict[str, Any]:
         """Injected faults of this transport: the configuration and the counts so far."""
