@@ -76,6 +76,8 @@ MAX_HOLD_HOPS = 3  # how far a safety hold spreads from robots next to a dead on
 # Broadcast hold level of a robot that holds its shape point while a trade of its own is
 # wanted or under way (beyond MAX_HOLD_HOPS: it spreads no hold to its neighbours).
 HOLD_WAITING = MAX_HOLD_HOPS + 1
+# A robot holds for its trades once the plans it hears are older than this many periods.
+TRADE_HOLD_AGE_PERIODS = 2.0
 OFF_GOAL_M = 0.05  # a shape point this far from its goal still needs Algorithm 2
 # A plan up to this many periods older than one δ counts as on time (transport latency).
 LATE_TOLERANCE_PERIODS = 0.2
@@ -404,7 +406,7 @@ class AgentBatch:
 
         # Target τ_i = Σ_j c_ij (α_j - γ_ij), γ_ij = Q_j - Q_i over the horizon (PAPER-NOTES §1).
         shifted = self._neighbour_targets(
-            latest.coefficients, t - latest.t0, latest.role == ROLE_FOLLOWER
+            latest.coefficients, t - latest.t0, latest.role != ROLE_VIRTUAL
         )  # (B, K, 4, P)
         tau = np.einsum("bk,bkap->bap", c, shifted)
         beta1, beta2 = sched.horizon_profiles(t, solver)  # (P,), (P,)
@@ -468,12 +470,13 @@ class AgentBatch:
         """Neighbours' plans (B, K, 4, P) moved to this replan's local time, ``age`` (B, K) s old.
 
         A plan up to one period late is shifted (eq. (7)'s Y: the paper evaluates it one δ past
-        its horizon, which is harmless). An older plan of a robot (``robot`` (B, K)) is
-        evaluated only up to the end of its own horizon and continued past it at its final
-        velocity (``separation.predict``): a follower's QP leaves its plan free after t_h, and
-        an order-10 polynomial diverges there (metres within half a second). The virtual
-        leader's plan is shifted at any age: it is the projection of g, an order-7 spline,
-        so its extrapolation is g's own within a spline piece (docs/safety.md §6).
+        its horizon, which is harmless). An older plan of a robot (``robot`` (B, K), the
+        leader robot too) is evaluated only up to the end of its own horizon and continued
+        past it at its final velocity (``separation.predict``): the QP leaves a robot's plan
+        free after t_h, and an order-10 polynomial diverges there (metres within half a
+        second). The virtual leader's plan is shifted at any age: it is the projection of g,
+        an order-7 spline, so its extrapolation is g's own within a spline piece
+        (docs/safety.md §6).
         """
         limit = self.config.plan_period_s * (1.0 + LATE_TOLERANCE_PERIODS)
         out = shift(coefficients, age[..., None])
@@ -584,7 +587,11 @@ class AgentBatch:
         self.trades_completed += self.trade.trades - before
         self.slot = self.trade.slot.copy()
         phase = self.trade.phase
-        self.waiting = moving & (np.any(want, axis=1) | (phase == PROPOSING) | (phase == ACCEPTING))
+        # On a link as fast as the paper's, a trade completes in a few plan periods and
+        # nobody needs to wait for it (Algorithm 2 as published).
+        slow = self.link_age_s > TRADE_HOLD_AGE_PERIODS * self.config.plan_period_s
+        pending = np.any(want, axis=1) | (phase == PROPOSING) | (phase == ACCEPTING)
+        self.waiting = moving & slow & pending
 
     def broadcast(
         self, position: FloatArray | None = None, velocity: FloatArray | None = None

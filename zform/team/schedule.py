@@ -29,6 +29,9 @@ from zform.trajectory import ConstantTrajectory, MinSnapTrajectory, Trajectory
 
 FloatArray = NDArray[np.float64]
 
+#: Speed at which a shape point held past the end of its change goes on to its goal, m/s.
+TAIL_SPEED_MPS = 0.8
+
 
 def build_group_trajectory(scenario: Scenario) -> Trajectory:
     """The group trajectory g(t) of a scenario, in mission time (its start offset applied)."""
@@ -174,12 +177,22 @@ class ShapeSchedule:
 
         ``t_from`` may precede the start of the transition in force at ``t_to``; then
         b(t_from) = 0 and the point is the previous goal, as it should be.
+
+        Eq. (8) brings a moving point to its goal exactly when its change ends. A point held
+        past the end (a robot that waited for a trade, or near a dead robot) has b = 1 behind
+        it, where eq. (8) would move it the whole remaining way at once; it goes on instead
+        along the straight line to its goal at :data:`TAIL_SPEED_MPS`. Both compose: moving
+        from t0 to t1 and then to t2 lands where moving from t0 to t2 does, so a neighbour
+        that moves a broadcast point on agrees with the robot that moved it.
         """
         idx = self.active(t_to)
         b_from = self.b(idx, t_from)
         b_to = self.b(idx, t_to)
         denom = 1.0 - b_from
-        beta = np.where(denom > 1e-12, (b_to - b_from) / np.where(denom > 1e-12, denom, 1.0), 1.0)
+        gap = np.linalg.norm((goal - q)[..., :3], axis=-1)
+        step = TAIL_SPEED_MPS * np.maximum(np.asarray(t_to) - np.asarray(t_from), 0.0)
+        tail = np.minimum(1.0, step / np.maximum(gap, 1e-12))
+        beta = np.where(denom > 1e-12, (b_to - b_from) / np.where(denom > 1e-12, denom, 1.0), tail)
         return q + beta[..., None] * (goal - q)
 
     def horizon_profiles(
