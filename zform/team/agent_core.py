@@ -227,7 +227,7 @@ class AgentBatch:
         self._continuations: dict[int, FloatArray] = {}
         self.safety = LayerCounters.zeros(b)
         self.assumptions = AssumptionMonitor(
-            config.separation, b, senders, config.order, config.horizon_s
+            config.separation, b, senders, config.order, config.horizon_s, config.plan_period_s
         )
 
     @property

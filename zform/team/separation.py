@@ -460,7 +460,7 @@ class LayerCounters:
     max_prediction_error_m : largest such distance, m (also below the margin)
     off_plan : replans at which the robot was farther from its own plan than tracking_error_m
     max_off_plan_m : largest distance of the robot from its own plan, m
-    future_stamps : plans heard stamped later than now + clock_offset_s
+    future_stamps : plans heard stamped later than now + clock_offset_s + one plan period
     """
 
     interventions: IntArray
@@ -516,14 +516,22 @@ class AssumptionMonitor:
       (dt between the two plans' t0). This tests A_dev, the tracking error and the clock
       offset together, from what the receiver hears.
     - **Tracking**: the robot itself is within ``e`` of its own plan.
-    - **Clock**: no plan is stamped in the future beyond ``clock_offset_s``.
+    - **Clock**: no plan is stamped in the future beyond ``clock_offset_s`` and one plan
+      period (robots replan at different phases of the same clock).
     """
 
     def __init__(
-        self, config: SeparationConfig, b: int, senders: int, order: int, horizon_s: float
+        self,
+        config: SeparationConfig,
+        b: int,
+        senders: int,
+        order: int,
+        horizon_s: float,
+        period_s: float,
     ) -> None:
         self.config = config
         self.horizon_s = horizon_s
+        self.period_s = period_s
         self._coefficients = np.zeros((b, senders, XYZ, order + 1))
         self._t0 = np.zeros((b, senders))
         self._seq = np.full((b, senders), -1, dtype=np.int64)
@@ -542,7 +550,8 @@ class AssumptionMonitor:
         cfg = self.config
         age = t - latest.t0
         counters.stale += np.sum(mask & (age > cfg.max_age_s), axis=1)
-        counters.future_stamps += np.sum(mask & (age < -cfg.clock_offset_s), axis=1)
+        future = age < -(cfg.clock_offset_s + self.period_s)
+        counters.future_stamps += np.sum(mask & future, axis=1)
         new = mask & (latest.seq != self._seq) & (self._seq >= 0) & (latest.t0 > self._t0)
         if np.any(new):
             dt = (latest.t0 - self._t0)[new]
