@@ -59,3 +59,24 @@ def test_settled_horizon_profiles_are_exactly_the_general_ones(
         g1, g2 = sch.horizon_profiles(float(t), solver)  # the general computation
         assert not np.any(b1) and not np.any(b2)
         assert not np.any(g1) and not np.any(g2), t  # exactly what the fast path returns
+
+
+def test_a_point_held_past_the_end_of_its_change_goes_on_without_jumping() -> None:
+    from zform.team.schedule import TAIL_SPEED_MPS
+
+    sc = load_scenario("square-to-line")
+    sched = ShapeSchedule.from_scenario(sc)
+    end = float(sched.ends[1])
+    q = np.array([[0.0, 0.0, 0.0, 0.0]])
+    goal = np.array([[1.5, 0.0, 0.0, 0.0]])
+    # Eq. (8) proper still brings a moving point to its goal at the end of its change.
+    at_end = sched.advance(q, goal, end - 1.0, end)
+    np.testing.assert_allclose(at_end, goal, atol=1e-12)
+    # A point still 1.5 m short after the end moves at TAIL_SPEED_MPS, not all the way.
+    later = sched.advance(q, goal, end + 0.1, end + 0.6)
+    np.testing.assert_allclose(later[0, 0], 0.5 * TAIL_SPEED_MPS, atol=1e-12)
+    # In two steps or one: a neighbour moving a broadcast point on agrees with its robot.
+    mid = sched.advance(q, goal, end + 0.1, end + 0.35)
+    np.testing.assert_allclose(sched.advance(mid, goal, end + 0.35, end + 0.6), later, atol=1e-12)
+    # And it arrives (1.5 m at 0.8 m/s, before the next change starts at 7 s).
+    np.testing.assert_allclose(sched.advance(q, goal, end + 0.1, end + 1.99), goal, atol=1e-12)
