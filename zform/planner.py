@@ -238,12 +238,15 @@ class FollowerSolver:
         -------
         (..., p+1) array
         """
+        return np.matmul(self._legendre_image(samples), self._feasible_stage2)
+
+    def _legendre_image(self, samples: ArrayLike) -> FloatArray:
+        """Stage 1 of the projection: samples (..., len(kappa), Q) -> (..., p+1), checked."""
         s = np.asarray(samples, dtype=np.float64)
         k, q = len(self.kappa), self.nodes.shape[0]
         if s.shape[-2:] != (k, q):
             raise InvalidParameter(f"samples: expected shape (..., {k}, {q}), got {s.shape}")
-        stage1, _ = self._projection_stages
-        return np.matmul(np.matmul(s.reshape(*s.shape[:-2], k * q), stage1), self._feasible_stage2)
+        return np.matmul(s.reshape(*s.shape[:-2], k * q), self._projection_stages[0])
 
     def project(self, samples: ArrayLike) -> FloatArray:
         """H-weighted projection of a target f onto order-p polynomials (PAPER-NOTES §6).
@@ -265,12 +268,7 @@ class FollowerSolver:
         -------
         (..., p+1) array
         """
-        s = np.asarray(samples, dtype=np.float64)
-        k, q = len(self.kappa), self.nodes.shape[0]
-        if s.shape[-2:] != (k, q):
-            raise InvalidParameter(f"samples: expected shape (..., {k}, {q}), got {s.shape}")
-        stage1, stage2_t = self._projection_stages
-        return np.matmul(np.matmul(s.reshape(*s.shape[:-2], k * q), stage1), stage2_t)
+        return np.matmul(self._legendre_image(samples), self._projection_stages[1])
 
     @cached_property
     def _safe_profile(self) -> tuple[FloatArray, float]:
