@@ -165,9 +165,7 @@ def test_a_plan_far_from_everyone_is_kept_exactly() -> None:
     alpha = _straight(np.array([0.0, 0.0, 1.5]), np.array([0.5, 0.0, 0.0]))[None]
     other = _straight(np.array([0.0, 5.0, 1.5]), np.array([0.5, 0.0, 0.0]))[None, None]
     d = np.stack([alpha[0, :, 0], alpha[0, :, 1], 2 * alpha[0, :, 2]], axis=-1)[None]
-    out = layer.apply(
-        alpha, d, alpha[:, :3, 0], Neighbours(other, np.array([[0.3]]), np.ones((1, 1), bool))
-    )
+    out = layer.apply(alpha, d, Neighbours(other, np.array([[0.3]]), np.ones((1, 1), bool)))
     assert not out.filtered[0]
     assert out.coefficients is alpha
 
@@ -182,7 +180,7 @@ def test_head_on_the_filtered_plan_keeps_the_margin_from_the_prediction() -> Non
     other = _straight(np.array([2.0 + 0.8 * age, 0.0, 1.5]), np.array([-0.8, 0.0, 0.0]))
     d = np.stack([alpha[0, :, 0], alpha[0, :, 1], 2 * alpha[0, :, 2]], axis=-1)[None]
     nb = Neighbours(other[None, None], np.array([[age]]), np.ones((1, 1), bool))
-    out = layer.apply(alpha, d, alpha[:, :3, 0], nb)
+    out = layer.apply(alpha, d, nb)
     assert out.filtered[0]
     times = np.linspace(0.0, 1.0, 101)
     mine, _, _ = predict(out.coefficients[0, :3], np.array(0.0), times, 1.0)
@@ -202,7 +200,7 @@ def test_the_floor_is_a_barrier_too() -> None:
     alpha = _straight(np.array([0.0, 0.0, 0.8]), np.array([0.0, 0.0, -1.0]))[None]
     d = np.stack([alpha[0, :, 0], alpha[0, :, 1], 2 * alpha[0, :, 2]], axis=-1)[None]
     nb = Neighbours(np.zeros((1, 0, 4, 11)), np.zeros((1, 0)), np.zeros((1, 0), bool))
-    out = layer.apply(alpha, d, alpha[:, :3, 0], nb)
+    out = layer.apply(alpha, d, nb)
     assert out.filtered[0]
     z, _, _ = predict(out.coefficients[0, 2:3], np.array(0.0), np.linspace(0, 1, 101), 1.0)
     lowest = layer.config.box_min[2] + layer.config.wall_margin_m

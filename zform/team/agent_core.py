@@ -446,7 +446,7 @@ class AgentBatch:
             & (np.minimum(distance, predicted_gap) <= cfg.range_m)
         )
         outcome = self.separation.apply(
-            alpha, d, position, Neighbours(latest.coefficients, t - latest.t0, keep_apart)
+            alpha, d, Neighbours(latest.coefficients, t - latest.t0, keep_apart)
         )
         alpha = outcome.coefficients
         self.safety.record(outcome, self.alive, cfg.plan_period_s)

@@ -26,7 +26,8 @@ Per robot i and replan at t (docs/safety.md, sections 2-4):
    horizon, tracking the QP's plan and filtered at each step by the least change of
    acceleration that satisfies every barrier (Hildreth's projections), within an
    acceleration authority A; the filtered trajectory is projected back onto an order-p plan
-   with the QP's continuity (:meth:`FollowerSolver.project`, :meth:`FollowerSolver.solve`).
+   with the QP's continuity (:meth:`FollowerSolver.project_feasible`,
+   :meth:`FollowerSolver.solve`).
    So the plan a robot broadcasts is the one it flies, and its neighbours predict it.
 
 Each robot takes the whole constraint on itself, without relying on its neighbour to do its
@@ -310,10 +311,8 @@ class SeparationLayer:
     def step_s(self) -> float:
         return float(self._steps[1] - self._steps[0])
 
-    def apply(
-        self, alpha: FloatArray, d: FloatArray, position: FloatArray, neighbours: Neighbours
-    ) -> FilterOutcome:
-        """Filter the QP's plans ``alpha`` (B, 4, p+1) of robots at ``position`` (B, 3).
+    def apply(self, alpha: FloatArray, d: FloatArray, neighbours: Neighbours) -> FilterOutcome:
+        """Filter the QP's plans ``alpha`` (B, 4, p+1).
 
         ``d`` (B, 4, l) are the plans' continuity values (position, velocity, acceleration
         at local time 0); the filtered plans keep them.
@@ -428,7 +427,7 @@ class SeparationLayer:
         derivs = len(self.solver.kappa)
         samples = np.stack([node_p, node_v, node_a][:derivs], axis=-1)  # (R, Q, 3, D)
         samples = np.moveaxis(samples, 1, -1)  # (R, 3, D, Q)
-        tau = self.solver.project(samples)
+        tau = self.solver.project_feasible(samples)
         new = alpha.copy()
         new[idx, :XYZ] = self.solver.solve(tau, d[idx, :XYZ])
         moved_p, _, _ = predict(new[idx, :XYZ], np.zeros(r_count), steps, self.solver.horizon)
