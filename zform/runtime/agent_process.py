@@ -88,7 +88,9 @@ from zform.vehicle.params import load_vehicle
 EPS_S = 1e-6
 SCOPED_FORGET_S = 1.5  # a live robot unheard this long has left our zones (lease: 0.5 s)
 HAZARD_SILENCE_S = 0.15  # 6 plan periods with no plan heard: treat the peer as an obstacle
-PLAN_STAMP_SLACK_PERIODS = 2.0  # a plan may be stamped this many periods ahead of our clock
+# A plan may be stamped this far ahead of our clock (the latest pose's time), s: a starved
+# agent's clock lags the team's by its stall, and a real plan must not be refused for it.
+PLAN_STAMP_AHEAD_S = 0.25
 PLAN_STAMP_PAST_S = 2.0  # ... and at most this far behind it (a plan is 1 s long)
 SLOW_COMMAND_S = 0.002  # commands later than the p99 budget are listed in the report ...
 SLOW_COMMANDS_KEPT = 100  # ... the first this many, with their simulated time: when they happen
@@ -243,7 +245,7 @@ class AgentProcess:
         period = self.config.plan_period_s
         self.plan_filter = PlanFilter(
             PlanBounds(
-                future_s=scenario.safety.clock_offset_s + PLAN_STAMP_SLACK_PERIODS * period,
+                future_s=scenario.safety.clock_offset_s + PLAN_STAMP_AHEAD_S,
                 past_s=PLAN_STAMP_PAST_S,
                 period_s=period,
             ),
