@@ -221,10 +221,22 @@ RUNNERS: dict[str, Callable[[BenchOptions], dict[str, Any]]] = {
     "floor": _lazy("zform.runtime.bench", "bench_floor"),
     "rotorpy": lambda o: bench_rotorpy(),
     "faults": _lazy("zform.sim.bench", "bench_faults"),
+    "faults-scenarios": _lazy("zform.sim.bench", "bench_faults_scenarios"),
     "fuzz": _lazy("zform.runtime.fuzz", "bench_fuzz_cli"),
 }
 """Every ``zform bench NAME``: one entry per benchmark (add yours here)."""
 
+
+_FAULT_COLUMNS = (
+    "Every cell with the separation layer (`layer` on) and without it (off, the baseline), "
+    "in the same run, on the same seeds. Faults apply to every plan message (which carries "
+    "the trade handshake). `converged_pct`: every scheduled shape reached (shape and "
+    "centroid errors < 0.1 m) before the next change starts and held at the end "
+    "(zform.team.progress); `rms_vs_nofault` and `to_shape_vs_nofault_s` compare with the "
+    "same layer setting's no-fault cell (time to shape: the worst shape's median excess; inf "
+    "when a shape was never reached); `below_0.6m` counts trials whose minimum separation "
+    "fell below 0.6 m; `layer_plans_changed` counts replans whose plan the layer changed."
+)
 
 DESCRIPTIONS = {
     "study2": "Study 2 (`zform sim study2`, and `--speed 2`): the built-in mission at its speed v "
@@ -323,17 +335,10 @@ DESCRIPTIONS = {
     "ticks: RotorPy steps one vehicle at a time, zform N vehicles in one batch.",
     "faults": "The in-process simulator under injected message faults (zform.sim.bench): "
     "Study 1 (`square-to-line`) over one-way delay x loss, a jitter cell (delay uniform in "
-    "50-150 ms) and a burst cell (Gilbert-Elliott, mean run 5 messages) at loss 0.1, the "
-    "worst cell again on seeds from 10000, then the other scenarios at 0 / 100 / 300 ms with "
-    "loss 0.1 (none at 0 ms). Every cell with the separation layer (`layer` on) and without "
-    "it (off, the baseline), in the same run, on the same seeds. Faults apply to every plan "
-    "message (which carries the trade handshake). `converged_pct`: every scheduled shape "
-    "reached (shape and centroid errors < 0.1 m) before the next change starts and held at "
-    "the end (zform.team.progress); `rms_vs_nofault` and `to_shape_vs_nofault_s` compare "
-    "with the same layer setting's no-fault cell (time to shape: the worst shape's median "
-    "excess; inf when a shape was never reached); `below_0.6m` counts trials whose minimum "
-    "separation fell below 0.6 m; `layer_plans_changed` counts replans whose plan the "
-    "layer changed.",
+    "50-150 ms) and a burst cell (Gilbert-Elliott, mean run 5 messages) at loss 0.1, and the "
+    "worst cell again on seeds from 10000. " + _FAULT_COLUMNS,
+    "faults-scenarios": "The other scenarios in the in-process simulator at 0 / 100 / 300 ms "
+    "with loss 0.1 (none at 0 ms), as `zform bench faults` does Study 1. " + _FAULT_COLUMNS,
 }
 
 

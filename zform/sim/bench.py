@@ -3,9 +3,10 @@ separation layer, in the in-process simulator.
 
 Study 1 (``square-to-line``) over one-way delay x loss, plus a jitter cell (delay uniform
 in 50-150 ms) and a burst cell (Gilbert-Elliott, mean run of 5 messages) at 0.1 loss, and the
-worst cell of the layer's rows again on fresh seeds; then the other built-in scenarios at
-0 / 100 / 300 ms with loss 0.1. Every cell runs twice in the same run: with the separation
-layer (``layer = on``) and without it (the baseline, ``layer = off``). Per cell: the safety
+worst cell of the layer's rows again on fresh seeds (``zform bench faults``); the other
+built-in scenarios at 0 / 100 / 300 ms with loss 0.1 (``zform bench faults-scenarios``).
+Every cell runs twice in the same run: with the separation layer (``layer = on``) and
+without it (the baseline, ``layer = off``). Per cell: the safety
 figures (collisions, near misses, minimum separation), the trade handshake checked at every
 plan step (:mod:`zform.sim.handshake`), convergence in the sense of
 :mod:`zform.team.progress` (every shape reached in its window), the RMS shape error against
@@ -34,8 +35,7 @@ FAULT_TRIALS = 500
 """Study 1 trials per cell unless ``--trials`` is given (the CLI's own default, 1000, counts
 as not given)."""
 OTHER_TRIALS = 100
-"""Most trials per cell of the other scenarios (a fifth of Study 1's, at least the min)."""
-OTHER_MIN_TRIALS = 20
+"""Trials per cell of ``zform bench faults-scenarios`` unless ``--trials`` is given."""
 OTHER_SCENARIOS = (
     "hexagon-to-v",
     "leader-follow",
@@ -169,11 +169,12 @@ def _sweep(
             if cell.loss == 0.0 and cell.delay_ms == 0.0 and not cell.jitter_ms:
                 reference[layer] = row
             rows.append(row)
+            _log(row)
     return rows
 
 
 def bench_faults(opts: BenchOptions, *, workers: int = 2) -> dict[str, Any]:
-    """The fault grid of Study 1, its worst cell on fresh seeds, and the other scenarios."""
+    """The fault grid of Study 1 and its worst cell on fresh seeds."""
     trials = fault_trials(opts.trials)
     rows = _sweep("square-to-line", study1_cells(), trials, workers)
     layer_rows = [r for r in rows if r["layer"] == "on"]
@@ -187,15 +188,28 @@ def bench_faults(opts: BenchOptions, *, workers: int = 2) -> dict[str, Any]:
         results, wall = _run_cell(load_scenario("square-to-line"), cell, layer, seeds, workers)
         ref = nofault if layer else None
         rows.append(_row("square-to-line", cell, layer, seeds, results, wall, ref))
-    other = max(OTHER_MIN_TRIALS, min(OTHER_TRIALS, trials // 5))
-    for name in OTHER_SCENARIOS:
-        cells = [Cell(0.0 if d == 0.0 else 0.1, d) for d in OTHER_DELAYS_MS]
-        rows += _sweep(name, cells, other, workers)
+        _log(rows[-1])
     for r in rows:
         r.pop("_medians", None)
-    return {
-        "rows": rows,
-        "study1_trials_per_cell": trials,
-        "other_trials_per_cell": other,
-        "fresh_seeds_cell": worst["faults"],
-    }
+    return {"rows": rows, "trials_per_cell": trials, "fresh_seeds_cell": worst["faults"]}
+
+
+def bench_faults_scenarios(opts: BenchOptions, *, workers: int = 2) -> dict[str, Any]:
+    """The other built-in scenarios at 0 / 100 / 300 ms with loss 0.1, with and without the
+    layer (``zform bench faults-scenarios``; ``--trials`` per cell, default OTHER_TRIALS)."""
+    trials = OTHER_TRIALS if opts.trials == CLI_DEFAULT_TRIALS else opts.trials
+    rows: list[dict[str, Any]] = []
+    for name in OTHER_SCENARIOS:
+        cells = [Cell(0.0 if d == 0.0 else 0.1, d) for d in OTHER_DELAYS_MS]
+        rows += _sweep(name, cells, trials, workers)
+    for r in rows:
+        r.pop("_medians", None)
+    return {"rows": rows, "trials_per_cell": trials}
+
+
+def _log(row: dict[str, Any]) -> None:
+    """One finished cell on stderr: a long sweep shows where it is."""
+    import sys
+
+    keys = ("scenario", "faults", "layer", "collisions", "min_sep_m", "converged_pct", "wall_s")
+    print(" ".join(f"{k}={row[k]}" for k in keys), file=sys.stderr, flush=True)
