@@ -617,3 +617,48 @@ def test_parse_presence_rejects_bad_keys(key: str) -> None:
     with pytest.raises(InvalidMessage) as info:
         keys.parse_presence(key)
     assert info.value.reason == "bad_key"
+
+
+# ----------------------------------------------------------------- one field list for a plan
+
+
+def test_plan_message_declares_exactly_the_field_list() -> None:
+    from dataclasses import fields
+
+    assert tuple(f.name for f in fields(m.PlanMessage)) == tuple(m.PLAN_FIELDS)
+
+
+def test_every_broadcast_field_reaches_the_wire_and_comes_back() -> None:
+    # Broadcast row -> message -> bytes -> message -> receiver's view: every field the core
+    # broadcasts survives, so a field added to PlanBroadcast cannot be dropped on the way.
+    from dataclasses import fields
+
+    from zform.runtime import wire
+    from zform.team.broadcast import ROLE_LEADER, PlanBroadcast
+
+    rng = np.random.default_rng(4)
+    b = PlanBroadcast.empty((2,), 10)
+    for f in fields(b):
+        array = getattr(b, f.name)
+        if array.dtype.kind == "f":
+            array[...] = rng.normal(size=array.shape)
+        else:
+            array[...] = rng.integers(1, 3, size=array.shape)
+    b.role[...] = ROLE_LEADER
+    b.trade_phase[...] = 2
+    payload = m.encode(wire.plan_message(b, 1, horizon=1.0, yaw=0.25))
+    decoded = m.decode_plan(payload, int(b.robot_id[1]))
+    assert decoded.horizon == 1.0 and decoded.yaw == 0.25
+    k = int(b.robot_id[1])
+    view = wire.build_view({k: decoded}, {k}, 4, 10, now=0.0, stale_s=1.0)
+    for f in fields(b):
+        np.testing.assert_array_equal(getattr(view.latest, f.name)[0, k], getattr(b, f.name)[1])
+    assert set(wire.SHARED_FIELDS) | {"role"} == {f.name for f in fields(b)}
+
+
+def test_a_plan_without_a_hold_level_decodes_as_no_hold() -> None:
+    body = _plan_dict()
+    body["hold"] = 2
+    assert m.decode_plan(_pack(body), None).hold == 2
+    del body["hold"]
+    assert m.decode_plan(_pack(body), None).hold == 0

@@ -414,6 +414,44 @@ class PlanMessage:
         return int(self.coefficients.shape[1]) - 1
 
 
+PLAN_FIELDS: Final[dict[str, tuple[Callable[..., Any], tuple[Any, ...]]]] = {
+    "robot_id": (_int, (0, MAX_ROBOT_ID)),
+    "seq": (_int, (0,)),
+    "t0": (_float, ()),
+    "horizon": (_float, (0.0,)),
+    "coefficients": (_matrix, (4, MIN_ORDER + 1, MAX_ORDER + 1)),
+    "position": (_vector, (3,)),
+    "velocity": (_vector, (3,)),
+    "yaw": (_float, ()),
+    "slot": (_int, (-1, MAX_SLOT - 1)),
+    "shape_point": (_vector, (4,)),
+    "goal_point": (_vector, (4,)),
+    "role": (_choice, (ROLES,)),
+    "trade_phase": (_int, (0, TRADE_PHASES - 1)),
+    "trade_partner": (_int, (-1, MAX_ROBOT_ID)),
+    "trade_epoch": (_int, (0,)),
+    "trade_give": (_int, (-1, MAX_SLOT - 1)),
+    "trade_take": (_int, (-1, MAX_SLOT - 1)),
+    "hold": (_int, (0, MAX_HOLD_LEVEL)),
+}
+"""The plan's one field list: each field in wire order with its decoder's check and that
+check's arguments (``check(body, name, *arguments)``).
+:class:`PlanMessage` declares exactly these fields (a test holds them equal), its wire form
+and its decoder follow from this table, and ``zform.runtime.wire`` maps every field that
+:class:`~zform.team.broadcast.PlanBroadcast` shares with it by name."""
+_PLAN_ARRAYS: Final = ("coefficients", "position", "velocity", "shape_point", "goal_point")
+_PLAN_FLOATS: Final = ("t0", "horizon", "yaw")
+"""How :data:`PLAN_FIELDS` goes on the wire: arrays as nested lists, floats as Python's."""
+_PLAN_OPTIONAL: Final = {"hold": 0}
+"""Plan fields a sender may leave out, and the value they then take (older senders broadcast
+no hold level)."""
+_PLAN_BODY_FIELDS: Final = tuple(
+    (name, spec)
+    for name, spec in PLAN_FIELDS.items()
+    if name != "robot_id"  # checked first, against the key
+)
+
+
 @dataclass(frozen=True, eq=False)
 class MocapMessage:
     """A motion-capture pose (world -> agent, 150 Hz).
@@ -526,26 +564,12 @@ def _freeze(obj: object, name: str, shape: tuple[int | None, ...]) -> None:
 
 
 def _plan_dict(m: PlanMessage) -> dict[str, Any]:
-    return {
-        "robot_id": m.robot_id,
-        "seq": m.seq,
-        "t0": float(m.t0),
-        "horizon": float(m.horizon),
-        "coefficients": _list(m.coefficients),
-        "position": _list(m.position),
-        "velocity": _list(m.velocity),
-        "yaw": float(m.yaw),
-        "slot": m.slot,
-        "shape_point": _list(m.shape_point),
-        "goal_point": _list(m.goal_point),
-        "role": m.role,
-        "trade_phase": m.trade_phase,
-        "trade_partner": m.trade_partner,
-        "trade_epoch": m.trade_epoch,
-        "trade_give": m.trade_give,
-        "trade_take": m.trade_take,
-        "hold": m.hold,
-    }
+    body = {name: getattr(m, name) for name in PLAN_FIELDS}
+    for name in _PLAN_ARRAYS:
+        body[name] = body[name].tolist()
+    for name in _PLAN_FLOATS:
+        body[name] = float(body[name])
+    return body
 
 
 def _mocap_dict(m: MocapMessage) -> dict[str, Any]:
@@ -594,29 +618,16 @@ def _ack_dict(m: AckMessage) -> dict[str, Any]:
 
 
 def _plan_from(d: Mapping[str, Any], key_id: int | None) -> PlanMessage:
+    # The sender first: a message on another robot's key is refused as such.
     robot_id = _int(d, "robot_id", 0, MAX_ROBOT_ID)
     _check_sender(robot_id, key_id)
-    return _checked(
-        PlanMessage,
-        robot_id=robot_id,
-        seq=_int(d, "seq", 0),
-        t0=_float(d, "t0"),
-        horizon=_float(d, "horizon", 0.0),
-        coefficients=_matrix(d, "coefficients", 4, MIN_ORDER + 1, MAX_ORDER + 1),
-        position=_vector(d, "position", 3),
-        velocity=_vector(d, "velocity", 3),
-        yaw=_float(d, "yaw"),
-        slot=_int(d, "slot", -1, MAX_SLOT - 1),
-        shape_point=_vector(d, "shape_point", 4),
-        goal_point=_vector(d, "goal_point", 4),
-        role=_choice(d, "role", ROLES),
-        trade_phase=_int(d, "trade_phase", 0, TRADE_PHASES - 1),
-        trade_partner=_int(d, "trade_partner", -1, MAX_ROBOT_ID),
-        trade_epoch=_int(d, "trade_epoch", 0),
-        trade_give=_int(d, "trade_give", -1, MAX_SLOT - 1),
-        trade_take=_int(d, "trade_take", -1, MAX_SLOT - 1),
-        hold=_int(d, "hold", 0, MAX_HOLD_LEVEL) if "hold" in d else 0,
-    )
+    for name, default in _PLAN_OPTIONAL.items():
+        if name not in d:
+            d = {**d, name: default}
+    fields: dict[str, Any] = {"robot_id": robot_id}
+    for name, (check, arguments) in _PLAN_BODY_FIELDS:
+        fields[name] = check(d, name, *arguments)
+    return _checked(PlanMessage, **fields)
 
 
 def _check_horizon(m: PlanMessage) -> PlanMessage:

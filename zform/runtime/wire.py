@@ -7,6 +7,8 @@ is the only place that knows both layouts.
 
 from __future__ import annotations
 
+from dataclasses import fields
+
 import numpy as np
 
 from zform.runtime.messages import PlanMessage
@@ -21,28 +23,26 @@ from zform.team.broadcast import (
 
 ROLE_CODES = {"virtual-leader": ROLE_VIRTUAL, "leader": ROLE_LEADER, "follower": ROLE_FOLLOWER}
 
+SHARED_FIELDS = tuple(f.name for f in fields(PlanBroadcast) if f.name != "role")
+"""The fields a broadcast row and a wire message share, by name (``role`` is a code in the
+core and a name on the wire; ``horizon`` and ``yaw`` exist on the wire only)."""
+
+
+def _row_value(array: np.ndarray, row: int) -> object:
+    value = array[row]
+    if array.ndim > 1:
+        return value
+    return int(value) if array.dtype.kind == "i" else float(value)
+
 
 def plan_message(b: PlanBroadcast, row: int, horizon: float, yaw: float = 0.0) -> PlanMessage:
     """Row ``row`` of a broadcast batch as a wire message."""
+    shared = {name: _row_value(getattr(b, name), row) for name in SHARED_FIELDS}
     return PlanMessage(
-        robot_id=int(b.robot_id[row]),
-        seq=int(b.seq[row]),
-        t0=float(b.t0[row]),
+        **shared,  # type: ignore[arg-type]
         horizon=float(horizon),
-        coefficients=b.coefficients[row],
-        position=b.position[row],
-        velocity=b.velocity[row],
         yaw=float(yaw),
-        slot=int(b.slot[row]),
-        shape_point=b.shape_point[row],
-        goal_point=b.goal_point[row],
         role=ROLE_NAMES[int(b.role[row])],
-        trade_phase=int(b.trade_phase[row]),
-        trade_partner=int(b.trade_partner[row]),
-        trade_epoch=int(b.trade_epoch[row]),
-        trade_give=int(b.trade_give[row]),
-        trade_take=int(b.trade_take[row]),
-        hold=int(b.hold[row]),
     )
 
 
@@ -67,22 +67,9 @@ def build_view(
     for k, m in latest.items():
         if not 0 <= k < senders or m.coefficients.shape != (4, order + 1):
             continue
-        view.robot_id[0, k] = m.robot_id
-        view.seq[0, k] = m.seq
-        view.t0[0, k] = m.t0
-        view.coefficients[0, k] = m.coefficients
-        view.position[0, k] = m.position
-        view.velocity[0, k] = m.velocity
-        view.slot[0, k] = m.slot
-        view.shape_point[0, k] = m.shape_point
-        view.goal_point[0, k] = m.goal_point
+        for name in SHARED_FIELDS:
+            getattr(view, name)[0, k] = getattr(m, name)
         view.role[0, k] = ROLE_CODES[m.role]
-        view.trade_phase[0, k] = m.trade_phase
-        view.trade_partner[0, k] = m.trade_partner
-        view.trade_epoch[0, k] = m.trade_epoch
-        view.trade_give[0, k] = m.trade_give
-        view.trade_take[0, k] = m.trade_take
-        view.hold[0, k] = m.hold
         valid[0, k] = True
     for k in alive:
         if 0 < k < senders:
