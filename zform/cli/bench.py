@@ -3,8 +3,9 @@
 The machines are noisy, so every figure is reported next to a reference measured seconds
 apart in the same process: the closed-form replan against the paper's naive float64 Schur
 formula, piqp against the closed form, the physics step against a single-vehicle step, the
-Monte Carlo against one trial. Results are printed, optionally written as JSON, and
-``BENCHMARKS.md`` gets a section per benchmark (replaced on re-run).
+Monte Carlo against one trial. Results are printed as a table, optionally written as JSON
+(``--json PATH``) and as the benchmark's section of a markdown file (``--markdown PATH``,
+``BENCHMARKS.md`` for the published figures: one section per benchmark, replaced on re-run).
 """
 
 from __future__ import annotations
@@ -224,7 +225,8 @@ RUNNERS: dict[str, Callable[[BenchOptions], dict[str, Any]]] = {
     "faults-scenarios": _lazy("zform.sim.bench", "bench_faults_scenarios"),
     "fuzz": _lazy("zform.runtime.fuzz", "bench_fuzz_cli"),
 }
-"""Every ``zform bench NAME``: one entry per benchmark (add yours here)."""
+"""Every ``zform bench NAME``: one entry per benchmark (add yours here and to
+zform.cli.main.Benchmark, the command's choices)."""
 
 
 _FAULT_COLUMNS = (
@@ -343,12 +345,20 @@ DESCRIPTIONS = {
 
 
 def markdown_section(name: str, result: dict[str, Any]) -> str:
+    """The section of benchmark ``name`` in BENCHMARKS.md: heading, when and where it was
+    measured, what it measures, then :func:`markdown_table`."""
     head = (
         f"## zform bench {name}\n\n"
         f"Measured {datetime.now(UTC).strftime('%Y-%m-%d %H:%M UTC')} on "
         f"{platform.machine()} / Python {platform.python_version()} / {_cpu_count()} CPUs "
         f"with `zform bench {name}`. {DESCRIPTIONS.get(name, '')}\n\n"
     )
+    return head + markdown_table(result) + "\n\n"
+
+
+def markdown_table(result: dict[str, Any]) -> str:
+    """A benchmark's results as a markdown table: one row per ``rows`` entry (then the other
+    figures as a list), or one row per figure."""
     if "rows" in result:
         rows = result["rows"]
         # Every column any row has, in the order they first appear (a row of another kind,
@@ -363,7 +373,7 @@ def markdown_section(name: str, result: dict[str, Any]) -> str:
         lines = ["| metric | value |", "|---|---|"]
         lines += [f"| {k} | {_fmt(v)} |" for k, v in result.items()]
         body = "\n".join(lines)
-    return head + body + "\n\n"
+    return body
 
 
 def _fmt(v: object) -> str:
@@ -379,7 +389,9 @@ def _cpu_count() -> int:
 
 
 def update_benchmarks_file(path: Path, name: str, section: str) -> None:
-    """Replace (or append) the section of benchmark ``name`` in BENCHMARKS.md."""
+    """Replace (or append) the section of benchmark ``name`` in the markdown file ``path``
+    (``zform bench NAME --markdown BENCHMARKS.md``), keeping every other section; a missing
+    file is created with the benchmarks file's heading."""
     marker = f"## zform bench {name}\n"
     text = (
         path.read_text()

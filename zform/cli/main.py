@@ -1,40 +1,163 @@
 """The ``zform`` command line: a thin typer layer over keyword-only functions.
 
 Exit codes: 0 success, 1 the run's verdict failed (collisions or no convergence), 2 bad
-input (scenario file, options).
+input (scenario file, options: one ``error:`` line on stderr, or click's usage error, before
+anything runs), 128 + N stopped by signal N (130: Ctrl-C).
 """
 
 from __future__ import annotations
 
 import contextlib
+import math
+import os
+import signal
 import sys
+import tempfile
+import time
 from collections.abc import Iterator
 from dataclasses import replace
+from enum import StrEnum
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, NoReturn
 
 import typer
 from rich.console import Console
 from rich.markup import escape
+from typer.core import TyperCommand
 
 from zform.errors import InvalidScenario, ZformError
 
 if TYPE_CHECKING:
+    from rich.console import RenderableType
+
+    from zform.runtime.launcher import Action, Launcher
     from zform.runtime.transport import FaultConfig, TransportConfig
     from zform.scenario import Scenario
+
+HELP_OPTIONS = {"help_option_names": ["-h", "--help"]}
 
 app = typer.Typer(
     add_completion=False,
     no_args_is_help=True,
+    context_settings=HELP_OPTIONS,
+    # Plain click help and errors: typer's rich mode boxes a usage error over several lines.
+    rich_markup_mode=None,
     help="Decentralized formation control with variable shapes for quadrotor teams.",
 )
 console = Console(stderr=True)
 
 
-def _error(exc: BaseException | str) -> None:
-    """Print one error line; the message is user data (file names, values) and is printed
-    verbatim, never read as rich markup."""
-    console.print("[bold red]error:[/]", escape(str(exc)))
+class Command(TyperCommand):
+    """A command whose help names each argument by its metavar alone (``SCENARIO``).
+
+    typer appends the Python type to an argument's name in the help (``SCENARIO <str>``),
+    whatever its metavar; options already show their metavar instead (``--json PATH``).
+    """
+
+    def format_options(self, ctx: Any, formatter: Any) -> None:
+        args, opts = [], []
+        for param in self.get_params(ctx):
+            record = param.get_help_record(ctx)
+            if record is None:
+                continue
+            if param.param_type_name == "argument":
+                args.append((record[0].split(" ", 1)[0], record[1]))
+            elif param.param_type_name == "option":
+                opts.append(record)
+        if args:
+            with formatter.section("Arguments"):
+                formatter.write_dl(args)
+        if opts:
+            with formatter.section("Options"):
+                formatter.write_dl(opts)
+
+
+def _command(short_help: str) -> Any:
+    """``@app.command()`` with the :class:`Command` help; ``short_help`` is the line of
+    ``zform -h`` (click cuts a longer first sentence of the docstring with "...")."""
+    return app.command(cls=Command, short_help=short_help)
+
+
+# ---------------------------------------------------------------------------- choices
+# Each a str-valued Enum: the help lists the values, click refuses any other (exit 2).
+
+
+class Clock(StrEnum):
+    """``--clock`` (zform.runtime.messages.CLOCKS)."""
+
+    realtime = "realtime"
+    lockstep = "lockstep"
+
+
+class Assignment(StrEnum):
+    """``zform sim --assignment`` (the scenario's ``formation.assignment``)."""
+
+    local = "local"
+    optimal = "optimal"
+
+
+class Topology(StrEnum):
+    """``zform up --topology`` (zform.runtime.transport.TOPOLOGIES)."""
+
+    mesh = "mesh"
+    star = "star"
+
+
+class Mode(StrEnum):
+    """``zform agent --mode``: the Zenoh session mode (zform.runtime.transport.MODES)."""
+
+    peer = "peer"
+    client = "client"
+    router = "router"
+
+
+class Role(StrEnum):
+    """``zform health --role``: a presence role (zform.runtime.keys.ROLES)."""
+
+    agent = "agent"
+    world = "world"
+    leader_host = "leader-host"
+    ready = "ready"
+
+
+class Benchmark(StrEnum):
+    """``zform bench NAME``: the keys of zform.cli.bench.RUNNERS (a test keeps them equal;
+    listed here so that ``zform -h`` does not import the benchmarks and numpy)."""
+
+    planner = "planner"
+    physics = "physics"
+    sim = "sim"
+    study1_settings = "study1-settings"
+    study2 = "study2"
+    runtime = "runtime"
+    failover = "failover"
+    scoped = "scoped"
+    floor = "floor"
+    rotorpy = "rotorpy"
+    faults = "faults"
+    faults_scenarios = "faults-scenarios"
+    fuzz = "fuzz"
+
+
+def _choices(kind: type[StrEnum]) -> str:
+    """The metavar of a choice: ``[realtime|lockstep]``."""
+    return "[" + "|".join(m.value for m in kind) + "]"
+
+
+# ---------------------------------------------------------------------------- errors
+
+
+def _error(message: BaseException | str) -> None:
+    """Print one ``error:`` line on stderr; the message is user data (file names, values) and
+    is printed verbatim, never read as rich markup, and never wrapped."""
+    text = " ".join(line.strip() for line in str(message).splitlines())
+    console.print("[bold red]error:[/]", escape(text), soft_wrap=True, highlight=False)
+
+
+def _fail(message: BaseException | str) -> NoReturn:
+    """A user mistake: one ``error:`` line (what was wrong, what is accepted) and exit 2."""
+    _error(message)
+    raise typer.Exit(2)
 
 
 @contextlib.contextmanager
@@ -45,8 +168,66 @@ def _bad_input() -> Iterator[None]:
     try:
         yield
     except InvalidParameter as exc:
-        _error(exc)
-        raise typer.Exit(2) from exc
+        _fail(exc)
+
+
+def _check_output(option: str, path: Path | None, *, folder: bool = False) -> None:
+    """Exit 2 unless ``path`` (a file, or with ``folder`` a directory) can be written later.
+
+    Missing folders are fine (they are created when written); the nearest existing one must be
+    a directory this process can create files in, which is tried (a temporary file, removed
+    at once) since ``os.access`` answers yes to root even on a read-only or virtual file
+    system. Checked before the run starts, not when its report is due.
+    """
+    if path is None:
+        return
+    if folder and path.exists() and not path.is_dir():
+        _fail(f"{option} {path}: not a directory; expected a folder (new or existing)")
+    if not folder and path.is_dir():
+        _fail(f"{option} {path}: is a directory; expected a file path")
+    base = (path if folder else path.parent).absolute()
+    while not base.exists() and base != base.parent:
+        base = base.parent
+    if not base.is_dir():
+        _fail(f"{option} {path}: {base} is not a directory; expected a path in a writable folder")
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".zform-probe-", dir=base)
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        _fail(
+            f"{option} {path}: cannot create files in {base} ({exc.strerror}); "
+            "expected a path in a writable folder"
+        )
+
+
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("zform")
+    except PackageNotFoundError:  # run from a source tree that is not installed
+        from zform import __version__
+
+        return __version__
+
+
+def _print_version(value: bool) -> None:
+    if value:
+        typer.echo(f"zform {_version()}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: Annotated[
+        bool,
+        typer.Option(
+            "--version", callback=_print_version, is_eager=True, help="Print the version and exit."
+        ),
+    ] = False,
+) -> None:
+    pass
 
 
 def _passed(summary: dict[str, Any]) -> bool:
@@ -61,28 +242,54 @@ def _load(scenario: str, **overrides: Any) -> Scenario:
     try:
         return load_scenario(scenario).with_overrides(**overrides)
     except InvalidScenario as exc:
-        _error(exc)
-        raise typer.Exit(2) from exc
+        _fail(exc)
 
 
-@app.command()
+ScenarioArg = Annotated[
+    str, typer.Argument(metavar="SCENARIO", help="built-in scenario name or path to a TOML file")
+]
+JsonOpt = Annotated[
+    Path | None, typer.Option("--json", metavar="PATH", help="write the JSON report here")
+]
+
+
+@_command("Fly a scenario in the in-process simulator (Monte Carlo).")
 def sim(
-    scenario: Annotated[str, typer.Argument(help="built-in scenario name or path to a TOML file")],
-    trials: Annotated[int, typer.Option(min=1, max=100000, help="number of trials")] = 1,
-    seed: Annotated[int, typer.Option(help="seed of the first trial (trial k uses seed + k)")] = 0,
-    h: Annotated[float | None, typer.Option("--h", help="communication range h, m")] = None,
-    speed: Annotated[float | None, typer.Option(help="group trajectory speed factor")] = None,
-    assignment: Annotated[
-        str | None, typer.Option(help="local (Algorithm 2) | optimal (Hungarian)")
+    scenario: ScenarioArg,
+    trials: Annotated[
+        int, typer.Option(min=1, max=100000, metavar="N", help="number of trials")
+    ] = 1,
+    seed: Annotated[
+        int, typer.Option(metavar="N", help="seed of the first trial (trial k uses seed + k)")
+    ] = 0,
+    h: Annotated[
+        float | None, typer.Option("--h", metavar="M", help="communication range h, m")
     ] = None,
-    loss: Annotated[float | None, typer.Option(help="plan message loss probability")] = None,
-    delay: Annotated[float | None, typer.Option(help="plan message delay, ms")] = None,
+    speed: Annotated[
+        float | None, typer.Option(metavar="FACTOR", help="group trajectory speed factor")
+    ] = None,
+    assignment: Annotated[
+        Assignment | None,
+        typer.Option(
+            metavar=_choices(Assignment), help="local (Algorithm 2) or optimal (Hungarian)"
+        ),
+    ] = None,
+    loss: Annotated[
+        float | None, typer.Option(metavar="P", help="plan message loss probability")
+    ] = None,
+    delay: Annotated[
+        float | None, typer.Option(metavar="MS", help="plan message delay, ms")
+    ] = None,
     jitter: Annotated[
-        float | None, typer.Option(help="plan message delay jitter: delay ± jitter, ms")
+        float | None,
+        typer.Option(metavar="MS", help="plan message delay jitter: delay ± jitter, ms"),
     ] = None,
     burst: Annotated[
         float | None,
-        typer.Option(help="mean run of consecutive losses, messages (Gilbert-Elliott; 0: none)"),
+        typer.Option(
+            metavar="N",
+            help="mean run of consecutive losses, messages (Gilbert-Elliott; 0: none)",
+        ),
     ] = None,
     safety: Annotated[
         bool | None,
@@ -93,12 +300,11 @@ def sim(
     allow_range_below_delta: Annotated[
         bool, typer.Option(help="fly with h below Δ (the paper requires h >= Δ); reported")
     ] = False,
-    workers: Annotated[int, typer.Option(min=1, max=64, help="worker processes")] = 2,
-    json_path: Annotated[
-        Path | None, typer.Option("--json", help="write the JSON report here")
-    ] = None,
+    workers: Annotated[int, typer.Option(min=1, max=64, metavar="N", help="worker processes")] = 2,
+    json_path: JsonOpt = None,
     plots: Annotated[
-        Path | None, typer.Option(help="write Fig. 5 / Fig. 6 PNGs into this folder")
+        Path | None,
+        typer.Option(metavar="DIR", help="write Fig. 5 / Fig. 6 PNGs into this folder"),
     ] = None,
 ) -> None:
     """Run the in-process team simulator (world + agents through an in-memory bus)."""
@@ -107,14 +313,11 @@ def sim(
     from zform.cli.report import print_summary, report_document, write_json_atomic
     from zform.sim.simulator import run_trials, summarise
 
-    if assignment is not None and assignment not in ("local", "optimal"):
-        console.print("[bold red]error:[/] --assignment: expected 'local' or 'optimal'")
-        raise typer.Exit(2)
     sc = _load(
         scenario,
         range_m=h,
         speed_factor=speed,
-        assignment=assignment,
+        assignment=None if assignment is None else assignment.value,
         loss=loss,
         delay_ms=delay,
         jitter_ms=jitter,
@@ -122,6 +325,8 @@ def sim(
         safety=safety,
         allow_range_below_delta=allow_range_below_delta or None,
     )
+    _check_output("--json", json_path)
+    _check_output("--plots", plots, folder=True)
     try:
         with Progress(console=console, transient=True, disable=trials < 2) as bar:
             task = bar.add_task(f"{sc.name}: {trials} trials", total=trials)
@@ -134,8 +339,7 @@ def sim(
                 on_progress=lambda done, total: bar.update(task, completed=done),
             )
     except ZformError as exc:
-        _error(exc)
-        raise typer.Exit(2) from exc
+        _fail(exc)
     summary = summarise(results, wall)
     name = sc.name
     if json_path is not None:
@@ -150,54 +354,77 @@ def sim(
         raise typer.Exit(1)
 
 
-@app.command()
+@_command("Measure the planner, physics, simulator or runtime.")
 def bench(
     what: Annotated[
-        str, typer.Argument(help="benchmark name (see zform.cli.bench.RUNNERS): planner, sim, ...")
+        Benchmark,
+        typer.Argument(
+            metavar="NAME", help=f"the benchmark, one of {', '.join(b.value for b in Benchmark)}"
+        ),
     ],
-    json_path: Annotated[Path | None, typer.Option("--json", help="write results as JSON")] = None,
-    trials: Annotated[int, typer.Option(help="Monte Carlo trials for 'sim'")] = 1000,
-    runs: Annotated[int, typer.Option(help="repeated runs for 'failover'")] = 20,
-    markdown: Annotated[Path, typer.Option(help="benchmarks file to update")] = Path(
-        "BENCHMARKS.md"
-    ),
+    json_path: Annotated[
+        Path | None, typer.Option("--json", metavar="PATH", help="write the results as JSON")
+    ] = None,
+    trials: Annotated[
+        int, typer.Option(min=1, metavar="N", help="Monte Carlo trials (sim, study1-settings, ...)")
+    ] = 1000,
+    runs: Annotated[
+        int, typer.Option(min=1, metavar="N", help="repeated runs for 'failover'")
+    ] = 20,
+    markdown: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="PATH",
+            help="also write the results as this benchmark's section of the markdown file PATH "
+            "(BENCHMARKS.md: its other sections are kept); without it no file is written",
+        ),
+    ] = None,
 ) -> None:
-    """Measure the planner, the physics, the simulator or the runtime; update BENCHMARKS.md."""
+    """Measure the planner, the physics, the simulator or the runtime; print the table."""
 
     from zform.cli import bench as b
-    from zform.cli.report import json_text, write_json_atomic
+    from zform.cli.report import write_json_atomic
     from zform.runtime.transport import exit_on_signals
 
-    if what not in b.RUNNERS:
-        console.print(
-            f"[bold red]error:[/] unknown benchmark {what!r}: "
-            f"expected one of {', '.join(b.RUNNERS)}"
-        )
-        raise typer.Exit(2)
+    _check_output("--json", json_path)
+    _check_output("--markdown", markdown)
     # The runtime benchmarks start teams of processes: SIGTERM must unwind to their cleanup.
     exit_on_signals()
-    result = b.RUNNERS[what](b.BenchOptions(trials=trials, runs=runs))
-    typer.echo(json_text(result))
+    result = b.RUNNERS[what.value](b.BenchOptions(trials=trials, runs=runs))
+    typer.echo(b.markdown_table(result))
     if json_path is not None:
         write_json_atomic(json_path, result)
-    b.update_benchmarks_file(markdown, what, b.markdown_section(what, result))
+    if markdown is not None:
+        b.update_benchmarks_file(markdown, what.value, b.markdown_section(what.value, result))
+        console.print(f"{markdown}: section 'zform bench {what.value}' written")
 
 
-SwarmOpt = Annotated[str, typer.Option(envvar="ZFORM_SWARM", help="swarm name: scopes every key")]
+SwarmOpt = Annotated[
+    str, typer.Option(envvar="ZFORM_SWARM", metavar="NAME", help="swarm name: scopes every key")
+]
 EndpointOpt = Annotated[
     str | None,
     typer.Option(
         envvar="ZFORM_ENDPOINT",
+        metavar="ENDPOINT",
         help="seed peer endpoint: the world listens on it, agents connect to it",
     ),
 ]
 ListenOpt = Annotated[
     str | None,
-    typer.Option(envvar="ZFORM_LISTEN", help="extra endpoints to listen on (comma-separated)"),
+    typer.Option(
+        envvar="ZFORM_LISTEN",
+        metavar="ENDPOINTS",
+        help="extra endpoints to listen on (comma-separated)",
+    ),
 ]
 ConnectOpt = Annotated[
     str | None,
-    typer.Option(envvar="ZFORM_CONNECT", help="extra endpoints to connect to (comma-separated)"),
+    typer.Option(
+        envvar="ZFORM_CONNECT",
+        metavar="ENDPOINTS",
+        help="extra endpoints to connect to (comma-separated)",
+    ),
 ]
 ScoutOpt = Annotated[
     bool, typer.Option(envvar="ZFORM_MULTICAST", help="also discover peers by UDP multicast")
@@ -206,8 +433,18 @@ GossipOpt = Annotated[
     bool,
     typer.Option(envvar="ZFORM_GOSSIP", help="learn other peers through the seed and link to them"),
 ]
-ClockOpt = Annotated[str, typer.Option(envvar="ZFORM_CLOCK", help="realtime | lockstep")]
-SeedOpt = Annotated[int, typer.Option(envvar="ZFORM_SEED", help="seed of the initial assignment")]
+ClockOpt = Annotated[
+    Clock,
+    typer.Option(
+        envvar="ZFORM_CLOCK",
+        metavar=_choices(Clock),
+        help="realtime (wall clock) or lockstep (a frame advances when every live agent has "
+        "answered it)",
+    ),
+]
+SeedOpt = Annotated[
+    int, typer.Option(envvar="ZFORM_SEED", metavar="N", help="seed of the initial assignment")
+]
 ScopedOpt = Annotated[
     bool,
     typer.Option(
@@ -216,7 +453,12 @@ ScopedOpt = Annotated[
     ),
 ]
 RangeOpt = Annotated[
-    float | None, typer.Option("--h", envvar="ZFORM_H", help="override the range h, m")
+    float | None,
+    typer.Option("--h", envvar="ZFORM_H", metavar="M", help="override the range h, m"),
+]
+ScenarioEnvArg = Annotated[
+    str,
+    typer.Argument(envvar="ZFORM_SCENARIO", metavar="SCENARIO", help="built-in name or TOML path"),
 ]
 
 
@@ -228,19 +470,29 @@ def _split(value: str | None) -> tuple[str, ...]:
 # --loss/--delay/--jitter, applied on receive to the --fault-topics (default: plans).
 LossOpt = Annotated[
     float,
-    typer.Option(envvar="ZFORM_LOSS", help="injected loss probability of received plans, [0, 1)"),
+    typer.Option(
+        envvar="ZFORM_LOSS",
+        metavar="P",
+        help="injected loss probability of received plans, [0, 1)",
+    ),
 ]
 DelayOpt = Annotated[
-    float, typer.Option(envvar="ZFORM_DELAY_MS", help="injected delay of received plans, ms")
+    float,
+    typer.Option(
+        envvar="ZFORM_DELAY_MS", metavar="MS", help="injected delay of received plans, ms"
+    ),
 ]
 JitterOpt = Annotated[
     float,
-    typer.Option(envvar="ZFORM_JITTER_MS", help="injected delay jitter: delay ± jitter, ms"),
+    typer.Option(
+        envvar="ZFORM_JITTER_MS", metavar="MS", help="injected delay jitter: delay ± jitter, ms"
+    ),
 ]
 BurstOpt = Annotated[
     float,
     typer.Option(
         envvar="ZFORM_BURST",
+        metavar="N",
         help="mean run of consecutive injected losses, messages (Gilbert-Elliott; 0: none)",
     ),
 ]
@@ -256,6 +508,7 @@ FaultTopicsOpt = Annotated[
     str,
     typer.Option(
         envvar="ZFORM_FAULT_TOPICS",
+        metavar="TOPICS",
         help="topics the faults hit (comma-separated: plan, cmd, mocap, ack, world, trade)",
     ),
 ]
@@ -306,6 +559,7 @@ RtPriorityOpt = Annotated[
     typer.Option(
         "--rt-priority",
         envvar="ZFORM_RT_PRIORITY",
+        metavar="PRIORITY",
         help="run at this SCHED_FIFO realtime priority, 1..98 (0: default scheduler); needs "
         "CAP_SYS_NICE or ulimit -r, else a warning and the default scheduler",
     ),
@@ -318,6 +572,7 @@ PlanPriorityOpt = Annotated[
     typer.Option(
         "--plan-priority",
         envvar="ZFORM_PLAN_PRIORITY",
+        metavar="PRIORITY",
         help="SCHED_FIFO priority of the agents' replan threads, 1..--rt-priority (default: "
         "one below it); equal to it suits large teams (zform bench runtime)",
     ),
@@ -331,6 +586,7 @@ CredentialsOpt = Annotated[
     Path | None,
     typer.Option(
         envvar="ZFORM_CREDENTIALS",
+        metavar="PATH",
         help="this process's credentials file from `zform secure init` (secure profile)",
     ),
 ]
@@ -372,26 +628,17 @@ def _secure(
         return replace(cfg, **settings)
 
 
-def _check_clock(clock: str) -> None:
-    if clock not in ("realtime", "lockstep"):
-        console.print(
-            f"[bold red]error:[/] --clock: expected 'realtime' or 'lockstep', got {clock!r}"
-        )
-        raise typer.Exit(2)
-
-
-@app.command()
+@_command("The world process: physics, mocap, safety, the report.")
 def world(
-    scenario: Annotated[
-        str, typer.Argument(envvar="ZFORM_SCENARIO", help="built-in name or TOML path")
-    ],
-    clock: ClockOpt = "realtime",
+    scenario: ScenarioEnvArg,
+    clock: ClockOpt = Clock.realtime,
     endpoint: EndpointOpt = None,
     listen: ListenOpt = None,
     connect: ConnectOpt = None,
     multicast: ScoutOpt = False,
     report: Annotated[
-        Path | None, typer.Option(envvar="ZFORM_REPORT", help="write the report JSON here")
+        Path | None,
+        typer.Option(envvar="ZFORM_REPORT", metavar="PATH", help="write the report JSON here"),
     ] = None,
     swarm: SwarmOpt = "zform",
     seed: SeedOpt = 0,
@@ -402,7 +649,9 @@ def world(
             envvar="ZFORM_WORLD_ROUTER", help="the world also routes for the agents (star)"
         ),
     ] = False,
-    startup_timeout: Annotated[float, typer.Option(help="wait this long for all agents, s")] = 30.0,
+    startup_timeout: Annotated[
+        float, typer.Option(metavar="SECONDS", help="wait this long for all agents, s")
+    ] = 30.0,
     credentials: CredentialsOpt = None,
     loss: LossOpt = 0.0,
     delay: DelayOpt = 0.0,
@@ -415,8 +664,8 @@ def world(
     from zform.runtime.transport import exit_on_signals
     from zform.runtime.world_process import WorldProcess
 
-    _check_clock(clock)
     sc = _load(scenario, range_m=h)
+    _check_output("--report", report)
     lst = _split(listen) + ((endpoint,) if endpoint else ())
     cfg = _transport(swarm, lst, _split(connect), multicast, mode="router" if router else "peer")
     cfg = _secure(cfg, credentials, role="world")
@@ -428,7 +677,7 @@ def world(
         wp = WorldProcess(
             sc,
             cfg,
-            clock=clock,
+            clock=clock.value,
             seed=seed,
             report_path=report,
             startup_timeout_s=startup_timeout,
@@ -446,27 +695,34 @@ def world(
         raise typer.Exit(1)
 
 
-@app.command()
+@_command("One robot's process: estimation, planning, control.")
 def agent(
-    scenario: Annotated[
-        str, typer.Argument(envvar="ZFORM_SCENARIO", help="built-in name or TOML path")
+    scenario: ScenarioEnvArg,
+    robot_id: Annotated[
+        int, typer.Option("--id", envvar="ZFORM_ID", metavar="ID", help="robot id, 1..N")
     ],
-    robot_id: Annotated[int, typer.Option("--id", envvar="ZFORM_ID", help="robot id, 1..N")],
     endpoint: EndpointOpt = None,
     listen: ListenOpt = None,
     connect: ConnectOpt = None,
     multicast: ScoutOpt = False,
-    clock: ClockOpt = "realtime",
+    clock: ClockOpt = Clock.realtime,
     swarm: SwarmOpt = "zform",
     seed: SeedOpt = 0,
     h: RangeOpt = None,
     gossip: GossipOpt = True,
     mode: Annotated[
-        str,
-        typer.Option(envvar="ZFORM_MODE", help="peer (peer-to-peer) | client (through a router)"),
-    ] = "peer",
+        Mode,
+        typer.Option(
+            envvar="ZFORM_MODE",
+            metavar=_choices(Mode),
+            help="peer (peer-to-peer), client (through a router) or router",
+        ),
+    ] = Mode.peer,
     stats: Annotated[
-        Path | None, typer.Option(envvar="ZFORM_STATS", help="write agent counters here at exit")
+        Path | None,
+        typer.Option(
+            envvar="ZFORM_STATS", metavar="PATH", help="write agent counters here at exit"
+        ),
     ] = None,
     credentials: CredentialsOpt = None,
     loss: LossOpt = 0.0,
@@ -483,10 +739,10 @@ def agent(
     from zform.runtime.agent_process import AgentProcess
     from zform.runtime.transport import exit_on_signals
 
-    _check_clock(clock)
     sc = _load(scenario, range_m=h, safety=safety)
+    _check_output("--stats", stats)
     con = _split(connect) + ((endpoint,) if endpoint else ())
-    cfg = _transport(swarm, _split(listen), con, multicast, gossip=gossip, mode=mode)
+    cfg = _transport(swarm, _split(listen), con, multicast, gossip=gossip, mode=mode.value)
     cfg = _secure(cfg, credentials, role="agent", robot_id=robot_id)
     # Each robot its own fault stream: seed + robot id.
     cfg = replace(cfg, faults=_faults(loss, delay, jitter, fault_topics, seed + robot_id, burst))
@@ -497,7 +753,7 @@ def agent(
             robot_id,
             cfg,
             seed=seed,
-            lockstep=clock == "lockstep",
+            lockstep=clock is Clock.lockstep,
             stats_path=stats,
             scoped=scoped,
             rt_priority=rt_priority,
@@ -507,34 +763,141 @@ def agent(
         ap.run()
 
 
-@app.command()
+# ---------------------------------------------------------------------------- zform up
+
+
+def _actions(kind: str, texts: list[str] | None, robots: int) -> list[Action]:
+    """``--kill``/``--stop`` ID@SECONDS, checked against the team (exit 2 naming the ids)."""
+    from zform.runtime.launcher import Action
+
+    out = []
+    for text in texts or []:
+        with _bad_input():
+            action = Action.parse(kind, text)
+        if not 0 <= action.robot_id <= robots:
+            _fail(
+                f"--{kind} {text}: no robot {action.robot_id}; robot ids are 1..{robots} "
+                "(0: whoever leads at that time)"
+            )
+        if not (math.isfinite(action.at_s) and action.at_s >= 0.0):
+            _fail(f"--{kind} {text}: SECONDS must be a time >= 0 from the start of the run")
+        out.append(action)
+    return out
+
+
+class _Interrupted(KeyboardInterrupt):
+    """SIGINT or SIGTERM reached ``zform up``: unwind (stopping the team) and report."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signum)
+        self.signum = signum
+
+
+@contextlib.contextmanager
+def _interruptible() -> Iterator[None]:
+    """Ctrl-C (or SIGTERM) says so at once and raises :class:`_Interrupted`; the launcher's
+    ``finally`` then stops every process it started. A second signal while the team stops is
+    ignored, so that nothing cuts the cleanup short (it is bounded: SIGTERM, then SIGKILL)."""
+    signums = (signal.SIGINT, signal.SIGTERM)
+    previous = {s: signal.getsignal(s) for s in signums}
+
+    def handler(signum: int, frame: object) -> None:
+        for s in signums:
+            signal.signal(s, signal.SIG_IGN)
+        console.print("interrupted: stopping the team", soft_wrap=True, highlight=False)
+        raise _Interrupted(signum)
+
+    for s in signums:
+        signal.signal(s, handler)
+    try:
+        yield
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+
+
+class UpView:
+    """What ``zform up`` shows live: a start-up line until the world reports a robot alive,
+    then the status table (robots, processes, roles, slots)."""
+
+    def __init__(self, launcher: Launcher) -> None:
+        self.launcher = launcher
+        self.started = time.monotonic()
+        self.flying = False
+
+    def __call__(self) -> RenderableType:
+        from rich.spinner import Spinner
+
+        from zform.runtime.status import _table
+
+        live = self.launcher.live
+        self.flying = self.flying or bool(live.alive)
+        if self.flying:
+            return _table(self.launcher)
+        exited = [
+            f"{name} exited {p.returncode}"
+            for name, p in self.launcher.procs.items()
+            if p.poll() is not None
+        ]
+        text = (
+            f"starting: waiting for the world and {self.launcher.agents} agents "
+            f"({time.monotonic() - self.started:.0f} s)"
+        )
+        return Spinner("dots", text + ("; " + ", ".join(exited) if exited else ""))
+
+
+def _fly(launcher: Launcher, *, quiet: bool) -> dict[str, Any]:
+    """Run the launcher, with the live view on a terminal; returns the report."""
+    if quiet or not console.is_terminal:
+        return launcher.run()
+    from rich.live import Live
+
+    view = UpView(launcher)
+    with Live(view(), console=console, refresh_per_second=4, transient=False) as live:
+        return launcher.run(on_tick=lambda _: live.update(view()))
+
+
+@_command("Fly the world and N agents as processes on loopback.")
 def up(
-    scenario: Annotated[str, typer.Argument(help="built-in name or TOML path")] = "square-to-line",
+    scenario: Annotated[
+        str, typer.Argument(metavar="SCENARIO", help="built-in name or TOML path")
+    ] = "square-to-line",
     agents: Annotated[
-        int | None, typer.Option(help="number of agents (default: the scenario's robots)")
+        int | None,
+        typer.Option(min=1, metavar="N", help="number of agents (default: the scenario's robots)"),
     ] = None,
-    clock: ClockOpt = "realtime",
+    clock: ClockOpt = Clock.realtime,
     kill_leader_at: Annotated[
-        float | None, typer.Option(help="SIGKILL whoever leads at this time, s")
+        float | None,
+        typer.Option(min=0.0, metavar="SECONDS", help="SIGKILL whoever leads at this time, s"),
     ] = None,
     kill: Annotated[
-        list[str] | None, typer.Option(help="SIGKILL robot ID at SECONDS: ID@SECONDS")
+        list[str] | None,
+        typer.Option(
+            metavar="ID@SECONDS", help="SIGKILL robot ID (1..N, 0: the leader) at SECONDS"
+        ),
     ] = None,
     stop: Annotated[
-        list[str] | None, typer.Option(help="SIGSTOP robot ID at SECONDS: ID@SECONDS")
+        list[str] | None,
+        typer.Option(
+            metavar="ID@SECONDS", help="SIGSTOP robot ID (1..N, 0: the leader) at SECONDS"
+        ),
     ] = None,
-    seed: Annotated[int, typer.Option(help="seed of the initial assignment")] = 0,
-    json_path: Annotated[
-        Path | None, typer.Option("--json", help="write the JSON report here")
+    seed: Annotated[int, typer.Option(metavar="N", help="seed of the initial assignment")] = 0,
+    json_path: JsonOpt = None,
+    plots: Annotated[
+        Path | None, typer.Option(metavar="DIR", help="write plots into this folder")
     ] = None,
-    plots: Annotated[Path | None, typer.Option(help="write plots into this folder")] = None,
-    workdir: Annotated[Path | None, typer.Option(help="logs and per-process files")] = None,
+    workdir: Annotated[
+        Path | None, typer.Option(metavar="DIR", help="logs and per-process files")
+    ] = None,
     quiet: Annotated[bool, typer.Option(help="no live status table")] = False,
     credentials: Annotated[
         Path | None,
         typer.Option(
+            metavar="DIR",
             help="secure profile: the team folder from `zform secure init`; each process gets "
-            "its own credentials file (world = router + ACL, agents = clients)"
+            "its own credentials file (world = router + ACL, agents = clients)",
         ),
     ] = None,
     loss: LossOpt = 0.0,
@@ -547,40 +910,37 @@ def up(
     plan_priority: PlanPriorityOpt = None,
     safety: SafetyOpt = None,
     topology: Annotated[
-        str,
+        Topology,
         typer.Option(
             envvar="ZFORM_TOPOLOGY",
-            help="mesh (every process a peer of every other) | star (the world routes, the "
+            metavar=_choices(Topology),
+            help="mesh (every process a peer of every other) or star (the world routes, the "
             "agents are its clients; the secure profile is always a star)",
         ),
-    ] = "mesh",
+    ] = Topology.mesh,
 ) -> None:
     """Start the world and N agents as separate processes on loopback and fly the scenario.
 
-    With ``--rt-priority P`` the agents run at SCHED_FIFO priority P and the world one above;
-    the agents' replans run at ``--plan-priority`` (default P - 1).
+    With --rt-priority P the agents run at SCHED_FIFO priority P and the world one above;
+    the agents' replans run at --plan-priority (default P - 1). Ctrl-C stops the team and
+    still writes the (partial) report; the exit code is then 130.
     """
-    from zform.cli.report import write_json_atomic
+    from zform.cli.report import print_up_summary, write_json_atomic
     from zform.errors import InvalidParameter
     from zform.runtime.launcher import Action, Launcher
-    from zform.runtime.status import live_table
-    from zform.runtime.transport import exit_on_signals
 
-    _check_clock(clock)
-    # SIGTERM, like Ctrl-C, unwinds through the launcher, which stops every process it
-    # started (the default action would end this process and leave the team flying).
-    exit_on_signals()
     sc = _load(scenario, safety=safety)
     n = agents or sc.robots
     if n != sc.robots:
-        console.print(f"[bold red]error:[/] --agents {n}: this scenario flies {sc.robots} robots")
-        raise typer.Exit(2)
-    with _bad_input():
-        actions = [Action.parse("kill", k) for k in kill or []] + [
-            Action.parse("stop", s) for s in stop or []
-        ]
+        _fail(
+            f"--agents {n}: {sc.name} flies {sc.robots} robots; omit --agents or pass {sc.robots}"
+        )
+    actions = _actions("kill", kill, n) + _actions("stop", stop, n)
     if kill_leader_at is not None:
         actions.append(Action("kill", 0, kill_leader_at))
+    _check_output("--json", json_path)
+    _check_output("--plots", plots, folder=True)
+    _check_output("--workdir", workdir, folder=True)
     if credentials is not None:
         from zform.runtime.security import load_team
 
@@ -593,7 +953,7 @@ def up(
             scenario,
             sc,
             agents=n,
-            clock=clock,
+            clock=clock.value,
             actions=actions,
             seed=seed,
             workdir=workdir,
@@ -602,16 +962,29 @@ def up(
             scoped=scoped,
             rt_priority=rt_priority,
             plan_priority=plan_priority,
-            topology=topology,
+            topology=topology.value,
             safety=safety,
         )
     console.print(
         f"zform up: world + {n} agents, swarm {launcher.swarm}, seed peer {launcher.endpoint}, "
-        f"logs in {launcher.workdir}" + (" (kept only if the run fails)" if workdir is None else "")
+        f"logs in {launcher.workdir}"
+        + (" (kept only if the run fails)" if workdir is None else ""),
+        soft_wrap=True,
     )
-    doc = live_table(launcher, quiet=quiet, console=console)
-    from zform.cli.report import print_up_summary
-
+    # Ctrl-C or SIGTERM unwinds through the launcher, which stops every process it started
+    # (the default action would end this process and leave the team flying), then reports.
+    interrupted: int | None = None
+    with _interruptible():
+        try:
+            doc = _fly(launcher, quiet=quiet)
+        except _Interrupted as exc:
+            interrupted = exc.signum
+            # Again, in case the signal came while the launcher was already stopping the
+            # team at the end of the run (idempotent: stopped processes are skipped).
+            launcher.stop_all()
+            # The world wrote its report so far (marked partial) on its SIGTERM.
+            doc = launcher._report()
+            doc.setdefault("partial", True)
     if json_path is not None:
         write_json_atomic(json_path, doc)
     if plots is not None:
@@ -622,24 +995,38 @@ def up(
         ):
             console.print(f"plot written: {p}")
     print_up_summary(doc, Console())
+    if interrupted is not None:
+        if launcher.temporary_workdir:
+            console.print(f"logs kept in {launcher.workdir}", soft_wrap=True)
+        raise typer.Exit(128 + interrupted)
     s = doc.get("summary", {})
     if not _passed(s):
         if launcher.temporary_workdir:
-            console.print(f"logs kept in {launcher.workdir}")
+            console.print(f"logs kept in {launcher.workdir}", soft_wrap=True)
         raise typer.Exit(1)
     launcher.discard_workdir()  # the report and the plots are written
 
 
-@app.command()
+@_command("Exit 0 if ROLE/ID of the swarm is alive (HEALTHCHECK).")
 def health(
     swarm: SwarmOpt = "zform",
-    role: Annotated[str, typer.Option(envvar="ZFORM_ROLE", help="agent | world")] = "agent",
+    role: Annotated[
+        Role,
+        typer.Option(
+            envvar="ZFORM_ROLE",
+            metavar=_choices(Role),
+            help="the presence to look for (a world, an agent, ...)",
+        ),
+    ] = Role.agent,
     robot_id: Annotated[
-        int, typer.Option("--id", envvar="ZFORM_ID", help="robot id (0 for the world)")
+        int,
+        typer.Option("--id", envvar="ZFORM_ID", metavar="ID", help="robot id (0 for the world)"),
     ] = 0,
     endpoint: EndpointOpt = None,
     connect: ConnectOpt = None,
-    timeout: Annotated[float, typer.Option(help="seconds to wait for the answer")] = 2.0,
+    timeout: Annotated[
+        float, typer.Option(metavar="SECONDS", help="seconds to wait for the answer")
+    ] = 2.0,
     credentials: CredentialsOpt = None,
 ) -> None:
     """Exit 0 if the process ROLE/ID of the swarm is alive on Zenoh (for HEALTHCHECK)."""
@@ -648,24 +1035,38 @@ def health(
 
     con = _split(connect) + ((endpoint,) if endpoint else ())
     cfg = _secure(_transport(swarm, (), con, False), credentials, role="probe")
+    with _bad_input():
+        key = keys.presence(swarm, role.value, robot_id)
     with Transport(cfg) as t:
-        found = t.get_presence(keys.presence(swarm, role, robot_id), timeout_s=timeout)
+        found = t.get_presence(key, timeout_s=timeout)
     if not found:
         raise typer.Exit(1)
 
 
 secure_app = typer.Typer(
     no_args_is_help=True,
+    context_settings=HELP_OPTIONS,
+    rich_markup_mode=None,
     help="Secure profile: Zenoh user/password authentication and access control for a team.",
 )
-app.add_typer(secure_app, name="secure")
+app.add_typer(
+    secure_app, name="secure", short_help="Secure profile: authentication and access control."
+)
 
 
-@secure_app.command("init")
+@secure_app.command(
+    "init", cls=Command, short_help="Write a team's credentials, dictionary and ACL."
+)
 def secure_init(
-    folder: Annotated[Path, typer.Argument(help="folder to write the team's files into")],
-    swarm: Annotated[str, typer.Option(help="swarm name the ACL is written for")] = "zform",
-    agents: Annotated[int, typer.Option(min=1, max=1000, help="number of robots, ids 1..N")] = 4,
+    folder: Annotated[
+        Path, typer.Argument(metavar="FOLDER", help="folder to write the team's files into")
+    ],
+    swarm: Annotated[
+        str, typer.Option(metavar="NAME", help="swarm name the ACL is written for")
+    ] = "zform",
+    agents: Annotated[
+        int, typer.Option(min=1, max=1000, metavar="N", help="number of robots, ids 1..N")
+    ] = 4,
     force: Annotated[bool, typer.Option(help="overwrite existing files")] = False,
 ) -> None:
     """Write a team's credentials: one file per principal, the dictionary and the ACL.
@@ -695,22 +1096,27 @@ def secure_init(
     """
     from zform.runtime.security import init_team
 
+    _check_output("FOLDER", folder, folder=True)
     with _bad_input():
         team = init_team(folder, swarm=swarm, agents=agents, force=force)
     typer.echo(f"team {team.swarm!r}: world + {team.agents} robots + monitor in {team.folder}")
 
 
-@app.command()
+@_command("Fly a scenario under malformed messages (lockstep).")
 def fuzz(
-    scenario: Annotated[str, typer.Argument(help="built-in name or TOML path")],
+    scenario: ScenarioArg,
     messages: Annotated[
-        int, typer.Option(min=1, max=10_000_000, help="malformed messages to send")
+        int, typer.Option(min=1, max=10_000_000, metavar="N", help="malformed messages to send")
     ] = 100_000,
-    seed: Annotated[int, typer.Option(help="seed of the fuzzer and of the initial assignment")] = 0,
+    seed: Annotated[
+        int, typer.Option(metavar="N", help="seed of the fuzzer and of the initial assignment")
+    ] = 0,
     json_path: Annotated[
-        Path | None, typer.Option("--json", help="write the JSON result here")
+        Path | None, typer.Option("--json", metavar="PATH", help="write the JSON result here")
     ] = None,
-    workdir: Annotated[Path | None, typer.Option(help="logs and per-process files")] = None,
+    workdir: Annotated[
+        Path | None, typer.Option(metavar="DIR", help="logs and per-process files")
+    ] = None,
 ) -> None:
     """Fly the scenario (world + agents as processes, lockstep) under malformed messages;
     exit 0 only with no crash, every message counted by reason, and no collision."""
@@ -720,6 +1126,8 @@ def fuzz(
     from zform.runtime.fuzz import run_fuzz
 
     sc = _load(scenario)
+    _check_output("--json", json_path)
+    _check_output("--workdir", workdir, folder=True)
     console.print(f"zform fuzz: {sc.name}, {messages} malformed messages, lockstep clock")
     result = run_fuzz(scenario, messages=messages, seed=seed, workdir=workdir)
     if json_path is not None:
@@ -744,12 +1152,12 @@ def fuzz(
         f"wall {result['wall_s']:.1f} s  verdict {'PASS' if result['ok'] else 'FAIL'}"
     )
     if result["fuzzer_error"]:
-        console.print("[bold red]fuzzer error:[/]", escape(str(result["fuzzer_error"])))
+        _error(f"fuzzer: {result['fuzzer_error']}")
     if not result["ok"]:
         raise typer.Exit(1)
 
 
-@app.command()
+@_command("List the built-in scenarios.")
 def scenarios() -> None:
     """List the built-in scenarios."""
     from zform.scenario import builtin_names, load_scenario

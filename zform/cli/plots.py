@@ -119,13 +119,14 @@ def plot_run(
     out.mkdir(parents=True, exist_ok=True)
     if arrays["positions"].size == 0:
         return []
+    trials = arrays["positions"].shape[1]
     written = [
         plot_paths(
             out / "fig5-paths.png",
             arrays["time"],
             arrays["positions"],
             arrays["reference"],
-            f"{scenario}: x-y paths of {arrays['positions'].shape[1]} trials",
+            f"{scenario}: x-y paths of {trials} trial{'' if trials == 1 else 's'}",
         ),
         plot_relative_shape(
             out / "fig6-shape.png",
