@@ -37,8 +37,8 @@ from zform.errors import InvalidParameter
 
 ABS_TOL = 1e-9  # m^2, float identities
 SAMPLE_TOL = 1e-6  # m, closed-form min distance vs dense sampling (from above)
-D_R = 0.7  # m, effective robot diameter (PAPER-NOTES §9)
-PHYSICAL_DIAMETER = 0.54  # m, Hummingbird rotor tip to tip (PAPER-NOTES §9)
+D_R = 0.7  # m, effective robot diameter (docs/model.md §9)
+PHYSICAL_DIAMETER = 0.54  # m, Hummingbird rotor tip to tip (docs/model.md §9)
 DELTA = np.sqrt(2.0) * D_R  # m, eq. (10)
 STUDY1_TOL = 0.01  # m, allowed shortfall below 1/sqrt(2) for the time-stepped replica
 CAPT_TOL = 1e-9  # m
@@ -244,7 +244,7 @@ def test_study1_algorithm2_replica_min_distance(capsys: pytest.CaptureFixture[st
     with capsys.disabled():
         print(f"\nStudy-1 Algorithm-2 replica: min distance {found:.4f} m (1/sqrt2 = 0.7071)")
     assert found >= 1.0 / np.sqrt(2.0) - STUDY1_TOL
-    assert found >= D_R  # no intrusion into d_r (PAPER-NOTES §9: 0.702 m)
+    assert found >= D_R  # no intrusion into d_r (docs/model.md §9: 0.702 m)
 
 
 def test_rules_share_one_interface() -> None:
@@ -590,7 +590,7 @@ def test_wrong_protocols_are_caught(kind: str, monkeypatch: pytest.MonkeyPatch) 
 
 
 def test_study1_handshake_replica(capsys: pytest.CaptureFixture[str]) -> None:
-    """Square -> line through the message-level handshake (measurement, PAPER-NOTES §9).
+    """Square -> line through the message-level handshake (measurement, docs/model.md §9).
 
     The handshake takes >= 3 ticks, during which the acceptor holds its point; at h = Delta
     this latency eats into the kinematic margin (measured ~0.68 m < d_r).  We only assert

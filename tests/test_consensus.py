@@ -62,7 +62,7 @@ def replan_reference(C: np.ndarray, A: np.ndarray, G: np.ndarray, delta: float) 
     """One replan of every robot with the planner's own closed form (second formulation).
 
     Neighbours' plans and shapes are shifted by delta, tau_i = sum_j c_ij (alpha_j - gamma_ij)
-    with gamma_ij = gamma_1j - gamma_1i (PAPER-NOTES §1), d_i = own plan's derivatives at delta.
+    with gamma_ij = gamma_1j - gamma_1i (docs/model.md §1), d_i = own plan's derivatives at delta.
     """
     n = C.shape[0]
     y = shift_matrix(ORDER, delta)
@@ -188,7 +188,7 @@ def test_leader_row_check() -> None:
 def test_delta_error_rate_matches_spectrum(
     C: np.ndarray, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    """delta = 1/40 s (not covered by the proof): measure, don't assume (PAPER-NOTES §7)."""
+    """delta = 1/40 s (not covered by the proof): measure, don't assume (docs/model.md §7)."""
     report = consensus_report(C, SOLVER, DELTA)
     rng = np.random.default_rng(5)
     G = offsets_g()

@@ -19,7 +19,7 @@ from zform import polynomials as poly
 from zform.errors import InfeasiblePlan, InvalidParameter
 
 PAPER_KAPPA = (1.0, 2.0 / 3.0, 1.0 / 9.0)
-#: Float plan vs exact QP solution over the horizon, m (PAPER-NOTES §4).
+#: Float plan vs exact QP solution over the horizon, m (docs/model.md §4).
 EXACT_PLAN_TOL_M = 1e-9
 #: Continuity E alpha = d, relative to max(1, |d|).
 CONTINUITY_RTOL = 1e-12
@@ -139,7 +139,7 @@ def test_float_plan_matches_exact_qp(
 
 
 def test_naive_float_closed_form_would_fail_the_exact_check() -> None:
-    # The reference is sharp enough to reject the naive float64 formula (PAPER-NOTES §4).
+    # The reference is sharp enough to reject the naive float64 formula (docs/model.md §4).
     tau, d = _realistic_case(np.random.default_rng(1), 1.0, 10)
     h = poly.hessian(10, 1.0, PAPER_KAPPA)
     e = poly.continuity_matrix(10, 3)
@@ -196,7 +196,7 @@ def test_optimality_against_null_space_perturbations() -> None:
 
 def test_kappa_gives_critically_damped_decay() -> None:
     # tau = 0, start at 1 m at rest: the cost (1 + s/3)^2 e drives e like a critically
-    # damped system with a double pole at -3 1/s (PAPER-NOTES §2).
+    # damped system with a double pole at -3 1/s (docs/model.md §2).
     solver = pl.follower_solver()
     alpha = solver.solve(np.zeros(11), np.array([1.0, 0.0, 0.0]))
     x = poly.evaluate(alpha, DENSE)

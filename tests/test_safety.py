@@ -1,4 +1,4 @@
-"""Collision / near-miss event counting on hand-made trajectories (PAPER-NOTES §9)."""
+"""Collision / near-miss event counting on hand-made trajectories (docs/model.md §9)."""
 
 from __future__ import annotations
 

@@ -1,7 +1,7 @@
 """zform: decentralized formation control with variable shapes for aerial robots.
 
 Implements Turpin, Michael & Kumar, "Decentralized Formation Control with Variable
-Shapes for Aerial Robots", ICRA 2012, with the corrections in PAPER-NOTES.md.
+Shapes for Aerial Robots", ICRA 2012, with the corrections described in docs/model.md.
 
 Layout
 ------

@@ -5,7 +5,7 @@ shape point ``q_i`` (its desired position relative to the group reference now, t
 interpolation) and a goal ``G_i = slot_positions[slot_i]``.  With ``v_ij = q_j - q_i`` and
 ``w_ij = G_j - G_i`` (only x, y, z count: robots are spheres, A4), trading goals is
 beneficial iff ``v_ij . w_ij < 0`` (eq. (9)), and a trade changes
-``sum_k ||q_k - G_k||^2`` by exactly ``+2 v_ij . w_ij`` (PAPER-NOTES §8):
+``sum_k ||q_k - G_k||^2`` by exactly ``+2 v_ij . w_ij`` (docs/model.md §8):
 
     after - before = ||q_i - G_j||^2 + ||q_j - G_i||^2 - ||q_i - G_i||^2 - ||q_j - G_j||^2
                    = 2 (q_i.G_i + q_j.G_j - q_i.G_j - q_j.G_i) = 2 (q_j - q_i).(G_j - G_i).
@@ -20,7 +20,7 @@ The module has three parts:
   :class:`AssignmentRule` interface (:class:`LocalRule`, :class:`OptimalRule`);
 * the decentralised two-sided handshake :func:`trade_step`, a vectorised, pure, state-based
   protocol that keeps the assignment a partial permutation at every instant
-  (PAPER-NOTES §8: both robots switch, or neither);
+  (docs/model.md §8: both robots switch, or neither);
 * :func:`simulate_trades`, a message-level kinematic replica (delay, loss, range gating,
   robot death) used by the tests and by Monte Carlo studies, and the ownership checkers.
 """

@@ -173,7 +173,7 @@ l = 3, κ = (1, 2/3, 1/9); tests/test_consensus_stability.py). With neighbours' 
 extra period old the margin shrinks: |λ| = 0.75 gives 1.046, |λ| = 0.5 stays at 0.928 (one
 extra tick) and 0.954 (two). The uniform weights of a follower that hears n followers and
 the leader put |λ| near 1 - 1/(n+1), which diverges: Theorem 3.1 holds only for δ -> 0
-(PAPER-NOTES §7). A floor of 0.5 on the leader keeps every row of the follower block at sum
+(docs/model.md §7). A floor of 0.5 on the leader keeps every row of the follower block at sum
 <= 0.5, hence |λ| <= 0.5, with margin for up to 50 ms of extra message age.
 """
 

@@ -1,7 +1,7 @@
 """Analysis of the plan-consensus iteration of Theorem 3.1 (paper Sect. III-B, eq. (7)).
 
 Every delta seconds each follower i replans ``alpha_i = (I - Z E) tau_i + Z d_i`` with
-``tau_i = sum_j c_ij (alpha_j - gamma_ij)`` (PAPER-NOTES §1 sign) from its neighbours'
+``tau_i = sum_j c_ij (alpha_j - gamma_ij)`` (docs/model.md §1 sign) from its neighbours'
 previous plans shifted by delta, and with continuity values ``d_i = E Y alpha_i`` taken
 from its OWN previous plan evaluated at delta (the idealised update: every robot tracks its
 plan perfectly).  Stacking the N robots' coefficients of one axis gives
@@ -10,12 +10,12 @@ plan perfectly).  Stacking the N robots' coefficients of one axis gives
     M = (C kron (I - Z E) + I kron Z E) T,   L = (C - I) kron (I - Z E),   T = I kron Y(delta),
 
 where G stacks ``gamma_{1,j}``, the coefficients of ``s_{1,j} = x_j - x_1`` (robot j's offset
-from the leader).  The paper writes ``+ L T G``: with PAPER-NOTES §1 (``s_ij = x_j - x_i``,
+from the leader).  The paper writes ``+ L T G``: with docs/model.md §1 (``s_ij = x_j - x_i``,
 ``gamma_ij = gamma_1j - gamma_1i``) the forcing term enters with a minus sign, and the
 consensus it reaches is ``alpha_i = alpha_1 + gamma_{1,i}`` (followers' plans equal the
 leader's plan shifted by their offsets, not mirrored).
 
-What the analysis shows (PAPER-NOTES §7):
+What the analysis shows (docs/model.md §7):
 
 * delta -> 0 (T = I): ``I - Z E`` and ``Z E`` are complementary projectors, so the spectrum
   of M is {1 (N l times, semisimple: the continuity values never change)} together with the
@@ -94,7 +94,7 @@ def _operators(solver: FollowerOperators) -> tuple[FloatArray, FloatArray, int, 
 def update_matrices(
     C: ArrayLike, solver: FollowerOperators, delta: float
 ) -> tuple[FloatArray, FloatArray, FloatArray]:
-    """The matrices of eq. (7): ``A(k+1) = M A(k) - L T G(k)`` (sign: PAPER-NOTES §1).
+    """The matrices of eq. (7): ``A(k+1) = M A(k) - L T G(k)`` (sign: docs/model.md §1).
 
     ``M = (C kron (I - Z E) + I kron Z E) T``, ``L = (C - I) kron (I - Z E)``,
     ``T = I kron Y(delta)``.  The ``I kron Z E`` term comes from the continuity values of
@@ -193,7 +193,7 @@ def _power_converges(c: FloatArray) -> tuple[bool, FloatArray]:
 def consensus_report(
     C: ArrayLike, solver: FollowerOperators, delta: float = 1.0 / 40.0
 ) -> ConsensusReport:
-    """Spectra of eq. (7) at delta -> 0 and at ``delta`` (PAPER-NOTES §7).
+    """Spectra of eq. (7) at delta -> 0 and at ``delta`` (docs/model.md §7).
 
     Parameters
     ----------

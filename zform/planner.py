@@ -6,35 +6,24 @@ closed form is ``alpha = (I - Z E) tau + Z d`` with
 ``Z = H^-1 E^T (E H^-1 E^T)^-1``.  H, E and Z are the same for every robot (A1), so a
 :class:`FollowerSolver` precomputes them once and a replan is two small matrix products.
 
-Numerics (PAPER-NOTES §4) -- what we measured, p = 10, t_h = 1 s, kappa = (1, 2/3, 1/9),
-l = 3, realistic targets (positions ~5 m, velocities ~2 m/s), error of the evaluated plan
-against an exact rational solution of the same QP over [0, t_h]:
-
-* naive float64 closed form (inv(H) etc. in floats): 1.7e-3 m;
-* float64 null-space solve in the shifted-Legendre basis: 1.4e-12 m;
-* exact rational ``I - Z E`` and ``Z`` (Fractions), rounded once, applied in float64:
-  1.8e-12 m.  This is what :class:`FollowerSolver` uses.
-
-Why the exact composite works although max |I - Z E| ~ 4e3: the operators are computed
-without any float error and rounded once, so the only float error is the final product,
-``~ eps * |P| |tau| ~ 1e-12``.  A change of basis alone does NOT cure H: even in the
-Legendre basis H has two eigenvalues ~1e-12 against a largest of 1.5e4 (cond ~3e18): the
-polynomials that approximate the homogeneous solutions ``(a + b t) exp(-3 t)`` of
-``(1 + D/3)^2 e = 0`` nearly annihilate the weighted error.  Those two directions are
-exactly the ones the continuity constraints pin down (position and velocity at t = 0), so
-the problem restricted to the null space of E is well conditioned (cond ~ 5e3).  The
-bounded planner therefore works in an H-orthonormal basis of that null space.
+Numerics (docs/model.md §4). In the monomial basis H is so ill-conditioned (cond ~2e19 for
+p = 10, t_h = 1 s) that the closed form evaluated naively in float64 is wrong by millimetres.
+:class:`FollowerSolver` computes ``I - Z E`` and ``Z`` in exact rational arithmetic
+(Fractions), rounds them once and applies them in float64, so the only float error left is
+the final product, ``~ eps * |P| |tau| ~ 1e-12 m``. A change of basis alone does not cure H:
+even in the shifted-Legendre basis it keeps two near-null directions, close to the
+homogeneous solutions ``(a + b t) exp(-3 t)`` of ``(1 + D/3)^2 e = 0``, which the weighted
+error barely sees. Those two directions are exactly what the continuity constraints pin
+(position and velocity at t = 0), so the problem restricted to the null space of E is well
+conditioned; the bounded planner works in an H-orthonormal basis of that null space.
 
 The unconstrained projection :meth:`FollowerSolver.project` inherits the two near-null
-directions: it reproduces an order-p polynomial to ~1e-7 m in value (float rounding of the
-samples amplified by ``D^-1``), but the follower plans computed from the projected and the
-original target agree to ~1e-11 m, because the error lies where the cost is blind.
+directions: its value can be off by far more than the plan's accuracy, but only where the
+cost is blind, so the follower plans computed from the projected and the original target
+agree to rounding.  :meth:`FollowerSolver.project_feasible` composes the projection with the
+follower operator exactly and has no such error.
 
-Timing (this machine, manual report ``python tests/test_planner.py``): ``solve`` on (4, 11)
-targets, median 2.4 us; ``solve_constrained`` with active bounds on all three axes, median
-~0.43 ms (piqp dense, 8 variables and 60 inequality rows per active axis).
-
-Where this module follows PAPER-NOTES instead of the paper: kappa[k] weights the k-th
+Where this module departs from the paper (docs/model.md): kappa[k] weights the k-th
 derivative of e inside the square (§2); E fixes derivatives 0..l-1 with l = 3 by default
 (§3); all coefficients are in local time (§5); :meth:`FollowerSolver.project` is the
 H-weighted projection the leader broadcasts (§6).
@@ -167,7 +156,7 @@ class FollowerSolver:
     @cached_property
     def _quadrature(self) -> tuple[FloatArray, FloatArray]:
         # Composite Gauss-Legendre with p+1 nodes per panel: exact for the degree-2p
-        # integrand of H on every panel, and panels resolve spline knots (PAPER-NOTES §6).
+        # integrand of H on every panel, and panels resolve spline knots (docs/model.md §6).
         n = max(8, self.order + 1)
         x, w = np.polynomial.legendre.leggauss(n)
         width = self.horizon / PROJECTION_PANELS
@@ -249,7 +238,7 @@ class FollowerSolver:
         return np.matmul(s.reshape(*s.shape[:-2], k * q), self._projection_stages[0])
 
     def project(self, samples: ArrayLike) -> FloatArray:
-        """H-weighted projection of a target f onto order-p polynomials (PAPER-NOTES §6).
+        """H-weighted projection of a target f onto order-p polynomials (docs/model.md §6).
 
         Returns the alpha minimising ``int_0^{t_h} [sum_k kappa_k (alpha - f)^(k)]^2 dt``
         (no constraints), the integral evaluated with the composite Gauss-Legendre rule at

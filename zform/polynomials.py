@@ -1,7 +1,7 @@
 """Order-p polynomials in local time: evaluation, shifts, the cost matrix H and E.
 
 Every trajectory in zform is a polynomial ``q(t) = sum_k c_k t^k`` (paper Sect. II-A,
-eq. (2)) in LOCAL time ``t = t_global - t0`` (PAPER-NOTES §5: never use global time as the
+eq. (2)) in LOCAL time ``t = t_global - t0`` (docs/model.md §5: never use global time as the
 polynomial variable).  Coefficient arrays have the coefficient index ``k = 0..p`` on the
 LAST axis and any number of leading batch axes: ``(..., p+1)``.
 
@@ -9,7 +9,7 @@ Besides the float64 routines used on hot paths, this module offers exact rationa
 versions (``*_exact``, returning nested lists of :class:`fractions.Fraction`) of H, E and
 of the conversion between the monomial basis and the shifted Legendre basis
 ``P_n(2 t / t_h - 1)`` on the normalised time ``s = t / t_h``.  H is ill-conditioned in the
-monomial basis (cond(H) ~ 2e19 for p = 10, t_h = 1 s, PAPER-NOTES §4), so anything derived
+monomial basis (cond(H) ~ 2e19 for p = 10, t_h = 1 s, docs/model.md §4), so anything derived
 from H is computed exactly and rounded once; see :mod:`zform.planner`.
 
 Exactness convention: float inputs (horizon, kappa, delta) are converted to
@@ -85,7 +85,7 @@ def _check_kappa(kappa: Sequence[Number]) -> tuple[Fraction, ...]:
         raise InvalidParameter("kappa: expected at least one weight")
     if any(v < 0 for v in values):
         raise InvalidParameter(f"kappa: weights must be non-negative, got {kappa!r}")
-    # PAPER-NOTES §2: the weight of e itself must be positive, it makes H positive definite.
+    # docs/model.md §2: the weight of e itself must be positive, it makes H positive definite.
     if values[0] <= 0:
         raise InvalidParameter(f"kappa: kappa[0] (weight of e) must be > 0, got {kappa!r}")
     return values
@@ -222,7 +222,7 @@ def shift_matrix(order: int, delta: float) -> FloatArray:
     If ``q(t) = sum_i c_i t^i`` then ``q(t + delta) = sum_j (Y c)_j t^j`` with
     ``Y[j, i] = C(i, j) delta^(i - j)`` for ``i >= j``.  This is also the T of eq. (7)
     (``T = I kron Y``) and the operation a receiver applies to move a neighbour's plan from
-    its t0 to the receiver's t_c (PAPER-NOTES §5).
+    its t0 to the receiver's t_c (docs/model.md §5).
 
     Parameters
     ----------
@@ -297,7 +297,7 @@ def hessian_exact(order: int, horizon: Number, kappa: Sequence[Number]) -> Exact
     """Exact H of ``int_0^{t_h} [sum_k kappa_k e^(k)(t)]^2 dt = c^T H c`` (eq. (6)).
 
     ``e(t) = sum_i c_i t^i``; ``kappa[k]`` multiplies the k-th derivative INSIDE the square,
-    as in eq. (6) (PAPER-NOTES §2: kappa = (1, 2/3, 1/9) makes the weighted error the
+    as in eq. (6) (docs/model.md §2: kappa = (1, 2/3, 1/9) makes the weighted error the
     critically damped operator (1 + s/3)^2 applied to e).
 
     With ``(D t^i)(t) = sum_k kappa_k i!/(i-k)! t^(i-k)``,

@@ -1,8 +1,8 @@
 """Scenario files: the team, vehicle, group trajectory, shape schedule and rates.
 
 A scenario is TOML, loaded and validated once at the boundary into frozen dataclasses
-(STYLE.md §4). Every mistake raises :class:`zform.errors.InvalidScenario` naming the file,
-the dotted field and what the field accepts. Built-in scenarios ship in
+(docs/contributing.md §4). Every mistake raises :class:`zform.errors.InvalidScenario`
+naming the file, the dotted field and what the field accepts. Built-in scenarios ship in
 ``zform/scenarios/*.toml`` and are addressed by name (``square-to-line``).
 
 Conventions: robots are numbered 1..N as in the paper; sender index 0 is the virtual

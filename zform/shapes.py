@@ -3,7 +3,7 @@
 Paper Sect. II-B (shape vectors, properties (3)), Sect. IV (eq. (8), the closest
 approach b*, Delta of eq. (10)) and Sect. V (the interpolation b(t)).
 
-Sign convention (PAPER-NOTES §1): ``s_ij = x_j - x_i`` everywhere.
+Sign convention (docs/model.md §1): ``s_ij = x_j - x_i`` everywhere.
 
 Robot numbers in error *messages* are 1-based, as in the paper; the ``pair`` /
 ``triple`` *attributes* of :class:`ShapeViolation` are 0-based, for indexing.
@@ -300,7 +300,7 @@ def builtin_shape(name: str, n: int, **params: Any) -> Shape:
 
 
 def shape_vectors(offsets: ArrayLike) -> NDArray[np.float64]:
-    """Shape vectors ``s_ij = o_j - o_i`` (PAPER-NOTES §1 sign).
+    """Shape vectors ``s_ij = o_j - o_i`` (docs/model.md §1 sign).
 
     Parameters
     ----------

@@ -1,6 +1,6 @@
 """Group trajectory g(t): a minimum-snap piecewise polynomial through waypoints.
 
-Paper Sect. II-A (refs [17, 19]) and PAPER-NOTES §6: the group element g(t) in
+Paper Sect. II-A (refs [17, 19]) and docs/model.md §6: the group element g(t) in
 R^3 x SO(2) (x, y, z in m, yaw in rad) followed by the real or virtual leader is a
 minimum-snap spline through waypoints. This module builds it for any polynomial
 order ``p >= 7`` (RotorPy's solver is fixed at order 7; this one is written from
@@ -10,7 +10,7 @@ Formulation
 -----------
 Each segment ``k`` (duration ``T_k``) is written in normalised time
 ``tau = (t - t_k) / T_k`` in ``[0, 1]`` and in a basis chosen for conditioning
-(PAPER-NOTES §4 warns about monomial bases):
+(docs/model.md §4 warns about monomial bases):
 
 - ``phi_n(tau) = tau^n`` for ``n < m`` (``m`` = the minimised derivative, 4 = snap),
 - ``phi_n`` for ``n >= m`` is the ``m``-fold integral from 0 of the orthonormal
@@ -43,7 +43,7 @@ Measured (tests/test_trajectory.py, 4 segments of 0.7-2 s): condition estimate o
 the equilibrated KKT 1.7e6 (p = 7) to 5.3e6 (p = 15); agreement with a 50-digit
 reference solution below 1e-12 m; p = 15 reproduces p = 7 to 2e-14 m.
 
-Coefficients are finally converted (at the boundary, as PAPER-NOTES §4 asks) to
+Coefficients are finally converted (at the boundary, as docs/model.md §4 asks) to
 segment-local monomials in seconds: ``x(t) = sum_n coefficients[k, axis, n] (t - t_k)^n``.
 Yaw is interpolated as given: pass an unwrapped yaw sequence (``numpy.unwrap``) if
 the path must not turn the long way round.

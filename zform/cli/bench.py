@@ -11,12 +11,14 @@ Monte Carlo against one trial. Results are printed as a table, optionally writte
 from __future__ import annotations
 
 import importlib
+import math
 import platform
 import statistics
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
+from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
@@ -79,8 +81,10 @@ def bench_planner() -> dict[str, Any]:
         unconstrained_ok = True
     except InfeasiblePlan:
         constrained, unconstrained_ok = [float("nan")], False
+    accuracy = _planner_accuracy(solver)
     med = statistics.median
     return {
+        **accuracy,
         "closed_form_median_us": med(closed) * 1e6,
         "closed_form_p99_us": float(np.percentile(closed, 99)) * 1e6,
         "naive_schur_median_us": med(naive_t) * 1e6,
@@ -89,6 +93,118 @@ def bench_planner() -> dict[str, Any]:
         "piqp_feasible": unconstrained_ok,
         "budget_us": 25000.0,
         "headroom_x": 25000.0 / (med(closed) * 1e6),
+    }
+
+
+ACCURACY_CASES = 40
+"""Random realistic targets on which ``zform bench planner`` measures the plans' error."""
+
+
+def _realistic_target(rng: np.random.Generator, order: int) -> tuple[np.ndarray, np.ndarray]:
+    """One axis: a smooth target (positions 1-10 m, speeds 1-3 m/s) and a nearby state d."""
+    ts = np.linspace(0.0, 1.0, 60)
+    x0, v = rng.uniform(1.0, 10.0), rng.uniform(1.0, 3.0) * rng.choice([-1, 1])
+    amp, w = rng.uniform(0.1, 1.0), rng.uniform(0.5, 3.0)
+    f = x0 + v * ts + amp * np.sin(w * ts + rng.uniform(0, 6))
+    tau = np.polynomial.polynomial.polyfit(ts, f, order)
+    d = np.array([x0 + rng.normal(0, 0.3), v + rng.normal(0, 0.5), rng.normal(0, 1.0)])
+    return tau, d
+
+
+def _exact_plan(
+    tau: np.ndarray, d: np.ndarray, horizon: float, kappa: tuple[float, ...]
+) -> list[Fraction]:
+    """The follower QP of eq. (6) for one axis, solved in exact rational arithmetic.
+
+    Written out here, independently of ``zform.planner``: with the weighted error operator
+    L = sum_k kappa_k D^k (the weights inside one square, docs/model.md §2),
+    H_ij = int_0^T L(t^i) L(t^j) dt in closed form, E the derivatives 0..l-1 at t = 0, and
+    the KKT system [[H, E^T], [E, 0]] [a; l] = [H tau; d] by Gauss-Jordan elimination over
+    Fractions.
+    """
+    n, l = len(tau), len(d)
+    T = Fraction(horizon)
+    kap = [Fraction(k) for k in kappa]
+
+    def weighted(j: int) -> dict[int, Fraction]:
+        """L(t^j) as {power: coefficient}."""
+        out: dict[int, Fraction] = {}
+        for k, kk in enumerate(kap):
+            if j >= k:
+                out[j - k] = out.get(j - k, Fraction(0)) + kk * math.perm(j, k)
+        return out
+
+    terms = [weighted(j) for j in range(n)]
+    H = [
+        [
+            sum(
+                (
+                    ci * cj * T ** (pi + pj + 1) / (pi + pj + 1)
+                    for pi, ci in terms[i].items()
+                    for pj, cj in terms[j].items()
+                ),
+                Fraction(0),
+            )
+            for j in range(n)
+        ]
+        for i in range(n)
+    ]
+    size = n + l
+    A = [[Fraction(0)] * (size + 1) for _ in range(size)]
+    ft = [Fraction(float(v)) for v in tau]
+    for i in range(n):
+        for j in range(n):
+            A[i][j] = H[i][j]
+        A[i][size] = sum((H[i][j] * ft[j] for j in range(n)), Fraction(0))
+    for r in range(l):  # row r of E: the r-th derivative at 0 is r! a_r
+        A[n + r][r] = Fraction(math.factorial(r))
+        A[r][n + r] = Fraction(math.factorial(r))
+        A[n + r][size] = Fraction(float(d[r]))
+    for c in range(size):
+        pivot = next(r for r in range(c, size) if A[r][c] != 0)
+        A[c], A[pivot] = A[pivot], A[c]
+        inv = 1 / A[c][c]
+        A[c] = [v * inv for v in A[c]]
+        for r in range(size):
+            if r != c and A[r][c] != 0:
+                f = A[r][c]
+                A[r] = [a - f * b for a, b in zip(A[r], A[c], strict=True)]
+    return [A[i][size] for i in range(n)]
+
+
+def _plan_error(alpha: np.ndarray, exact: list[Fraction], horizon: float) -> float:
+    """Largest |plan - exact plan| over 101 points of the horizon, m (exact evaluation)."""
+    a = [Fraction(float(v)) for v in alpha]
+    worst = Fraction(0)
+    for s in range(101):
+        t = Fraction(horizon) * s / 100
+        terms = ((ai - ei) * t**i for i, (ai, ei) in enumerate(zip(a, exact, strict=True)))
+        worst = max(worst, abs(sum(terms, Fraction(0))))
+    return float(worst)
+
+
+def _planner_accuracy(solver: Any) -> dict[str, float]:
+    """Error of the shipped closed form and of the naive float64 one against an exact
+    solution, over :data:`ACCURACY_CASES` random realistic targets (docs/model.md §4)."""
+    from zform.polynomials import continuity_matrix, hessian
+
+    rng = np.random.default_rng(7)
+    H = hessian(solver.order, solver.horizon, solver.kappa)
+    E = continuity_matrix(solver.order, solver.continuity)
+    Hi = np.linalg.inv(H)
+    Z = Hi @ E.T @ np.linalg.inv(E @ Hi @ E.T)
+    naive_op = np.eye(solver.order + 1) - Z @ E
+    shipped, naive = [], []
+    for _ in range(ACCURACY_CASES):
+        tau, d = _realistic_target(rng, solver.order)
+        d = d[: solver.continuity]
+        exact = _exact_plan(tau, d, solver.horizon, solver.kappa)
+        shipped.append(_plan_error(solver.solve(tau, d), exact, solver.horizon))
+        naive.append(_plan_error(naive_op @ tau + Z @ d, exact, solver.horizon))
+    return {
+        "closed_form_error_max_m": max(shipped),
+        "naive_error_median_m": statistics.median(naive),
+        "naive_error_max_m": max(naive),
     }
 
 
@@ -273,8 +389,10 @@ DESCRIPTIONS = {
     "scheduler, mesh, launcher included) at N = 4 and 8; above_floor is its share minus the "
     "mesh's bytes-only floor of the same N.",
     "planner": "Replan time per robot, 4 axes. Baseline in the same run: the paper's Schur "
-    "formula evaluated naively in float64 each call (it is also ~1e-4 m wrong, PAPER-NOTES §4). "
-    "Budget: the 25 ms planning period.",
+    "formula evaluated naively in float64 each call. Accuracy (docs/model.md §4): the largest "
+    "distance over the horizon between a plan and the exact rational solution of the same QP, "
+    "for the shipped closed form and the naive one, over 40 random realistic targets (positions "
+    "1-10 m, speeds 1-3 m/s). Budget: the 25 ms planning period.",
     "physics": "One 1 kHz physics step (onboard attitude firmware, motors, rigid body) for N "
     "vehicles in one batch; the per-vehicle cost against N = 1 in the same run. Baseline in the "
     "same run: step_us is the numpy step, one call per tick; compiled_step_us is the compiled "
@@ -481,7 +599,7 @@ def bench_study1_settings(trials: int = 1000, workers: int = 2) -> dict[str, Any
     from zform.sim.simulator import run_trials
 
     rows = []
-    bound = 1.0 / math.sqrt(2.0)  # Δ/√2 for the 1 m square -> 1 m line geometry (PAPER-NOTES §9)
+    bound = 1.0 / math.sqrt(2.0)  # Δ/√2 for the 1 m square -> 1 m line geometry (docs/model.md §9)
     for name, kw in STUDY1_VARIANTS.items():
         sc = _study1_variant(**kw)
         results, _, wall = run_trials(sc, trials, 0, workers=workers, record=0)

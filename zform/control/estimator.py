@@ -13,7 +13,7 @@ quotient has a noise of ``sqrt(2) 0.5e-3 * 150 = 0.11 m/s``. A 10 Hz velocity cu
 (tau = 16 ms, gain 0.34 at 150 Hz) cuts it to about 0.05 m/s while adding a lag of ~16 ms plus the
 half-sample delay of the difference (3.3 ms): at 1 m/s^2 that is ~2 cm/s of velocity error,
 small next to the 50 Hz command hold. The acceleration cut-off is 5 Hz (it mostly feeds the
-planner's continuity constraints, PAPER-NOTES §3, where smoothness matters more than lag).
+planner's continuity constraints, docs/model.md §3, where smoothness matters more than lag).
 Yaw is differentiated the same way after unwrapping the difference to (-pi, pi].
 """
 

@@ -12,8 +12,9 @@ waits for a replan; in lockstep it runs inline, before the frame is acknowledged
 count from a pose's arrival in this process.
 
 Neighbours' plans queue raw in Zenoh's own ring (:class:`zform.runtime.transport.PullInbox`)
-and are decoded at each replan; they are validated (``messages``), filtered by sequence
-number, counted when dropped or missing, and the latest per sender is kept under a lock.
+and are decoded at each replan; they are validated (``messages``), ordered by their stamps
+(``messages.PlanFilter``: future, stale, replayed and impossible plans are refused), counted
+when dropped or missing, and the latest per sender is kept under a lock.
 Range gating (A3) happens in the core, from the sender's broadcast state and this robot's own.
 
 Plan traffic is flat (every plan on ``plan/<id>``, every agent hears all N) or, with
@@ -299,7 +300,7 @@ class AgentProcess:
         # commands late at the world aligned, 0.07-1.3 % staggered; `zform bench runtime`).
         # Robot i replans on frames i - 1 mod 3 past each tick, 0-13 ms after it; its plan
         # says when it was made (t0), and every robot evaluates a neighbour's plan at its own
-        # time (PAPER-NOTES 5). Lockstep keeps the ticks aligned, as `zform sim` does, so that
+        # time (docs/model.md §5). Lockstep keeps the ticks aligned, as `zform sim` does, so that
         # the two give the same flight; ZFORM_ALIGNED_REPLANS=1 aligns them in realtime too
         # (the benchmark's baseline).
         aligned = lockstep or os.environ.get("ZFORM_ALIGNED_REPLANS", "") not in ("", "0")

@@ -362,7 +362,7 @@ class PlanMessage:
     ----------
     robot_id : sender id
     seq : sequence number, >= 0, increasing per sender
-    t0 : local time origin of the polynomials, s (synchronised clock, A2; PAPER-NOTES 5)
+    t0 : local time origin of the polynomials, s (synchronised clock, A2; docs/model.md §5)
     horizon : planning horizon t_h, s, > 0
     coefficients : (4, p+1) array; monomial coefficients of x, y, z (m) and yaw (rad)
         in local time ``t - t0`` (s), lowest power first, 1 <= p <= 16
@@ -517,7 +517,7 @@ class WorldStatus:
     clock : "realtime" or "lockstep"
     alive : ids of robots flying
     landed : ids of robots landed
-    collisions : number of contacts so far (below the physical diameter; PAPER-NOTES 9)
+    collisions : number of contacts so far (below the physical diameter; docs/model.md §9)
     near_misses : number of intrusions into d_r so far
     done : the run has ended
     unpiloted : ids of vehicles in the air without their agent (its commands stopped: the

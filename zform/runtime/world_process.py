@@ -598,7 +598,7 @@ class WorldProcess:
             live_slots = [
                 m.slot for r, m in self._plans.items() if r in self._alive and m.slot >= 0
             ]
-        # The assignment must stay a permutation at every instant (PAPER-NOTES §8).
+        # The assignment must stay a permutation at every instant (docs/model.md §8).
         if len(live_slots) != len(set(live_slots)):
             self.stats.slot_conflicts += 1
         slots = np.full(self.n, -1, dtype=np.int64)

@@ -10,7 +10,7 @@ Per robot and per call:
   (Sect. V: "the pose is numerically differentiated").
 - :meth:`AgentBatch.plan` (40 Hz): from the neighbours' latest plans, shape points and slots
   (only those within range h, A3), build the target τ_i = Σ_j c_ij (α_j - γ_ij)
-  (Sect. III-B with the sign of PAPER-NOTES §1), solve the QP (6) in closed form, run one
+  (Sect. III-B with the sign of docs/model.md §1), solve the QP (6) in closed form, run one
   step of the trade handshake, and return the plan broadcast.
 - :meth:`AgentBatch.command` (50 Hz): SE(3) control with flatness feed-forward from the plan.
 """
@@ -404,7 +404,7 @@ class AgentBatch:
             if cfg.continuity >= 2:
                 d[:, :3, 1] = velocity
 
-        # Target τ_i = Σ_j c_ij (α_j - γ_ij), γ_ij = Q_j - Q_i over the horizon (PAPER-NOTES §1).
+        # Target τ_i = Σ_j c_ij (α_j - γ_ij), γ_ij = Q_j - Q_i over the horizon (docs/model.md §1).
         shifted = self._neighbour_targets(
             latest.coefficients, t - latest.t0, latest.role != ROLE_VIRTUAL
         )  # (B, K, 4, P)
@@ -656,7 +656,8 @@ def _with_slot(state: TradeState, slot: IntArray) -> TradeState:
 def virtual_leader_broadcast(
     trajectory: Trajectory, solver: FollowerSolver, t: float, seq: int, shape: tuple[int, ...] = ()
 ) -> PlanBroadcast:
-    """The virtual leader's plan message: the projection of g over the horizon (PAPER-NOTES §6)."""
+    """The virtual leader's plan message: the projection of g over the horizon
+    (docs/model.md §6)."""
     out = PlanBroadcast.empty(shape, solver.order)
     coeffs = project_trajectory(trajectory, t, solver)
     out.coefficients[...] = coeffs

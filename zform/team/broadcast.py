@@ -124,7 +124,8 @@ class NeighbourView:
     Attributes
     ----------
     latest : PlanBroadcast with batch shape (B, K) — latest accepted message per sender
-    valid : (B, K) bool — a message is held and is fresh (not older than the staleness limit)
+    valid : (B, K) bool — a message is held (its age is judged by the planner,
+        ``AgentBatch.plan``)
     alive : (B, K) bool — presence: the sender has not been declared dead
     """
 

@@ -7,7 +7,7 @@ exchanged between robots is its trajectory β, current shape v_ij and goal shape
 
 Shape points. Robot i's *shape point* q_i(t) is its desired position relative to the group
 reference, i.e. the shape vector s_{0,i}(t) from the (virtual) leader. Pairwise shape
-vectors follow as s_ij = q_j - q_i (PAPER-NOTES §1). During a transition toward goal
+vectors follow as s_ij = q_j - q_i (docs/model.md §1). During a transition toward goal
 G_i = offsets[slot_i] of the next shape, eq. (8) re-based at the latest update time is
 
     q_i(t) = q_i(t_c) + β(t) (G_i - q_i(t_c)),   β(t) = (b(t) - b(t_c)) / (1 - b(t_c)),
@@ -198,7 +198,7 @@ class ShapeSchedule:
     def horizon_profiles(
         self, t: FloatArray | float, solver: FollowerSolver
     ) -> tuple[FloatArray, FloatArray]:
-        """Projected interpolation profiles over the horizon [t, t + t_h] (PAPER-NOTES §6).
+        """Projected interpolation profiles over the horizon [t, t + t_h] (docs/model.md §6).
 
         Returns (β1, β2), each (..., p+1) monomial coefficients in local time: β1 carries the
         transition in force from its current value to 1 (eq. (8)), β2 is b of the *next*
@@ -248,7 +248,7 @@ class ShapeSchedule:
 
 
 def project_trajectory(traj: Trajectory, t: float, solver: FollowerSolver) -> FloatArray:
-    """H-weighted projection of g over [t, t + t_h] onto one order-p polynomial (PAPER-NOTES §6).
+    """H-weighted projection of g over [t, t + t_h] onto one order-p polynomial (docs/model.md §6).
 
     Returns (4, p+1) monomial coefficients in local time (x, y, z, yaw).
     """

@@ -54,11 +54,11 @@ class VehicleParams:
     motor_time_constant_s : first-order motor lag on rotor speed, s.
     rotor_speed_min_rad_s, rotor_speed_max_rad_s : rotor speed limits, rad/s.
     body_drag : linear drag coefficients along body x, y, z, N/(m/s); force = -body_drag * v_body.
-    effective_diameter_m : the paper's safety envelope d_r (Sect. V; PAPER-NOTES §9), m.
+    effective_diameter_m : the paper's safety envelope d_r (Sect. V; docs/model.md §9), m.
     downwash_radius_m : horizontal semi-axis ``a`` of the downwash ellipsoid on the relative
         position of two robots, m (default d_r = 0.7 m).
     downwash_half_height_m : vertical semi-axis ``c`` of that ellipsoid, m; at least ``a``
-        (taller than wide, PAPER-NOTES §9; default 2 d_r = 1.4 m).
+        (taller than wide, docs/model.md §9; default 2 d_r = 1.4 m).
     attitude_kp : attitude firmware proportional gains about body x, y, z, 1/s^2 (angular
         acceleration per rad of attitude error).
     attitude_kd : attitude firmware derivative gains about body x, y, z, 1/s.

@@ -1,6 +1,6 @@
 """Collision and near-miss accounting, batched over trials.
 
-Positions come as ``(T, N, 3)``: T independent trials of N robots. Following PAPER-NOTES §9,
+Positions come as ``(T, N, 3)``: T independent trials of N robots. Following docs/model.md §9,
 two numbers are kept apart:
 
 - a **collision** is contact of the airframes: centre distance below the physical diameter
