@@ -1,4 +1,4 @@
-"""The pass criteria of the runtime benchmarks (zform.runtime.bench), on made-up rows."""
+"""The pass criteria of the runtime benchmarks (zform.tooling.runtime_bench), on made-up rows."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from zform.runtime.bench import _meets_failover_targets, _realtime
+from zform.tooling.runtime_bench import _meets_failover_targets, _realtime
 
 
 def _rt_row(**kw: Any) -> dict[str, Any]:
@@ -65,7 +65,7 @@ def test_scale_sweep_counts_each_replan_priority_up_to_its_first_failure(
 ) -> None:
     """Replans below control fail at 6 (and pass again at 7 by luck: not counted); at control
     priority they pass up to 7; the sweep stops at 8, where neither does."""
-    from zform.runtime import bench
+    from zform.tooling import runtime_bench as bench
 
     below, at = bench.RT_PRIORITY - 1, bench.RT_PRIORITY
     failing = {(6, below), (8, below), (8, at)}
@@ -88,7 +88,7 @@ def test_scale_sweep_counts_each_replan_priority_up_to_its_first_failure(
 
 
 def test_replan_priority_label_is_what_the_agents_report() -> None:
-    from zform.runtime.bench import _replan_priority_label
+    from zform.tooling.runtime_bench import _replan_priority_label
 
     def agent(p: int) -> dict[str, Any]:
         return {"scheduling": {"policy": "fifo", "priority": 10, "replan_priority": p}}
@@ -100,7 +100,7 @@ def test_replan_priority_label_is_what_the_agents_report() -> None:
 
 
 def test_a_benchmark_table_has_every_column_any_row_has() -> None:
-    from zform.cli.bench import markdown_section
+    from zform.tooling.bench import markdown_section
 
     text = markdown_section(
         "floor", {"rows": [{"robots": 4, "share": 0.1}, {"robots": 4, "above_floor": 0.35}]}
@@ -112,7 +112,7 @@ def test_a_benchmark_table_has_every_column_any_row_has() -> None:
 
 
 def _trial(**kw: Any) -> Any:
-    from zform.sim.simulator import TrialResult
+    from zform.team.outcome import TrialResult
 
     base: dict[str, Any] = {
         "seed": 0,
@@ -130,7 +130,7 @@ def _trial(**kw: Any) -> Any:
 
 
 def test_a_fault_cell_is_judged_against_the_no_fault_cell_of_the_same_layer() -> None:
-    from zform.sim.bench import Cell, _row
+    from zform.tooling.faults import Cell, _row
 
     seeds = range(0, 2)
     clean = _row("s", Cell(0.0, 0.0), True, seeds, [_trial(), _trial()], 1.0, None)
@@ -148,3 +148,4 @@ def test_a_fault_cell_is_judged_against_the_no_fault_cell_of_the_same_layer() ->
     ] == float("inf")
     assert Cell(0.1, 100.0, jitter_ms=50.0).label == "50-150 ms, loss 0.1"
     assert Cell(0.1, 100.0, burst=5.0).label == "100 ms, loss 0.1, bursts of 5"
+

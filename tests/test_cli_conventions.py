@@ -115,10 +115,10 @@ def test_help_names_values_by_metavar() -> None:
 
 
 def test_choices_match_what_the_runtime_accepts() -> None:
-    from zform.cli.bench import RUNNERS
     from zform.runtime.keys import ROLES
     from zform.runtime.messages import CLOCKS
     from zform.runtime.transport import MODES, TOPOLOGIES
+    from zform.tooling.bench import RUNNERS
 
     assert tuple(cli.Clock) == CLOCKS
     assert tuple(cli.Topology) == TOPOLOGIES
@@ -175,8 +175,8 @@ def no_work(monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr("zform.runtime.launcher.Launcher", refuse)
     monkeypatch.setattr("zform.runtime.world_process.WorldProcess", refuse)
     monkeypatch.setattr("zform.runtime.agent_process.AgentProcess", refuse)
-    monkeypatch.setattr("zform.runtime.fuzz.run_fuzz", refuse)
-    from zform.cli import bench
+    monkeypatch.setattr("zform.tooling.fuzz.run_fuzz", refuse)
+    from zform.tooling import bench
 
     for name in bench.RUNNERS:
         monkeypatch.setitem(bench.RUNNERS, name, refuse)
@@ -309,7 +309,7 @@ def test_the_leader_and_every_robot_id_are_accepted(monkeypatch: pytest.MonkeyPa
 
 @pytest.fixture
 def fake_bench(monkeypatch: pytest.MonkeyPatch) -> None:
-    from zform.cli import bench
+    from zform.tooling import bench
 
     monkeypatch.setitem(
         bench.RUNNERS, "planner", lambda opts: {"closed_form_median_us": 12.5, "ok": True}

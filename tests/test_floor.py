@@ -1,4 +1,4 @@
-"""The transport floor harness (zform.runtime.floor): real processes, real Zenoh, counted.
+"""The transport floor harness (zform.tooling.floor): real processes, real Zenoh, counted.
 
 The figures of ``zform bench floor`` are only as good as the traffic behind them: these tests
 check that the children exchange the pattern they claim (every frame published and answered at
@@ -13,7 +13,7 @@ import os
 import pytest
 
 from zform.errors import InvalidParameter
-from zform.runtime.floor import FloorSpec, _ticks, measure_floor
+from zform.tooling.floor import FloorSpec, _ticks, measure_floor
 
 DURATION_S = 2.0
 

@@ -1,4 +1,4 @@
-"""Hostile input: every generator of ``zform.runtime.fuzz`` is rejected by the real decoders
+"""Hostile input: every generator of ``zform.tooling.fuzz`` is rejected by the real decoders
 with the reason it claims, and a live team under fuzz keeps flying with every message counted.
 
 The unit tests use the decoders of :mod:`zform.runtime.messages` and the key parser of
@@ -20,9 +20,9 @@ from short_scenarios import short_study1
 from testkit import assert_all_gone
 
 from zform.errors import InvalidMessage
-from zform.runtime import fuzz as f
 from zform.runtime import keys
 from zform.runtime import messages as m
+from zform.tooling import fuzz as f
 
 SAMPLES_PER_GENERATOR = 200
 SWARM = "fuzz-test"

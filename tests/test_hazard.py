@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from zform.scenario import load_scenario
-from zform.sim.simulator import agent_config, initial_slots
 from zform.team.agent_core import AgentBatch
 from zform.team.broadcast import NeighbourView, PlanBroadcast
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
+from zform.team.setup import agent_config, initial_slots
 from zform.vehicle.params import load_vehicle
 
 DEAD = 1  # robot 1 (the leader) is dead
@@ -122,10 +122,10 @@ def test_the_world_measures_a_holding_robot_against_where_its_schedule_is() -> N
     the shape error counts how far the hold has left it behind."""
     from dataclasses import replace
 
-    from zform.runtime.fuzz import valid_message
     from zform.runtime.messages import PlanMessage
     from zform.runtime.transport import TransportConfig
     from zform.runtime.world_process import WorldProcess
+    from zform.tooling.fuzz import valid_message
 
     sc = load_scenario("leader-follow")
     world = WorldProcess(sc, TransportConfig(swarm="hazard-test"))

@@ -7,9 +7,14 @@ so that the same core runs in the simulator, in the processes and under any othe
 
 from __future__ import annotations
 
+import ast
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
+
+import pytest
 
 CORE = [
     "zform.polynomials",
@@ -43,3 +48,154 @@ def _loaded_after(modules: list[str], watch: list[str]) -> list[str]:
 
 def test_the_numerical_core_imports_no_adapter_library() -> None:
     assert _loaded_after(CORE, ADAPTERS) == []
+
+
+# ----------------------------------------------------------------------- layer contracts
+# Lowest first. A module may import its own layer and the layers below it, never above;
+# the simulator and the runtime are two adapters of the same team logic and do not import
+# each other; the tooling (benchmarks, fuzzer, floor, cross-checks) sits above both and only
+# the CLI imports it.
+LAYERS: list[tuple[str, tuple[str, ...]]] = [
+    (
+        "core",
+        (
+            "zform.errors",
+            "zform.polynomials",
+            "zform.planner",
+            "zform.trajectory",
+            "zform.shapes",
+            "zform.confidence",
+            "zform.assignment",
+            "zform.consensus",
+            "zform.network",
+            "zform.scenario",
+            "zform.vehicle",
+            "zform.control",
+        ),
+    ),
+    ("team", ("zform.team",)),
+    ("records", ("zform.records",)),
+    ("sim", ("zform.sim",)),
+    ("runtime", ("zform.runtime",)),
+    ("tooling", ("zform.tooling",)),
+    ("cli", ("zform.cli", "zform.__main__")),
+]
+PEERS = {("sim", "runtime"), ("runtime", "sim")}
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _module_name(path: Path) -> str:
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _layer(module: str) -> int | None:
+    for rank, (_, prefixes) in enumerate(LAYERS):
+        if any(module == p or module.startswith(p + ".") for p in prefixes):
+            return rank
+    return None
+
+
+def _imports(path: Path) -> set[str]:
+    """Every zform module ``path`` imports, at module level or inside a function."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    found: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            found.add(node.module)
+            found.update(f"{node.module}.{a.name}" for a in node.names)
+    return {m for m in found if m == "zform" or m.startswith("zform.")}
+
+
+def _modules() -> list[Path]:
+    return sorted((ROOT / "zform").rglob("*.py"))
+
+
+def test_every_module_belongs_to_a_layer() -> None:
+    unplaced = [_module_name(p) for p in _modules() if _layer(_module_name(p)) is None]
+    assert unplaced in ([], ["zform"]), unplaced
+
+
+def test_no_module_imports_a_layer_above_its_own() -> None:
+    wrong = []
+    for path in _modules():
+        name = _module_name(path)
+        rank = _layer(name)
+        if rank is None:
+            continue
+        for target in _imports(path):
+            other = _layer(target)
+            if other is None:
+                continue
+            pair = (LAYERS[rank][0], LAYERS[other][0])
+            if other > rank or pair in PEERS:
+                wrong.append(f"{name} ({pair[0]}) imports {target} ({pair[1]})")
+    assert not wrong, "\n".join(sorted(set(wrong)))
+
+
+def test_the_contract_check_sees_a_wrong_way_import(tmp_path: Path) -> None:
+    # The checker itself: a core module importing the runtime inside a function is caught.
+    sample = tmp_path / "sample.py"
+    sample.write_text("def f():\n    from zform.runtime.transport import Transport\n")
+    assert "zform.runtime.transport" in _imports(sample)
+    assert _layer("zform.runtime.transport") == 4 and _layer("zform.planner") == 0
+
+
+# Written into each child's sitecustomize: on exit, the zform modules it had loaded.
+_DUMP_MODULES = """
+import atexit, json, os, sys
+
+def _dump():
+    names = sorted(m for m in sys.modules if m == "zform" or m.startswith("zform."))
+    role = next((a for a in sys.argv[1:] if a in ("world", "agent")), None)
+    if role is not None:
+        path = os.path.join(os.environ["ZFORM_TEST_MODULES_DIR"], f"{role}-{os.getpid()}.json")
+        with open(path, "w") as fh:
+            json.dump(names, fh)
+
+atexit.register(_dump)
+"""
+
+
+@pytest.mark.slow
+def test_a_real_agent_and_world_load_no_tooling(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # A short lockstep flight of Study 1, the world and four agents as processes started by
+    # the launcher; each lists the zform modules it had loaded when it ended.
+    from short_scenarios import short_study1
+    from testkit import run_launcher
+
+    from zform.runtime.launcher import Launcher
+    from zform.scenario import load_scenario
+
+    hook = tmp_path / "hook"
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text(_DUMP_MODULES)
+    dumps = tmp_path / "modules"
+    dumps.mkdir()
+    monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(hook), os.environ.get("PYTHONPATH", "")]))
+    monkeypatch.setenv("ZFORM_TEST_MODULES_DIR", str(dumps))
+    path = tmp_path / "scenario.toml"
+    path.write_text(short_study1("layering", duration_s=2.0, change_at_s=0.5, change_for_s=1.5))
+    sc = load_scenario(str(path))
+    launcher = Launcher(
+        str(path),
+        sc,
+        agents=sc.robots,
+        clock="lockstep",
+        actions=[],
+        workdir=tmp_path / "run",
+        timeout_s=120.0,
+    )
+    doc, _ = run_launcher(launcher)
+    assert doc.get("summary"), f"no report; logs in {tmp_path / 'run'}"
+    loaded = {p.name: json.loads(p.read_text()) for p in dumps.glob("*.json")}
+    assert sum(n.startswith("world-") for n in loaded) == 1
+    assert sum(n.startswith("agent-") for n in loaded) == sc.robots
+    for name, modules in loaded.items():
+        assert "zform.runtime.agent_process" in modules or "zform.runtime.world_process" in modules
+        tooling = [m for m in modules if m.startswith("zform.tooling")]
+        assert not tooling, f"{name} loaded {tooling}"

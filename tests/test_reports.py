@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from testkit import run_launcher
 
-from zform.cli.report import write_json_atomic, write_npz_atomic, write_text_atomic
+from zform.records import write_json_atomic, write_npz_atomic, write_text_atomic
 
 
 def _crash_on_replace(monkeypatch: pytest.MonkeyPatch) -> None:

@@ -12,9 +12,9 @@ import pytest
 from rotorpy.vehicles import hummingbird_params
 from rotorpy.vehicles.multirotor import Multirotor
 
-from zform.cli.bench import DESCRIPTIONS, RUNNERS
 from zform.errors import InvalidParameter
-from zform.vehicle import rotorpy_check as rc
+from zform.tooling import rotorpy_check as rc
+from zform.tooling.bench import DESCRIPTIONS, RUNNERS
 from zform.vehicle.params import VehicleParams, load_vehicle
 from zform.vehicle.quadrotor import (
     AttitudeCommand,

@@ -18,8 +18,10 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+from numpy.typing import NDArray
+
 from zform.errors import InvalidParameter, InvalidScenario
-from zform.team.separation import SeparationConfig
 
 ALLOWED_TOP = {
     "name",
@@ -142,6 +144,85 @@ class BoundsSpec:
     position_max: tuple[float, float, float]
     velocity_max: tuple[float, float, float]
     acceleration_max: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class SeparationConfig:
+    """Parameters of the separation layer (scenario section ``[safety]``); SI units.
+
+    Attributes
+    ----------
+    enabled : bool
+        Off, plans pass unfiltered (the baseline rows of ``zform bench faults``).
+    separation_m : float
+        D_sep: least distance kept between a robot's plan and a neighbour's predicted
+        position, on top of the margins. Contact of two Hummingbirds is at 0.54 m.
+    tracking_error_m : float
+        e: how far a robot's centre may be from its own plan (checked at run time).
+    deviation_accel : float, m/s^2
+        A_dev: bound on the acceleration with which a robot's flight may depart from the
+        last plan its neighbours heard (its later replans and its own layer's action).
+    max_age_s : float
+        The oldest information the argument covers; older is counted (the margin still
+        grows with the true age).
+    clock_offset_s : float
+        Residual disagreement between the robots' clocks (0 on one host, A2).
+    max_accel : float, m/s^2
+        A: acceleration authority of the filter (the robot's acceleration reference).
+    gain : float, 1/s
+        k of the barrier ``h'' + 2 k h' + k^2 h >= 0``.
+    box_min, box_max : (3,) m
+        The flight box; ``box_min[2]`` is the minimum altitude.
+    wall_margin_m : float
+        Distance kept from the faces of the box.
+    step_s : float
+        Step of the simulated reference when the filter acts.
+    """
+
+    enabled: bool = True
+    separation_m: float = 0.56
+    tracking_error_m: float = 0.03
+    deviation_accel: float = 1.0
+    max_age_s: float = 0.6
+    clock_offset_s: float = 0.0
+    max_accel: float = 3.0
+    gain: float = 4.0
+    box_min: tuple[float, float, float] = (-50.0, -50.0, 0.2)
+    box_max: tuple[float, float, float] = (50.0, 50.0, 20.0)
+    wall_margin_m: float = 0.1
+    step_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in (
+            "separation_m",
+            "deviation_accel",
+            "max_age_s",
+            "max_accel",
+            "gain",
+            "step_s",
+        ):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise InvalidParameter(f"safety.{name}: expected a positive number, got {value!r}")
+        for name in ("tracking_error_m", "clock_offset_s", "wall_margin_m"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise InvalidParameter(f"safety.{name}: expected a number >= 0, got {value!r}")
+        lo, hi = np.asarray(self.box_min), np.asarray(self.box_max)
+        if lo.shape != (3,) or hi.shape != (3,) or np.any(hi - lo <= 2.0 * self.wall_margin_m):
+            raise InvalidParameter(
+                f"safety.box_min/box_max: expected (3,) corners with max - min > 2 wall "
+                f"margins, got {self.box_min!r} and {self.box_max!r}"
+            )
+
+    def margin(self, age_s: NDArray[np.float64], speed: NDArray[np.float64]) -> NDArray[np.float64]:
+        """D_ij for neighbours of the given ages (s) and speeds (m/s), m (module docstring)."""
+        return (
+            self.separation_m
+            + 2.0 * self.tracking_error_m
+            + 0.5 * self.deviation_accel * np.square(np.maximum(age_s, 0.0))
+            + speed * self.clock_offset_s
+        )
 
 
 @dataclass(frozen=True)

@@ -121,7 +121,7 @@ class Role(StrEnum):
 
 
 class Benchmark(StrEnum):
-    """``zform bench NAME``: the keys of zform.cli.bench.RUNNERS (a test keeps them equal;
+    """``zform bench NAME``: the keys of zform.tooling.bench.RUNNERS (a test keeps them equal;
     listed here so that ``zform -h`` does not import the benchmarks and numpy)."""
 
     planner = "planner"
@@ -310,8 +310,10 @@ def sim(
     """Run the in-process team simulator (world + agents through an in-memory bus)."""
     from rich.progress import Progress
 
-    from zform.cli.report import print_summary, report_document, write_json_atomic
-    from zform.sim.simulator import run_trials, summarise
+    from zform.cli.report import print_summary
+    from zform.records import report_document, write_json_atomic
+    from zform.sim.simulator import run_trials
+    from zform.team.outcome import summarise
 
     sc = _load(
         scenario,
@@ -382,9 +384,9 @@ def bench(
 ) -> None:
     """Measure the planner, the physics, the simulator or the runtime; print the table."""
 
-    from zform.cli import bench as b
-    from zform.cli.report import write_json_atomic
+    from zform.records import write_json_atomic
     from zform.runtime.transport import exit_on_signals
+    from zform.tooling import bench as b
 
     _check_output("--json", json_path)
     _check_output("--markdown", markdown)
@@ -660,7 +662,7 @@ def world(
     rt_priority: RtPriorityOpt = 0,
 ) -> None:
     """The world process: physics of every vehicle, mocap at 150 Hz, safety, the report."""
-    from zform.cli.report import json_text
+    from zform.records import json_text
     from zform.runtime.transport import exit_on_signals
     from zform.runtime.world_process import WorldProcess
 
@@ -925,8 +927,9 @@ def up(
     the agents' replans run at --plan-priority (default P - 1). Ctrl-C stops the team and
     still writes the (partial) report; the exit code is then 130.
     """
-    from zform.cli.report import print_up_summary, write_json_atomic
+    from zform.cli.report import print_up_summary
     from zform.errors import InvalidParameter
+    from zform.records import write_json_atomic
     from zform.runtime.launcher import Action, Launcher
 
     sc = _load(scenario, safety=safety)
@@ -1122,8 +1125,8 @@ def fuzz(
     exit 0 only with no crash, every message counted by reason, and no collision."""
     from rich.table import Table
 
-    from zform.cli.report import write_json_atomic
-    from zform.runtime.fuzz import run_fuzz
+    from zform.records import write_json_atomic
+    from zform.tooling.fuzz import run_fuzz
 
     sc = _load(scenario)
     _check_output("--json", json_path)

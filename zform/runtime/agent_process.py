@@ -80,9 +80,9 @@ from zform.runtime.transport import (
 from zform.runtime.wire import build_view, plan_message
 from zform.runtime.worker import LatestRequestWorker
 from zform.scenario import Scenario
-from zform.sim.simulator import agent_config, initial_slots
 from zform.team.agent_core import MAX_HOLD_HOPS, AgentBatch, virtual_leader_broadcast, yaw_of
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
+from zform.team.setup import agent_config, initial_slots
 from zform.team.zones import Zone, ZoneGrid, update_zones
 from zform.vehicle.params import load_vehicle
 
@@ -409,7 +409,7 @@ class AgentProcess:
         # so the counters written next are the final ones.
         self.transport.close()
         if self.stats_path is not None:
-            from zform.cli.report import write_json_atomic
+            from zform.records import write_json_atomic
 
             self.stats.plan_duplicates = self.plan_filter.duplicates
             self.stats.replayed_by_stream = {

@@ -58,10 +58,11 @@ from zform.runtime.roundtrip import (
 )
 from zform.runtime.transport import Transport, TransportConfig
 from zform.scenario import Scenario
-from zform.sim.simulator import RunSummary, TrialResult, initial_slots
 from zform.team.agent_core import MAX_HOLD_HOPS
+from zform.team.outcome import RunSummary, TrialResult
 from zform.team.progress import ShapeProgress
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
+from zform.team.setup import initial_slots
 from zform.team.world_core import FailsafeConfig, WorldBatch
 from zform.vehicle import compiled
 from zform.vehicle.params import load_vehicle
@@ -654,7 +655,7 @@ class WorldProcess:
         second (counted deadline misses in realtime). If the previous write has not finished
         (a slow disk), this one is skipped rather than queued: the next second's supersedes it.
         """
-        from zform.cli.report import write_json_atomic
+        from zform.records import write_json_atomic
 
         if self._writer is not None and self._writer.is_alive():
             self.stats.partial_reports_skipped += 1
@@ -685,7 +686,7 @@ class WorldProcess:
         """Write the report (and, if ``recordings``, default: the final report, the ``.npz``
         recordings), each atomically. The per-second partial reports skip the recordings (they
         grow with the run); a world stopped by SIGTERM/SIGINT writes both, marked partial."""
-        from zform.cli.report import report_document, write_json_atomic, write_npz_atomic
+        from zform.records import report_document, write_json_atomic, write_npz_atomic
 
         summ = self.safety.summary()
         des, flying = self._desired(t)

@@ -13,73 +13,29 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, field
-from typing import Any
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
 
-from zform.control.se3 import PositionGains
-from zform.planner import PlanBounds
 from zform.scenario import Scenario
 from zform.sim.bus import MemoryBus, TrialStreams
 from zform.sim.handshake import HandshakeMonitor
-from zform.team.agent_core import AgentBatch, AgentConfig, virtual_leader_broadcast
+from zform.team.agent_core import AgentBatch, virtual_leader_broadcast
 from zform.team.broadcast import PlanBroadcast
-from zform.team.progress import CONVERGED_TOLERANCE_M, ShapeProgress, median_or_nan
+from zform.team.outcome import TrialResult
+from zform.team.progress import CONVERGED_TOLERANCE_M, ShapeProgress
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
+from zform.team.setup import agent_config, initial_slots
 from zform.team.world_core import FailsafeConfig, WorldBatch
-from zform.vehicle.params import VehicleParams, load_vehicle
+from zform.vehicle.params import load_vehicle
 from zform.vehicle.safety import SafetyMonitor
 
 FloatArray = NDArray[np.float64]
 
-__all__ = ["CONVERGED_TOLERANCE_M", "Recording", "RunSummary", "TrialResult", "run_trials"]
+__all__ = ["CONVERGED_TOLERANCE_M", "Recording", "run_trials"]
 
 RECORD_HZ = 20.0
-
-
-@dataclass
-class TrialResult:
-    """Outcome of one trial (the fields of the JSON report)."""
-
-    seed: int
-    collisions: int
-    near_misses: int
-    min_separation_m: float
-    final_shape_error_m: float
-    rms_shape_error_m: float
-    rms_shape_error_axis_m: list[float]
-    swaps: int
-    converged: bool  # every shape reached in its window and held at the end (team.progress)
-    # When each shape change's shape was reached, s after its start (None: not in its window).
-    time_to_shape_s: list[float | None] = field(default_factory=list)
-    max_tracking_error_m: float = 0.0  # the formation's centroid against g(t) + its shape's
-    rms_tracking_error_m: float = 0.0
-    # The separation layer (zform.team.separation), summed over the robots.
-    safety_interventions: int = 0  # replans whose plan it changed
-    safety_filtered_s: float = 0.0  # robot-seconds flown on changed plans
-    safety_max_change_mps2: float = 0.0  # largest change of an acceleration reference
-    safety_max_shift_m: float = 0.0  # largest distance of a changed plan from the QP's
-    # The layer's assumptions checked at run time (zform.team.separation.AssumptionMonitor).
-    stale_information: int = 0  # neighbour-replans with information older than max_age_s
-    mispredicted_plans: int = 0  # plans heard farther from their sender's last than allowed
-    max_prediction_error_m: float = 0.0
-    off_plan: int = 0  # replans with a robot farther from its plan than tracking_error_m
-    max_off_plan_m: float = 0.0
-    future_stamps: int = 0
-    # The trade handshake, checked at every plan step (zform.sim.handshake); the runtime
-    # world does not measure these and leaves the defaults.
-    permutation_violations: int = 0  # plan steps where held/in-transit slots were no permutation
-    owner_conflicts: int = 0  # plan steps where two robots owned one slot
-    aborted_handshakes: int = 0  # proposals given up without a commit
-    reclaimed_slots: int = 0  # acceptors that took their own slot back
-    stuck_handshakes: int = 0  # handshakes longer than STUCK_HANDSHAKE_S
-    unfinished_handshakes: int = 0  # robots inside a handshake at the end
-    longest_handshake_s: float = 0.0
-
-    def to_json(self) -> dict[str, Any]:
-        return asdict(self)
 
 
 @dataclass
@@ -99,55 +55,6 @@ class Recording:
             "desired": np.asarray(self.desired),
             "reference": np.asarray(self.reference),
         }
-
-
-def agent_config(scenario: Scenario, vehicle: VehicleParams) -> AgentConfig:
-    """The agents' shared configuration from a scenario."""
-    pl = scenario.planner
-    return AgentConfig(
-        order=pl.order,
-        horizon_s=pl.horizon_s,
-        kappa=pl.kappa,
-        continuity=pl.continuity,
-        continuity_source=pl.continuity_source,
-        range_m=scenario.formation.range_m,
-        confidence=scenario.formation.confidence,
-        leader_mode=scenario.leader,
-        trade_timeout_s=scenario.control.trade_timeout_s,
-        plan_period_s=1.0 / scenario.rates.plan_hz,
-        separation=scenario.safety,
-        vehicle=vehicle,
-        gains=_scaled_gains(scenario.control.position_gain_scale),
-        bounds=None
-        if scenario.bounds is None
-        else PlanBounds(
-            position_min=np.asarray(scenario.bounds.position_min),
-            position_max=np.asarray(scenario.bounds.position_max),
-            velocity_max=np.asarray(scenario.bounds.velocity_max),
-            acceleration_max=np.asarray(scenario.bounds.acceleration_max),
-        ),
-    )
-
-
-def _scaled_gains(scale: float) -> PositionGains:
-    """Default SE(3) gains with stiffness scaled by ``scale`` and damping by sqrt(scale)
-    (the damping ratio is kept, the bandwidth grows by sqrt(scale))."""
-    base = PositionGains()
-    if scale == 1.0:
-        return base
-    from dataclasses import replace
-
-    kx = tuple(float(k) * scale for k in base.kx)
-    kv = tuple(float(k) * math.sqrt(scale) for k in base.kv)
-    return replace(base, kx=kx, kv=kv)  # type: ignore[arg-type]
-
-
-def initial_slots(scenario: Scenario, seed: int) -> NDArray[np.int64]:
-    """Robot r (0-based) starts in slot slots[r]: random corners (Study 1) or in order."""
-    n = scenario.robots
-    if scenario.initial_assignment == "ordered":
-        return np.arange(n, dtype=np.int64)
-    return np.random.default_rng([int(seed), 0xC0FFEE]).permutation(n).astype(np.int64)
 
 
 def run_batch(
@@ -350,56 +257,6 @@ def _concat_senders(leader: PlanBroadcast, robots: PlanBroadcast) -> PlanBroadca
 
 
 # --------------------------------------------------------------------------- Monte Carlo
-
-
-@dataclass
-class RunSummary:
-    trials: int
-    collisions: int
-    near_misses: int
-    min_separation_m: float
-    max_final_shape_error_m: float
-    rms_shape_error_m: float
-    max_swaps: int
-    converged: int
-    wall_s: float
-    # Median over trials of the time to reach each change's shape, s (None: no trial did).
-    median_time_to_shape_s: list[float | None] = field(default_factory=list)
-    max_tracking_error_m: float = 0.0
-    safety_interventions: int = 0
-
-    def to_json(self) -> dict[str, Any]:
-        return asdict(self)
-
-
-def summarise(results: list[TrialResult], wall_s: float) -> RunSummary:
-    changes = max((len(r.time_to_shape_s) for r in results), default=0)
-    medians = [
-        median_or_nan(
-            [
-                v
-                for r in results
-                if k < len(r.time_to_shape_s) and (v := r.time_to_shape_s[k]) is not None
-            ]
-        )
-        for k in range(changes)
-    ]
-    return RunSummary(
-        trials=len(results),
-        collisions=sum(r.collisions for r in results),
-        near_misses=sum(r.near_misses for r in results),
-        min_separation_m=min((r.min_separation_m for r in results), default=math.inf),
-        max_final_shape_error_m=max((r.final_shape_error_m for r in results), default=0.0),
-        rms_shape_error_m=float(np.sqrt(np.mean([r.rms_shape_error_m**2 for r in results])))
-        if results
-        else 0.0,
-        max_swaps=max((r.swaps for r in results), default=0),
-        converged=sum(r.converged for r in results),
-        wall_s=wall_s,
-        median_time_to_shape_s=[v if math.isfinite(v) else None for v in medians],
-        max_tracking_error_m=max((r.max_tracking_error_m for r in results), default=0.0),
-        safety_interventions=sum(r.safety_interventions for r in results),
-    )
 
 
 def _worker(args: tuple[Scenario, list[int], int]) -> tuple[list[TrialResult], Recording]:

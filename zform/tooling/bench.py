@@ -282,7 +282,8 @@ def bench_study2() -> dict[str, Any]:
 def bench_sim(trials: int = 1000, workers: int = 2) -> dict[str, Any]:
     """Closed-loop real-time factor and Monte Carlo throughput for Study 1."""
     from zform.scenario import load_scenario
-    from zform.sim.simulator import run_batch, run_trials, summarise
+    from zform.sim.simulator import run_batch, run_trials
+    from zform.team.outcome import summarise
 
     sc = load_scenario("square-to-line")
     t0 = time.perf_counter()
@@ -332,14 +333,14 @@ RUNNERS: dict[str, Callable[[BenchOptions], dict[str, Any]]] = {
     "sim": lambda o: bench_sim(trials=o.trials),
     "study1-settings": lambda o: bench_study1_settings(trials=o.trials),
     "study2": lambda o: bench_study2(),
-    "runtime": _lazy("zform.runtime.bench", "bench_runtime_cli"),
-    "failover": _lazy("zform.runtime.bench", "bench_failover_cli"),
-    "scoped": _lazy("zform.runtime.bench", "bench_scoped"),
-    "floor": _lazy("zform.runtime.bench", "bench_floor"),
+    "runtime": _lazy("zform.tooling.runtime_bench", "bench_runtime_cli"),
+    "failover": _lazy("zform.tooling.runtime_bench", "bench_failover_cli"),
+    "scoped": _lazy("zform.tooling.runtime_bench", "bench_scoped"),
+    "floor": _lazy("zform.tooling.runtime_bench", "bench_floor"),
     "rotorpy": lambda o: bench_rotorpy(),
-    "faults": _lazy("zform.sim.bench", "bench_faults"),
-    "faults-scenarios": _lazy("zform.sim.bench", "bench_faults_scenarios"),
-    "fuzz": _lazy("zform.runtime.fuzz", "bench_fuzz_cli"),
+    "faults": _lazy("zform.tooling.faults", "bench_faults"),
+    "faults-scenarios": _lazy("zform.tooling.faults", "bench_faults_scenarios"),
+    "fuzz": _lazy("zform.tooling.fuzz", "bench_fuzz_cli"),
 }
 """Every ``zform bench NAME``: one entry per benchmark (add yours here and to
 zform.cli.main.Benchmark, the command's choices)."""
@@ -374,7 +375,7 @@ DESCRIPTIONS = {
     "(plans keyed by zone, agents subscribed to the zones within max(h, hazard radius) + 0.25 m): "
     "ring scenario, lockstep clock, one run per N and design. CPU is the agent's user + system "
     "time during the flight (imports excluded) per simulated second.",
-    "floor": "The transport floor (zform.runtime.floor): a world and N agents as separate "
+    "floor": "The transport floor (zform.tooling.floor): a world and N agents as separate "
     "processes on loopback, peered as `zform up` peers them, exchanging the team's messages at "
     "the paper's rates (a pose per robot at 150 Hz, a command per robot at 50 Hz, a plan per "
     "robot at 40 Hz to every agent and the world) through the real processes' intakes, with "
@@ -445,7 +446,7 @@ DESCRIPTIONS = {
     "end of the run, shape changes included). Robots within 1.4 m of the falling vehicle, "
     "where the world's mocap sees it, hold their shape point until it is farther or has "
     "landed (zform.team.agent_core).",
-    "rotorpy": "zform's physics against RotorPy 3.0.0 (zform.vehicle.rotorpy_check): the same "
+    "rotorpy": "zform's physics against RotorPy 3.0.0 (zform.tooling.rotorpy_check): the same "
     "Hummingbird parameters (RotorPy's dictionary built from zform's) and the same commands "
     "(zform's 50 Hz SE(3) controller and 1 kHz attitude firmware; RotorPy gets the firmware's "
     "rotor speeds as cmd_motor_speeds, held over its solve_ivp RK45 step). Drag off in both, then "
@@ -453,7 +454,7 @@ DESCRIPTIONS = {
     "with each model's drag. Tolerance: 3 ticks of time shift at the run's peak speed and rate "
     "(zform's semi-implicit Euler is first order). Cost per simulated second side by side, 1 ms "
     "ticks: RotorPy steps one vehicle at a time, zform N vehicles in one batch.",
-    "faults": "The in-process simulator under injected message faults (zform.sim.bench): "
+    "faults": "The in-process simulator under injected message faults (zform.tooling.faults): "
     "Study 1 (`square-to-line`) over one-way delay x loss, a jitter cell (delay uniform in "
     "50-150 ms) and a burst cell (Gilbert-Elliott, mean run 5 messages) at loss 0.1, and the "
     "worst cell again on seeds from 10000. " + _FAULT_COLUMNS,
@@ -522,7 +523,7 @@ def update_benchmarks_file(path: Path, name: str, section: str) -> None:
         text = text[:start] + section + (text[nxt + 1 :] if nxt >= 0 else "")
     else:
         text = text.rstrip("\n") + "\n\n" + section
-    from zform.cli.report import write_text_atomic
+    from zform.records import write_text_atomic
 
     write_text_atomic(path, text)
 
@@ -624,7 +625,7 @@ def bench_study1_settings(trials: int = 1000, workers: int = 2) -> dict[str, Any
 
 
 def bench_rotorpy() -> dict[str, Any]:
-    """zform against RotorPy: same Hummingbird, same commands (zform.vehicle.rotorpy_check).
+    """zform against RotorPy: same Hummingbird, same commands (zform.tooling.rotorpy_check).
 
     Agreement per segment (drag off in both; then the flight with each model's drag), and the
     physics cost per simulated second measured side by side: zform at N = 1 ... 64 in one batch,
@@ -636,7 +637,7 @@ def bench_rotorpy() -> dict[str, Any]:
     """
     import math
 
-    from zform.vehicle import rotorpy_check as rc
+    from zform.tooling import rotorpy_check as rc
     from zform.vehicle.params import load_vehicle
     from zform.vehicle.quadrotor import AttitudeCommand, hover_state, step
 

@@ -25,9 +25,9 @@ import numpy as np
 from zform.team.progress import median_or_nan
 
 if TYPE_CHECKING:
-    from zform.cli.bench import BenchOptions
     from zform.scenario import Scenario
-    from zform.sim.simulator import TrialResult
+    from zform.team.outcome import TrialResult
+    from zform.tooling.bench import BenchOptions
 
 FAULT_LOSSES = (0.0, 0.1, 0.3)
 FAULT_DELAYS_MS = (0.0, 50.0, 100.0, 200.0, 300.0)

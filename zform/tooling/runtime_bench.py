@@ -20,12 +20,12 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from zform.cli.bench import BenchOptions
 from zform.runtime.agent_process import MOCAP_CALLBACK_ENV
 from zform.runtime.launcher import Launcher
 from zform.runtime.realtime import PLANNING_PRIORITY_OFFSET
 from zform.runtime.roundtrip import usable_cpus
 from zform.scenario import load_scenario
+from zform.tooling.bench import BenchOptions
 
 MISS_LIMIT = 0.01
 
@@ -419,13 +419,13 @@ FLOOR_TEAM_SIZES = (4, 8)
 def bench_floor(opts: BenchOptions, duration_s: float = 8.0) -> dict[str, Any]:
     """``zform bench floor``: the team's message pattern with nothing computed, N = 4..16.
 
-    Per N, in turn (zform.runtime.floor): poses only; poses and commands; poses, commands and
+    Per N, in turn (zform.tooling.floor): poses only; poses and commands; poses, commands and
     plans as bytes, in a mesh and in a star; the same in a mesh with every message encoded and
     decoded. Baseline in the same run: the full team (world + agents, ring scenario, realtime,
     default scheduler, mesh) at N = 4 and 8, after the floor rows of that N; ``above_floor``
     is its share minus the mesh's bytes-only floor of the same N.
     """
-    from zform.runtime.floor import FloorSpec, measure_floor
+    from zform.tooling.floor import FloorSpec, measure_floor
 
     del opts
     variants = (  # (commands, plans, codec, topology)

@@ -17,7 +17,7 @@ What it answers: the share of the machine that the architecture (one Python proc
 over Zenoh, at the paper's rates) takes before a robot computes anything. ``zform bench
 floor`` runs it beside the full team; the difference is what zform's own code costs.
 
-The children are ``python -m zform.runtime.floor world|agent SPEC_JSON ...``; the parent
+The children are ``python -m zform.tooling.floor world|agent SPEC_JSON ...``; the parent
 (:func:`measure_floor`) bounds them in time and kills the ones left, by PID.
 """
 
@@ -353,7 +353,7 @@ def measure_floor(spec: FloorSpec) -> dict[str, Any]:
             # would block a chatty child once full.
             with open(folder / f"{name}.log", "wb") as log:
                 proc = subprocess.Popen(
-                    [sys.executable, "-m", "zform.runtime.floor", *args],
+                    [sys.executable, "-m", "zform.tooling.floor", *args],
                     stdin=subprocess.DEVNULL,
                     stdout=subprocess.DEVNULL,
                     stderr=log,
