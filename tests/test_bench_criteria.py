@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -149,3 +150,19 @@ def test_a_fault_cell_is_judged_against_the_no_fault_cell_of_the_same_layer() ->
     assert Cell(0.1, 100.0, jitter_ms=50.0).label == "50-150 ms, loss 0.1"
     assert Cell(0.1, 100.0, burst=5.0).label == "100 ms, loss 0.1, bursts of 5"
 
+
+def test_a_bench_section_keeps_the_hand_written_sections_around_it(tmp_path: Path) -> None:
+    from zform.tooling.bench import update_benchmarks_file
+
+    path = tmp_path / "B.md"
+    path.write_text(
+        "# zform benchmarks\n\nintro\n\n## zform bench a\n\nold a\n\n"
+        "## zform bench b\n\nold b\n\n## Notes\n\nby hand\n"
+    )
+    update_benchmarks_file(path, "b", "## zform bench b\n\nnew b\n\n")
+    update_benchmarks_file(path, "c", "## zform bench c\n\nnew c\n\n")
+    update_benchmarks_file(path, "a", "## zform bench a\n\nnew a\n\n")
+    text = path.read_text()
+    assert "old" not in text
+    order = [text.index(s) for s in ("intro", "new a", "new b", "new c", "## Notes", "by hand")]
+    assert order == sorted(order)

@@ -7,7 +7,7 @@ non-negative decimal integer)::
     zform/<swarm>/cmd/<id>                agent -> world, attitude/thrust command
     zform/<swarm>/plan/<id>               agent -> agents, broadcast plan (40 Hz)
     zform/<swarm>/zone/<ix>/<iy>/<id>     agent -> agents, the same plan, neighbour-scoped
-    zform/<swarm>/trade/<id>              agent -> agents, goal-trade handshake
+    zform/<swarm>/trade/<id>              reserved (unused: the trade handshake rides in plans)
     zform/<swarm>/presence/<role>/<id>    liveliness token of a process
     zform/<swarm>/world/status            world -> all, simulation status
     zform/<swarm>/ack/<id>                agent -> world, lockstep clock answer
@@ -154,7 +154,8 @@ def zone_plans_all(swarm: str) -> str:
 
 
 def trade(swarm: str, robot_id: int) -> str:
-    """Key of the goal-trade messages sent by one robot."""
+    """Key reserved for goal-trade messages of one robot. Nothing publishes on it: the
+    handshake's fields travel inside every plan (docs/runtime.md §2)."""
     return _robot_key(swarm, _TRADE, robot_id)
 
 

@@ -508,9 +508,12 @@ def _cpu_count() -> int:
 
 
 def update_benchmarks_file(path: Path, name: str, section: str) -> None:
-    """Replace (or append) the section of benchmark ``name`` in the markdown file ``path``
-    (``zform bench NAME --markdown BENCHMARKS.md``), keeping every other section; a missing
-    file is created with the benchmarks file's heading."""
+    """Replace (or add) the section of benchmark ``name`` in the markdown file ``path``
+    (``zform bench NAME --markdown BENCHMARKS.md``), keeping every other section.
+
+    A section runs to the next ``## `` heading of any kind, so hand-written sections after
+    it stay; a new benchmark's section goes after the last ``## zform bench`` section, before
+    any hand-written one. A missing file is created with the benchmarks file's heading."""
     marker = f"## zform bench {name}\n"
     text = (
         path.read_text()
@@ -519,10 +522,15 @@ def update_benchmarks_file(path: Path, name: str, section: str) -> None:
     )
     if marker in text:
         start = text.index(marker)
-        nxt = text.find("\n## zform bench ", start + len(marker))
+        nxt = text.find("\n## ", start + len(marker))
         text = text[:start] + section + (text[nxt + 1 :] if nxt >= 0 else "")
     else:
-        text = text.rstrip("\n") + "\n\n" + section
+        last = text.rfind("\n## zform bench ")
+        after = text.find("\n## ", last + 1) if last >= 0 else text.find("\n## ")
+        if after < 0:
+            text = text.rstrip("\n") + "\n\n" + section
+        else:
+            text = text[: after + 1] + section + text[after + 1 :]
     from zform.records import write_text_atomic
 
     write_text_atomic(path, text)
