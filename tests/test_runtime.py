@@ -107,6 +107,10 @@ def test_sigkill_of_the_leader_fails_over(tmp_path: Path, topology: str) -> None
 
 def test_sigkill_of_the_virtual_leader_host_rehosts(tmp_path: Path) -> None:
     doc = fly(tmp_path, STUDY1_SHORT, [Action("kill", 0, 0.8)])
+    # On time: the launcher joins the world at once, not on Zenoh's reconnect backoff, which
+    # let it see the clock (and act) up to seconds late.
+    (act,) = doc["runtime"]["actions"]
+    assert act["robot_id"] == 1 and act["at_s"] <= 0.8 + 0.15
     (fo,) = doc["runtime"]["failovers"]
     assert fo["dead_id"] == 1  # the lowest id hosts the group reference first
     assert fo["new_leader_id"] == 2

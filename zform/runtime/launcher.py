@@ -58,6 +58,7 @@ AGENT_EXIT_S = 3.0  # agents leave by themselves this long after the world
 # Zenoh's default (pools sized by the core count) mostly adds context switches (measured at
 # N = 4: pose-to-command p99 3.3 -> 2.8 ms). A user's own ZENOH_RUNTIME wins.
 PLAN_DECODE_PERIOD_S = 0.1  # the launcher reads robots' roles and slots at 10 Hz
+MONITOR_CONNECT_RETRY_MS = (100, 500)  # the launcher's session retries its seed this often
 ZENOH_RUNTIME_SMALL = (
     "(rx: (handover: app), acc: (handover: app), net: (handover: app), "
     "app: (worker_threads: 1), tx: (worker_threads: 1))"
@@ -287,10 +288,15 @@ class Launcher:
 
     def _monitor(self) -> dict[str, Any]:
         """The launcher's own session: the team's read-only monitor in the secure profile, a
-        client of the world's router in a star (as every agent), a peer in a mesh."""
+        client of the world's router in a star (as every agent), a peer in a mesh.
+
+        It opens right after spawning the world, usually before the world listens: as a
+        peer it would then join on Zenoh's backoff, up to seconds into the flight, and see
+        the clock (and act on --kill) that late. It retries every 0.1-0.5 s instead."""
+        retry = {"connect_retry_ms": MONITOR_CONNECT_RETRY_MS}
         if self.team is None:
-            return {"mode": "client"} if self.topology == "star" else {}
-        return transport_settings(load_credentials(self.team.path_of(MONITOR)))
+            return {"mode": "client", **retry} if self.topology == "star" else retry
+        return transport_settings(load_credentials(self.team.path_of(MONITOR))) | retry
 
     def _fault_args(self) -> list[str]:
         f = self.faults

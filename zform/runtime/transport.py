@@ -234,7 +234,11 @@ class TransportConfig:
         rules by user name); needs ``dictionary_file``, since the ACL keys on verified names
     faults : faults injected on receive (:class:`FaultConfig`); none by default
     direct_callbacks : run data callbacks on Zenoh's receive threads instead of zenoh-python's
-        callback threads (see :func:`_data_handler`); ``ZFORM_ZENOH_DIRECT=0|1`` overrides
+        callback threads (see :func:`_data_handler`)
+    connect_retry_ms : first and longest wait, ms, between attempts to reach an endpoint
+        that does not answer yet (Zenoh's ``connect/retry``); None keeps Zenoh's backoff
+        (1 s, doubling to 4 s), under which a peer that starts before its seed joins it up
+        to seconds late
     """
 
     swarm: str
@@ -250,6 +254,7 @@ class TransportConfig:
     acl_file: str | None = None
     faults: FaultConfig = field(default=NO_FAULTS)
     direct_callbacks: bool = False
+    connect_retry_ms: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         keys.validate_swarm(self.swarm)
@@ -352,6 +357,14 @@ def build_config(cfg: TransportConfig) -> zenoh.Config:
     ]
     if cfg.listen:
         entries.append(("listen/endpoints", list(cfg.listen)))
+    if cfg.connect_retry_ms is not None:
+        first, longest = cfg.connect_retry_ms
+        entries.append(
+            (
+                "connect/retry",
+                {"period_init_ms": first, "period_max_ms": longest, "period_increase_factor": 2},
+            )
+        )
     for key, value in entries:
         try:
             config.insert_json5(key, json.dumps(value))
