@@ -199,3 +199,39 @@ def test_a_real_agent_and_world_load_no_tooling(
         assert "zform.runtime.agent_process" in modules or "zform.runtime.world_process" in modules
         tooling = [m for m in modules if m.startswith("zform.tooling")]
         assert not tooling, f"{name} loaded {tooling}"
+
+
+def _edges() -> dict[str, set[str]]:
+    """Module -> the zform modules it imports (a ``from P import m`` of a submodule counts as
+    importing ``P.m``, not the package ``P``)."""
+    names = {_module_name(p): p for p in _modules()}
+    graph: dict[str, set[str]] = {}
+    for name, path in names.items():
+        targets = set()
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Import):
+                targets.update(a.name for a in node.names if a.name in names)
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                subs = {f"{node.module}.{a.name}" for a in node.names} & names.keys()
+                targets.update(subs or ({node.module} & names.keys()))
+        graph[name] = targets - {name}
+    return graph
+
+
+def test_no_import_cycle() -> None:
+    # Any path back to where it started, through imports at module level or in functions.
+    graph = _edges()
+    cycles = []
+    for start in graph:
+        stack = [(start, [start])]
+        seen = set()
+        while stack:
+            node, path = stack.pop()
+            for nxt in graph[node]:
+                if nxt == start:
+                    cycles.append(" -> ".join([*path, start]))
+                elif nxt not in seen:
+                    seen.add(nxt)
+                    stack.append((nxt, [*path, nxt]))
+    assert not cycles, "\n".join(sorted(cycles))

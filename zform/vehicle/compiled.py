@@ -28,8 +28,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from zform.errors import InvalidParameter
+from zform.vehicle.model import DESATURATION_SNAP, AttitudeCommand, VehicleState, step_constants
 from zform.vehicle.params import VehicleParams
-from zform.vehicle.quadrotor import DESATURATION_SNAP, AttitudeCommand, VehicleState, _constants
 
 FloatArray = NDArray[np.float64]
 
@@ -235,8 +235,9 @@ def _held(
 
 @lru_cache(maxsize=64)
 def kernel_constants(params: VehicleParams, dt: float) -> tuple[FloatArray, ...]:
-    """The step constants of ``quadrotor._constants`` packed as the kernel's arrays."""
-    c = _constants(params, dt)
+    """The step constants of :func:`zform.vehicle.model.step_constants` packed as the
+    kernel's arrays."""
+    c = step_constants(params, dt)
     vectors = np.ascontiguousarray(
         np.stack(
             [c.inertia[:, 0], c.moment_p[:, 0], c.moment_d[:, 0], c.inverse_inertia_step[:, 0]]
@@ -331,11 +332,22 @@ def warm_up(params: VehicleParams, dt: float) -> None:
     global AVAILABLE
     if not AVAILABLE:
         return
-    from zform.vehicle.quadrotor import hover_command, hover_state
-
-    state = hover_state(np.zeros((1, 3)), params)
+    # One vehicle hovering, level (what quadrotor.hover_state and hover_command give).
+    level = np.array([[1.0, 0.0, 0.0, 0.0]])
+    state = VehicleState.from_arrays(
+        position=np.zeros((1, 3)),
+        velocity=np.zeros((1, 3)),
+        attitude=level,
+        angular_velocity=np.zeros((1, 3)),
+        rotor_speed=np.full((1, 4), params.hover_rotor_speed_rad_s),
+    )
+    hover = AttitudeCommand(
+        thrust_n=np.full(1, params.weight_n),
+        attitude=level.copy(),
+        angular_velocity=np.zeros((1, 3), order="F"),
+    )
     try:
-        step_held(state, hover_command(state, params), params, dt, 1)
+        step_held(state, hover, params, dt, 1)
     except Exception as exc:  # numba's errors, or LLVM's, have no common base class
         AVAILABLE = False
         print(
