@@ -477,6 +477,9 @@ class AgentProcess:
                 self._alive.add(rid)
                 if self._team <= self._alive | {self.robot_id}:
                     self._team_seen.set()
+            elif rid == self.robot_id:
+                # Our own token, withdrawn as this process leaves: no peer has gone.
+                self._alive.discard(rid)
             else:
                 self._alive.discard(rid)
                 # A restarted peer starts its plans again.
