@@ -304,6 +304,32 @@ def test_the_leader_and_every_robot_id_are_accepted(monkeypatch: pytest.MonkeyPa
     assert made["topology"] == "star" and type(made["topology"]) is str
 
 
+def test_up_flies_the_scenarios_network_section_unless_faults_are_given(
+    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    from importlib import resources
+
+    made: dict[str, Any] = {}
+
+    class Made(Exception):
+        pass
+
+    def fake_launcher(*args: Any, **kwargs: Any) -> Any:
+        made.update(kwargs)
+        raise Made
+
+    monkeypatch.setattr("zform.runtime.launcher.Launcher", fake_launcher)
+    text = (resources.files("zform") / "scenarios" / "square-to-line.toml").read_text()
+    path = tmp_path / "lossy.toml"
+    path.write_text(text + "\n[network]\nloss = 0.2\ndelay_ms = 40.0\n")
+    result = runner.invoke(app, ["up", str(path)])
+    assert isinstance(result.exception, Made), result.output
+    assert (made["faults"].loss, made["faults"].delay_ms) == (0.2, 40.0)
+    result = runner.invoke(app, ["up", str(path), "--delay", "10"])
+    assert isinstance(result.exception, Made), result.output
+    assert (made["faults"].loss, made["faults"].delay_ms) == (0.0, 10.0)
+
+
 # ------------------------------------------------------------------------------ zform bench
 
 

@@ -475,7 +475,8 @@ LossOpt = Annotated[
     typer.Option(
         envvar="ZFORM_LOSS",
         metavar="P",
-        help="injected loss probability of received plans, [0, 1)",
+        help="injected loss probability of received plans, [0, 1); with no fault option "
+        "given, the agents take the scenario's [network] section",
     ),
 ]
 DelayOpt = Annotated[
@@ -531,6 +532,17 @@ def _faults(
             topics=_split(topics),
             burst_messages=burst,
         )
+
+
+def _network(
+    sc: Scenario, loss: float, delay: float, jitter: float, burst: float
+) -> tuple[float, float, float, float]:
+    """The agents' injected faults: the options when any is given, else the scenario's
+    ``[network]`` section (as ``zform sim`` flies it)."""
+    if loss or delay or jitter or burst:
+        return loss, delay, jitter, burst
+    net = sc.network
+    return net.loss, net.delay_ms, net.jitter_ms, net.burst_messages
 
 
 def _transport(
@@ -747,6 +759,7 @@ def agent(
     cfg = _transport(swarm, _split(listen), con, multicast, gossip=gossip, mode=mode.value)
     cfg = _secure(cfg, credentials, role="agent", robot_id=robot_id)
     # Each robot its own fault stream: seed + robot id.
+    loss, delay, jitter, burst = _network(sc, loss, delay, jitter, burst)
     cfg = replace(cfg, faults=_faults(loss, delay, jitter, fault_topics, seed + robot_id, burst))
     exit_on_signals()
     with _bad_input():
@@ -951,6 +964,7 @@ def up(
             team = load_team(credentials)
             if team.agents < n:
                 raise InvalidParameter(f"{credentials} holds credentials for {team.agents} robots")
+    loss, delay, jitter, burst = _network(sc, loss, delay, jitter, burst)
     with _bad_input():
         launcher = Launcher(
             scenario,
