@@ -73,7 +73,11 @@ def test_scale_sweep_counts_each_replan_priority_up_to_its_first_failure(
     runs: list[tuple[int, int | None]] = []
 
     def fake_run(
-        scenario_arg: str, n: int, rt_priority: int, plan_priority: int | None = None
+        scenario_arg: str,
+        n: int,
+        rt_priority: int,
+        plan_priority: int | None = None,
+        **settings: Any,
     ) -> dict[str, Any]:
         runs.append((n, plan_priority))
         late = 0.05 if (n, plan_priority) in failing else 0.0

@@ -31,7 +31,7 @@ from zform.assignment import slot_tokens as reference_slot_tokens
 from zform.cli.main import app
 from zform.errors import InvalidParameter
 from zform.runtime import keys
-from zform.runtime.launcher import FAULT_ENV_VARS, Launcher
+from zform.runtime.launcher import Launcher, child_environment
 from zform.runtime.messages import DropCounter
 from zform.runtime.transport import (
     INJECTED_LOSS,
@@ -429,7 +429,9 @@ def test_launcher_passes_faults_to_agents_only(tmp_path: Path) -> None:
     ) == replace(faults, seed=0)
     off = Launcher("square-to-line", sc, agents=4, clock="lockstep", actions=[], workdir=tmp_path)
     assert off._fault_args() == []
-    assert "ZFORM_LOSS" in FAULT_ENV_VARS and "ZFORM_DELAY_MS" in FAULT_ENV_VARS
+    # Nor do the user's own fault variables reach any child through inheritance.
+    env = child_environment({"ZFORM_LOSS": "0.5", "ZFORM_DELAY_MS": "100", "PATH": "/bin"})
+    assert env["PATH"] == "/bin" and not [k for k in env if k.startswith("ZFORM_")]
 
 
 # ------------------------------------------------------------------------- simulator monitor
@@ -574,7 +576,7 @@ def test_zform_up_with_loss_and_delay_flies_without_collision(tmp_path: Path) ->
         "--workdir",
         str(tmp_path / "run"),
     ]
-    env = {k: v for k, v in os.environ.items() if k not in FAULT_ENV_VARS}
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ZFORM_")}
     t0 = time.monotonic()
     result = CliRunner().invoke(app, args, env=env)  # the launcher bounds the run's time
     assert time.monotonic() - t0 < 180.0

@@ -80,3 +80,24 @@ def test_an_unknown_topology_is_refused_before_anything_starts(tmp_path: Path) -
             topology="ring",
         )
     assert not (tmp_path / "run").exists()  # refused before the work folder is made
+
+
+def test_the_launcher_passes_its_settings_to_its_children_as_options() -> None:
+    # The children's behaviour switches travel as their CLI options, never as environment
+    # variables, and each option is one the child command accepts.
+    from typer.testing import CliRunner
+
+    from zform.cli.main import app
+    from zform.runtime.settings import AgentSettings, MocapIntake, Physics, WorldSettings
+
+    agent = AgentSettings(aligned_replans=True, mocap_intake=MocapIntake.callback)
+    world = WorldSettings(physics=Physics.numpy)
+    assert agent.argv() == ["--mocap-intake", "callback", "--aligned-replans"]
+    assert "--no-aligned-replans" in AgentSettings().argv()  # never left to an inherited default
+    assert world.argv() == ["--physics", "numpy"]
+    runner = CliRunner()
+    for command, argv in (("agent", agent.argv()), ("world", world.argv())):
+        out = runner.invoke(app, [command, "-h"])
+        assert out.exit_code == 0
+        for option in (a for a in argv if a.startswith("--")):
+            assert option in out.output, (command, option)

@@ -151,7 +151,7 @@ def _dump():
     names = sorted(m for m in sys.modules if m == "zform" or m.startswith("zform."))
     role = next((a for a in sys.argv[1:] if a in ("world", "agent")), None)
     if role is not None:
-        path = os.path.join(os.environ["ZFORM_TEST_MODULES_DIR"], f"{role}-{os.getpid()}.json")
+        path = os.path.join(os.environ["LAYERING_TEST_MODULES_DIR"], f"{role}-{os.getpid()}.json")
         with open(path, "w") as fh:
             json.dump(names, fh)
 
@@ -177,7 +177,7 @@ def test_a_real_agent_and_world_load_no_tooling(
     dumps = tmp_path / "modules"
     dumps.mkdir()
     monkeypatch.setenv("PYTHONPATH", os.pathsep.join([str(hook), os.environ.get("PYTHONPATH", "")]))
-    monkeypatch.setenv("ZFORM_TEST_MODULES_DIR", str(dumps))
+    monkeypatch.setenv("LAYERING_TEST_MODULES_DIR", str(dumps))
     path = tmp_path / "scenario.toml"
     path.write_text(short_study1("layering", duration_s=2.0, change_at_s=0.5, change_for_s=1.5))
     sc = load_scenario(str(path))

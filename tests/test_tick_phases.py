@@ -51,28 +51,26 @@ def test_every_robot_keeps_the_rate_and_the_team_spreads_over_frames(rate: float
 
 
 @pytest.mark.parametrize(
-    ("lockstep", "aligned_env", "phase_frames"),
-    [(False, None, 1), (False, "1", 0), (True, None, 0)],
+    ("lockstep", "aligned", "phase_frames"),
+    [(False, False, 1), (False, True, 0), (True, False, 0)],
 )
 def test_an_agent_staggers_its_replans_in_realtime_only(
-    monkeypatch: pytest.MonkeyPatch, lockstep: bool, aligned_env: str | None, phase_frames: int
+    lockstep: bool, aligned: bool, phase_frames: int
 ) -> None:
     """Robot 2 replans one mocap frame after the ticks in realtime, on them in lockstep (as
-    `zform sim`) or with ZFORM_ALIGNED_REPLANS=1; it reports the phase it used."""
+    `zform sim`) or with aligned replans; it reports the phase it used."""
     from zform.runtime.agent_process import AgentProcess
+    from zform.runtime.settings import AgentSettings
     from zform.runtime.transport import TransportConfig
     from zform.scenario import load_scenario
 
-    if aligned_env is None:
-        monkeypatch.delenv("ZFORM_ALIGNED_REPLANS", raising=False)
-    else:
-        monkeypatch.setenv("ZFORM_ALIGNED_REPLANS", aligned_env)
     scenario = load_scenario("square-to-line")
     agent = AgentProcess(
         scenario,
         2,
         TransportConfig(swarm="phase-test", connect=("tcp/127.0.0.1:9",)),
         lockstep=lockstep,
+        settings=AgentSettings(aligned_replans=aligned),
     )
     expected = phase_frames / scenario.rates.mocap_hz
     assert agent.stats.replan_phase_s == pytest.approx(expected)

@@ -26,6 +26,13 @@ from rich.markup import escape
 from typer.core import TyperCommand
 
 from zform.errors import InvalidScenario, ZformError
+from zform.runtime.health import HEALTH_FILE_ENV
+from zform.runtime.settings import (
+    AgentSettings,
+    MocapIntake,
+    Physics,
+    WorldSettings,
+)
 
 if TYPE_CHECKING:
     from rich.console import RenderableType
@@ -580,6 +587,45 @@ RtPriorityOpt = Annotated[
 ]
 
 
+# Behaviour switches of the processes (zform.runtime.settings).
+HealthFileOpt = Annotated[
+    Path | None,
+    typer.Option(
+        "--health-file",
+        envvar=HEALTH_FILE_ENV,
+        metavar="PATH",
+        help="touch this file about once a second while the process is healthy on Zenoh "
+        "(a container's HEALTHCHECK reads its age)",
+    ),
+]
+PhysicsOpt = Annotated[
+    Physics,
+    typer.Option(
+        envvar="ZFORM_PHYSICS",
+        metavar=_choices(Physics),
+        help="the world's 1 kHz tick: the compiled kernel (numba) or numpy calls (the "
+        "reference it is tested against)",
+    ),
+]
+AlignedReplansOpt = Annotated[
+    bool,
+    typer.Option(
+        envvar="ZFORM_ALIGNED_REPLANS",
+        help="realtime: replan on the 40 Hz ticks themselves, not on each robot's staggered "
+        "frame (lockstep always aligns them, as zform sim does)",
+    ),
+]
+MocapIntakeOpt = Annotated[
+    MocapIntake,
+    typer.Option(
+        envvar="ZFORM_MOCAP_INTAKE",
+        metavar=_choices(MocapIntake),
+        help="how the control loop receives its poses: Zenoh's own ring wakes it, or a "
+        "Python callback per pose hands them on",
+    ),
+]
+
+
 # The agents' replan threads (zform.runtime.realtime.planning_priority): default one below.
 PlanPriorityOpt = Annotated[
     int | None,
@@ -672,6 +718,8 @@ def world(
     jitter: JitterOpt = 0.0,
     fault_topics: FaultTopicsOpt = "plan",
     rt_priority: RtPriorityOpt = 0,
+    physics: PhysicsOpt = Physics.compiled,
+    health_file: HealthFileOpt = None,
 ) -> None:
     """The world process: physics of every vehicle, mocap at 150 Hz, safety, the report."""
     from zform.records import json_text
@@ -696,6 +744,7 @@ def world(
             report_path=report,
             startup_timeout_s=startup_timeout,
             rt_priority=rt_priority,
+            settings=WorldSettings(physics=physics, health_file=health_file),
         )
     with wp:
         try:
@@ -748,6 +797,9 @@ def agent(
     rt_priority: RtPriorityOpt = 0,
     plan_priority: PlanPriorityOpt = None,
     safety: SafetyOpt = None,
+    aligned_replans: AlignedReplansOpt = False,
+    mocap_intake: MocapIntakeOpt = MocapIntake.ring,
+    health_file: HealthFileOpt = None,
 ) -> None:
     """One robot: estimation, planning at 40 Hz, trades, SE(3) control, over Zenoh."""
     from zform.runtime.agent_process import AgentProcess
@@ -773,6 +825,9 @@ def agent(
             scoped=scoped,
             rt_priority=rt_priority,
             plan_priority=plan_priority,
+            settings=AgentSettings(
+                aligned_replans=aligned_replans, mocap_intake=mocap_intake, health_file=health_file
+            ),
         )
     with ap:
         ap.run()
@@ -933,6 +988,9 @@ def up(
             "agents are its clients; the secure profile is always a star)",
         ),
     ] = Topology.mesh,
+    physics: PhysicsOpt = Physics.compiled,
+    aligned_replans: AlignedReplansOpt = False,
+    mocap_intake: MocapIntakeOpt = MocapIntake.ring,
 ) -> None:
     """Start the world and N agents as separate processes on loopback and fly the scenario.
 
@@ -981,6 +1039,10 @@ def up(
             plan_priority=plan_priority,
             topology=topology.value,
             safety=safety,
+            agent_settings=AgentSettings(
+                aligned_replans=aligned_replans, mocap_intake=mocap_intake
+            ),
+            world_settings=WorldSettings(physics=physics),
         )
     console.print(
         f"zform up: world + {n} agents, swarm {launcher.swarm}, seed peer {launcher.endpoint}, "

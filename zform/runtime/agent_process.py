@@ -69,6 +69,7 @@ from zform.runtime.roundtrip import (
     peak_memory_mb,
     thread_cpu_seconds,
 )
+from zform.runtime.settings import DEFAULT_AGENT_SETTINGS, AgentSettings, MocapIntake
 from zform.runtime.transport import (
     Handle,
     Inbox,
@@ -99,9 +100,6 @@ SLOW_FRAME_S = 0.1  # a frame this slow is logged: it starves the vehicle of com
 PLAN_RING_PER_PEER = 8  # queued plans per possible sender between two replans (1 expected)
 # Virtual-leader sequence numbers count simulated milliseconds (frames are 6.7 ms apart).
 VL_SEQ_PER_S = 1000
-# Set to 1: poses come through a Python callback and a condition variable (transport.Inbox),
-# as before transport.WaitInbox; the benchmark's baseline.
-MOCAP_CALLBACK_ENV = "ZFORM_MOCAP_CALLBACK"
 
 
 @dataclass
@@ -224,6 +222,7 @@ class AgentProcess:
         scoped: bool = False,
         rt_priority: int = 0,
         plan_priority: int | None = None,
+        settings: AgentSettings = DEFAULT_AGENT_SETTINGS,
     ) -> None:
         if not 1 <= robot_id <= scenario.robots:
             from zform.errors import InvalidParameter
@@ -294,16 +293,15 @@ class AgentProcess:
         rates = scenario.rates
         self._command_phase_s = frame_phase_s(robot_id, rates.command_hz, rates.mocap_hz)
         self._next_command = self._command_phase_s
-        # Replans likewise, in realtime: at 40 Hz every robot's tick fell on the same mocap
-        # frame, and the team's replans queued together on the two cores, delaying the control
-        # loops behind them (N = 4, default scheduler, 5 alternating pairs: 4.9-9.9 % of the
-        # commands late at the world aligned, 0.07-1.3 % staggered; `zform bench runtime`).
-        # Robot i replans on frames i - 1 mod 3 past each tick, 0-13 ms after it; its plan
-        # says when it was made (t0), and every robot evaluates a neighbour's plan at its own
-        # time (docs/model.md §5). Lockstep keeps the ticks aligned, as `zform sim` does, so that
-        # the two give the same flight; ZFORM_ALIGNED_REPLANS=1 aligns them in realtime too
-        # (the benchmark's baseline).
-        aligned = lockstep or os.environ.get("ZFORM_ALIGNED_REPLANS", "") not in ("", "0")
+        # Replans likewise, in realtime: with every robot's 40 Hz tick on the same mocap
+        # frame, the team's replans queue together on the cores and delay the control loops
+        # behind them (`zform bench runtime` measures both). Robot i replans on frames
+        # i - 1 mod 3 past each tick, 0-13 ms after it; its plan says when it was made (t0),
+        # and every robot evaluates a neighbour's plan at its own time (docs/model.md §5).
+        # Lockstep keeps the ticks aligned, as `zform sim` does, so that the two give the
+        # same flight; settings.aligned_replans aligns them in realtime too.
+        self.settings = settings
+        aligned = lockstep or settings.aligned_replans
         self._plan_phase_s = (
             0.0 if aligned else frame_phase_s(robot_id, rates.plan_hz, rates.mocap_hz)
         )
@@ -319,7 +317,7 @@ class AgentProcess:
         self._plans: Inbox | PullInbox
         self._mocap: WaitInbox | Inbox
         self._zone_inbox: Inbox
-        self._heartbeat = Heartbeat.from_env()
+        self._heartbeat = Heartbeat(settings.health_file)
         self._world_seen = False  # the world's presence token reaches us: the router routes
         self._known = range(0, self.senders)  # plan senders of this team (0: virtual leader)
 
@@ -356,7 +354,7 @@ class AgentProcess:
         # The pose stream this loop waits for: Zenoh's receive thread wakes it directly
         # (transport.WaitInbox); poses it pushes out show as gaps in the frame sequence.
         mocap_key = keys.mocap(s, self.robot_id)
-        if os.environ.get(MOCAP_CALLBACK_ENV, "") not in ("", "0"):
+        if self.settings.mocap_intake is MocapIntake.callback:
             self._mocap = t.subscribe_ring(mocap_key, capacity=8)
         else:
             self._mocap = t.subscribe_wait(mocap_key, capacity=8)

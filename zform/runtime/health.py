@@ -8,7 +8,8 @@ frame loop runs; an agent: its loop runs and the world's liveliness token is vis
 i.e. the router routes for it), and the health check only tests the file's age with the shell
 (``docker/healthcheck.sh``). ``zform health`` remains the external probe for people.
 
-The path comes from ``ZFORM_HEALTH_FILE`` (set in the image); without it nothing is written.
+The path is the processes' ``--health-file`` option (its default, ``ZFORM_HEALTH_FILE``, is set
+in the image); without it nothing is written.
 """
 
 from __future__ import annotations
@@ -30,10 +31,6 @@ class Heartbeat:
     def __init__(self, path: str | Path | None) -> None:
         self.path = Path(path) if path else None
         self._last = -float("inf")
-
-    @classmethod
-    def from_env(cls) -> Heartbeat:
-        return cls(os.environ.get(HEALTH_FILE_ENV) or None)
 
     def beat(self, healthy: bool = True) -> None:
         if self.path is None or not healthy:

@@ -20,6 +20,7 @@ import tempfile
 import threading
 import time
 import uuid
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,12 @@ from zform.runtime.realtime import (
 )
 from zform.runtime.roundtrip import cpu_seconds
 from zform.runtime.security import MONITOR, load_credentials, load_team, transport_settings
+from zform.runtime.settings import (
+    DEFAULT_AGENT_SETTINGS,
+    DEFAULT_WORLD_SETTINGS,
+    AgentSettings,
+    WorldSettings,
+)
 from zform.runtime.transport import (
     NO_FAULTS,
     FaultConfig,
@@ -63,9 +70,20 @@ ZENOH_RUNTIME_SMALL = (
     "(rx: (handover: app), acc: (handover: app), net: (handover: app), "
     "app: (worker_threads: 1), tx: (worker_threads: 1))"
 )
-# The launcher alone decides the faults of its children (agents only, by argv): a ZFORM_LOSS
-# in the user's environment must not reach the world, the referee, through inheritance.
-FAULT_ENV_VARS = ("ZFORM_LOSS", "ZFORM_DELAY_MS", "ZFORM_JITTER_MS", "ZFORM_FAULT_TOPICS")
+
+
+def child_environment(parent: Mapping[str, str]) -> dict[str, str]:
+    """The environment of the launcher's children: the parent's without any ``ZFORM_*``
+    variable, with the small Zenoh runtime unless the user set one.
+
+    The launcher alone decides its children's options, by argv: a ``ZFORM_LOSS`` or a
+    ``ZFORM_PHYSICS`` in the user's shell would otherwise reach them as their options'
+    defaults (the world, the referee, must never see injected faults), and credentials come
+    per child, never from a file named in the shell.
+    """
+    env = {k: v for k, v in parent.items() if not k.startswith("ZFORM_")}
+    env.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME_SMALL)
+    return env
 
 
 @dataclass(frozen=True)
@@ -119,8 +137,13 @@ class Launcher:
         plan_priority: int | None = None,
         topology: str = "mesh",
         safety: bool | None = None,
+        agent_settings: AgentSettings = DEFAULT_AGENT_SETTINGS,
+        world_settings: WorldSettings = DEFAULT_WORLD_SETTINGS,
     ) -> None:
         self.scenario_arg = scenario_arg
+        # The children's behaviour switches, passed on as their options (zform.runtime.settings).
+        self.agent_settings = agent_settings
+        self.world_settings = world_settings
         self.safety = safety  # the agents' separation layer; None: the scenario's setting
         check_topology(topology)
         # Agents at rt_priority, the world one level above (zform.runtime.realtime); the
@@ -172,12 +195,7 @@ class Launcher:
     # ------------------------------------------------------------------ processes
     def _spawn(self, name: str, args: list[str]) -> None:
         log = open(self.workdir / f"{name}.log", "wb")  # noqa: SIM115 - closed with the process
-        env = dict(os.environ)
-        env.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME_SMALL)
-        for var in FAULT_ENV_VARS:
-            env.pop(var, None)
-        # Each child gets its own credentials by argv, never a file inherited from the shell.
-        env.pop("ZFORM_CREDENTIALS", None)
+        env = child_environment(os.environ)
         proc = subprocess.Popen(
             [sys.executable, "-m", "zform", *args],
             stdout=log,
@@ -207,6 +225,7 @@ class Launcher:
                 *self._credential_args("world"),
                 *(["--router"] if self.topology == "star" and not self.team else []),
                 *self._priority_args(WORLD_PRIORITY_OFFSET),
+                *self.world_settings.argv(),
             ],
         )
         for i in range(1, self.agents + 1):
@@ -235,6 +254,7 @@ class Launcher:
                     ),
                     *self._priority_args(0),
                     *self._plan_priority_args(),
+                    *self.agent_settings.argv(),
                 ],
             )
         cfg = TransportConfig(swarm=self.swarm, connect=(self.endpoint,), **self._monitor())

@@ -659,14 +659,6 @@ def _check_capacity(capacity: int) -> None:
         raise InvalidParameter(f"capacity must be a positive int, got {capacity!r}")
 
 
-DIRECT_ENV: Final = "ZFORM_ZENOH_DIRECT"
-
-
-def _direct_callbacks(default: bool) -> bool:
-    value = os.environ.get(DIRECT_ENV, "")
-    return default if value not in ("0", "1") else value == "1"
-
-
 def _data_handler(on_sample: Callable[[zenoh.Sample], None], direct: bool) -> Any:
     """Zenoh handler of a data subscription.
 
@@ -675,12 +667,11 @@ def _data_handler(on_sample: Callable[[zenoh.Sample], None], direct: bool) -> An
     append bytes to a ring or set a flag and never call Zenoh, so they may instead run on
     Zenoh's receive thread (``indirect=False``): one hand-over fewer per sample, but Zenoh's
     receive thread then waits for the GIL, and in a router (the world of a compose team) those
-    threads also forward every other process's traffic. Off by default: alternating runs of
-    an earlier ``zform bench runtime`` (2026-12-13) did not show a difference larger than the
-    run-to-run noise of a 2-core machine. ``ZFORM_ZENOH_DIRECT=1`` turns it on for every
-    process.
+    threads also forward every other process's traffic. Off by default
+    (``TransportConfig.direct_callbacks``): ``zform bench runtime`` has shown no difference
+    beyond its run-to-run noise.
     """
-    if _direct_callbacks(direct):
+    if direct:
         return zenoh.handlers.Callback(on_sample, indirect=False)
     return on_sample
 

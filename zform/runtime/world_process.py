@@ -56,6 +56,7 @@ from zform.runtime.roundtrip import (
     cpu_seconds,
     peak_memory_mb,
 )
+from zform.runtime.settings import DEFAULT_WORLD_SETTINGS, Physics, WorldSettings
 from zform.runtime.transport import Transport, TransportConfig
 from zform.scenario import Scenario
 from zform.team.agent_core import MAX_HOLD_HOPS
@@ -64,7 +65,6 @@ from zform.team.progress import ShapeProgress
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.team.setup import initial_slots
 from zform.team.world_core import FailsafeConfig, WorldBatch
-from zform.vehicle import compiled
 from zform.vehicle.params import load_vehicle
 from zform.vehicle.quadrotor import AttitudeCommand
 from zform.vehicle.safety import SafetyMonitor
@@ -123,8 +123,10 @@ class WorldProcess:
         startup_timeout_s: float = 30.0,
         lockstep_timeout_s: float = 0.25,
         rt_priority: int = 0,
+        settings: WorldSettings = DEFAULT_WORLD_SETTINGS,
     ) -> None:
         self.scenario = scenario
+        self.settings = settings
         self.rt_priority = check_priority(rt_priority)
         self.scheduling = Scheduling(0, "other", 0)
         self.swarm = transport.swarm
@@ -148,6 +150,7 @@ class WorldProcess:
             np.full(self.n, g0[3]),
             dt=1.0 / scenario.rates.physics_hz,
             failsafe=FailsafeConfig(command_timeout_s=scenario.control.command_timeout_s),
+            use_compiled=settings.physics is Physics.compiled,
         )
         self.safety = SafetyMonitor(
             1,
@@ -166,7 +169,7 @@ class WorldProcess:
         self._acks: dict[int, int] = {}
         self._alive: set[int] = set()
         self._ready: set[int] = set()  # agents that have seen the whole team present
-        self._heartbeat = Heartbeat.from_env()
+        self._heartbeat = Heartbeat(settings.health_file)
         self._ever_alive: set[int] = set()
         self._hosts: set[int] = set()
         self._swaps = 0
@@ -762,8 +765,8 @@ class WorldProcess:
                 "stalls": self._stalls.to_json(),
                 "cpu_s": {k: v - self._cpu_at_run[k] for k, v in cpu_seconds().items()},
                 "peak_memory_mb": peak_memory_mb(),
-                # The 1 kHz tick: compiled (zform.vehicle.compiled) or numpy (ZFORM_NO_JIT=1).
-                "physics": "compiled" if compiled.AVAILABLE else "numpy",
+                # The 1 kHz tick: compiled (zform.vehicle.compiled) or numpy (settings.physics).
+                "physics": "compiled" if self.world.compiled else "numpy",
                 # How the clock started: on every agent's ready token, or on the timeout.
                 "start": self.stats.start,
                 "sent": {"mocap": self.stats.mocap_sent},

@@ -20,7 +20,13 @@ from numpy.typing import NDArray
 
 from zform.vehicle import compiled
 from zform.vehicle.params import VehicleParams
-from zform.vehicle.quadrotor import AttitudeCommand, VehicleState, hover_state, step
+from zform.vehicle.quadrotor import (
+    AttitudeCommand,
+    VehicleState,
+    hover_state,
+    step,
+    step_numpy,
+)
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
@@ -54,6 +60,8 @@ class WorldBatch:
     positions : (B, 3) m — initial hover positions
     yaw : (B,) rad
     dt : physics step, s
+    use_compiled : the 1 kHz tick in the numba kernel (zform.vehicle.compiled) when numba
+        imports; False: numpy calls per tick, the reference the kernel is tested against
     """
 
     def __init__(
@@ -65,6 +73,7 @@ class WorldBatch:
         dt: float = 1e-3,
         failsafe: FailsafeConfig | None = None,
         start_time: float = 0.0,
+        use_compiled: bool = True,
     ) -> None:
         self.params = params
         self.dt = dt
@@ -82,7 +91,10 @@ class WorldBatch:
         self.failsafe = np.zeros(b, dtype=np.int64)
         self.failsafe_since = np.zeros(b)
         self.time = start_time
-        compiled.warm_up(params, dt)  # before any clock runs (once per process)
+        if use_compiled:
+            compiled.warm_up(params, dt)  # before any clock runs (once per process)
+        # The numba kernel when asked for and it compiled here; else numpy calls per tick.
+        self.compiled = use_compiled and compiled.AVAILABLE
 
     def apply(self, command: AttitudeCommand, mask: BoolArray | None = None) -> None:
         """A command arrives for the vehicles in ``mask`` (all if None)."""
@@ -142,7 +154,7 @@ class WorldBatch:
             Positions (n_steps, B, 3) m and the not-landed flags (n_steps, B) before each step:
             what the safety monitor checks at every physics step.
         """
-        if n_steps > 0 and compiled.AVAILABLE and self._failsafe_quiet(n_steps):
+        if n_steps > 0 and self.compiled and self._failsafe_quiet(n_steps):
             # No vehicle is or goes into failsafe during these steps: the held commands are
             # the inputs of every step, so all of them run in one compiled call.
             flying = np.broadcast_to(~self.landed, (n_steps, self.size))
@@ -193,7 +205,8 @@ class WorldBatch:
             command = self._failsafe_command(self.failsafe != FAILSAFE_NONE)
         else:
             command = self.command
-        self.state = step(self.state, command, self.params, self.dt)
+        advance = step if self.compiled else step_numpy
+        self.state = advance(self.state, command, self.params, self.dt)
         self.time += self.dt
 
     @property

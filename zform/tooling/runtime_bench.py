@@ -11,19 +11,23 @@ Each row is one real run of world + N agent processes.
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
 import sys
 import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-from zform.runtime.agent_process import MOCAP_CALLBACK_ENV
 from zform.runtime.launcher import Launcher
 from zform.runtime.realtime import PLANNING_PRIORITY_OFFSET
 from zform.runtime.roundtrip import usable_cpus
+from zform.runtime.settings import (
+    DEFAULT_AGENT_SETTINGS,
+    DEFAULT_WORLD_SETTINGS,
+    AgentSettings,
+    MocapIntake,
+    Physics,
+    WorldSettings,
+)
 from zform.scenario import load_scenario
 from zform.tooling.bench import BenchOptions
 
@@ -66,25 +70,14 @@ PHYSICS_BASELINE_N = 6
 """Team size of the physics baseline pair (numpy against compiled world physics)."""
 
 
-@contextlib.contextmanager
-def _env(name: str, value: str | None) -> Iterator[None]:
-    """Processes started inside see ``name=value`` (``None``: unset); restored after."""
-    before = os.environ.get(name)
-    if value is None:
-        os.environ.pop(name, None)
-    else:
-        os.environ[name] = value
-    try:
-        yield
-    finally:
-        if before is None:
-            os.environ.pop(name, None)
-        else:
-            os.environ[name] = before
-
-
 def _run(
-    scenario_arg: str, n: int, rt_priority: int, plan_priority: int | None = None
+    scenario_arg: str,
+    n: int,
+    rt_priority: int,
+    plan_priority: int | None = None,
+    *,
+    agent_settings: AgentSettings = DEFAULT_AGENT_SETTINGS,
+    world_settings: WorldSettings = DEFAULT_WORLD_SETTINGS,
 ) -> dict[str, Any]:
     sc = load_scenario(scenario_arg)
     launcher = Launcher(
@@ -95,6 +88,8 @@ def _run(
         actions=[],
         rt_priority=rt_priority,
         plan_priority=plan_priority,
+        agent_settings=agent_settings,
+        world_settings=world_settings,
     )
     doc = _run_and_discard(launcher)
     rt = doc.get("runtime", {})
@@ -241,15 +236,17 @@ def bench_runtime(pairs: int = 2, sizes: tuple[int, ...] = SCALE_SIZES) -> dict[
     # mocap frame per robot (realtime's default), default scheduler, in turn.
     for _ in range(pairs):
         for aligned in (True, False):
-            with _env("ZFORM_ALIGNED_REPLANS", "1" if aligned else None):
-                row = _run("square-to-line", 4, 0)
+            settings = AgentSettings(aligned_replans=aligned)
+            row = _run("square-to-line", 4, 0, agent_settings=settings)
             rows.append(row | {"scenario": "square-to-line (replan baseline)"})
     # Poses through a Python callback and a condition variable (the earlier intake) against
     # waited for in Zenoh's own ring (transport.WaitInbox), SCHED_FIFO, in turn.
     for _ in range(pairs):
         for callback in (True, False):
-            with _env(MOCAP_CALLBACK_ENV, "1" if callback else None):
-                row = _run("square-to-line", 4, RT_PRIORITY)
+            intake = MocapIntake.callback if callback else MocapIntake.ring
+            row = _run(
+                "square-to-line", 4, RT_PRIORITY, agent_settings=AgentSettings(mocap_intake=intake)
+            )
             rows.append(row | {"scenario": "square-to-line (mocap baseline)"})
     largest_ok = 0
     with tempfile.TemporaryDirectory() as tmp:
@@ -258,9 +255,13 @@ def bench_runtime(pairs: int = 2, sizes: tuple[int, ...] = SCALE_SIZES) -> dict[
         path = Path(tmp) / f"ring-{PHYSICS_BASELINE_N}.toml"
         path.write_text(ring_scenario(PHYSICS_BASELINE_N))
         for numpy_world in (True, False):
-            # The world's physics: numpy (ZFORM_NO_JIT=1) or compiled.
-            with _env("ZFORM_NO_JIT", "1" if numpy_world else None):
-                row = _run(str(path), PHYSICS_BASELINE_N, RT_PRIORITY)
+            physics = Physics.numpy if numpy_world else Physics.compiled
+            row = _run(
+                str(path),
+                PHYSICS_BASELINE_N,
+                RT_PRIORITY,
+                world_settings=WorldSettings(physics=physics),
+            )
             rows.append(row | {"scenario": f"ring-{PHYSICS_BASELINE_N} (physics baseline)"})
         # Replans one level below control (the default) and at control priority, in turn.
         plan_priorities = (RT_PRIORITY + PLANNING_PRIORITY_OFFSET, RT_PRIORITY)

@@ -13,13 +13,13 @@ contract or reorder floating-point operations without ``fastmath``). tests/test_
 checks the two against each other on random states and commands and over long runs.
 
 Without numba (a platform without its wheels) :data:`AVAILABLE` is False and callers use the
-numpy step; ``ZFORM_NO_JIT=1`` forces that (to compare, or to debug in pure Python).
+numpy step; the world's ``--physics numpy`` (``WorldBatch(use_compiled=False)``) asks for
+that (to compare, or to debug in pure Python).
 """
 
 from __future__ import annotations
 
 import math
-import os
 import sys
 from functools import lru_cache
 from typing import Any
@@ -35,14 +35,12 @@ FloatArray = NDArray[np.float64]
 
 numba: Any
 try:
-    if os.environ.get("ZFORM_NO_JIT", "") not in ("", "0"):
-        raise ImportError("ZFORM_NO_JIT is set")
     import numba
 except ImportError:  # pragma: no cover - depends on the platform
     numba = None
 
 AVAILABLE: bool = numba is not None
-"""Whether the compiled tick can be used (numba imported and not disabled)."""
+"""Whether the compiled tick can be used (numba imported)."""
 
 # Indices of the scalar constants in the packed array handed to the kernel.
 _SPEED_SQ_MIN, _SPEED_SQ_MAX, _THRUST_MIN, _THRUST_MAX, _MOTOR_BLEND = 0, 1, 2, 3, 4
@@ -287,7 +285,7 @@ def step_held(
         If ``n_steps < 0``, or the compiled kernel is not available (:data:`AVAILABLE`).
     """
     if not AVAILABLE:
-        raise InvalidParameter("the compiled physics tick needs numba (ZFORM_NO_JIT unset)")
+        raise InvalidParameter("the compiled physics tick needs numba, which did not import")
     if n_steps < 0:
         raise InvalidParameter(f"n_steps must be >= 0, got {n_steps}")
     vectors, mixer, wrench, scalars = kernel_constants(params, dt)
