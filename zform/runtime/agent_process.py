@@ -686,10 +686,8 @@ class AgentProcess:
                     dead_at[0, k] = unpiloted[k]
         # At control priority under SCHED_FIFO, a running replan is never preempted by the
         # control loops (its own process's and other robots') that wake meanwhile: it lets
-        # them run before and after its longest piece, the solve. N = 7, ring, 12 alternating
-        # pairs with and without (2026-12-14; in 7 of them the replan also yielded after each
-        # plan it decoded): agents' pose-to-command p99 lower in 10 of 12 pairs (median 2.75
-        # against 4.0 ms); 7 of 12 runs within every deadline against 3 of 12.
+        # them run before and after its longest piece, the solve (`zform bench runtime`
+        # compares replans at and below control priority).
         if self._cede_cpu:
             os.sched_yield()
         out = self.core.plan(t, view, flying_dead, dead_at)

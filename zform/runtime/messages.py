@@ -265,8 +265,8 @@ def _checked(cls: type[_M], **fields: Any) -> _M:
 
     Skips the frozen dataclass's ``__init__`` (one ``object.__setattr__`` per field) and the
     re-checks of ``__post_init__``, on every plan every agent, the world and the launcher hear,
-    and again in every ``encode``: with the C-level float check, a plan's decode went from
-    32.5 to 27 µs (timeit, 2026-12-17). Every field must be given.
+    and again in every ``encode``, where they would repeat checks just made. Every field must
+    be given.
     """
     message = object.__new__(cls)
     message.__dict__.update(fields)

@@ -33,10 +33,9 @@ PLANNING_PRIORITY_OFFSET: Final = -1
 """By default an agent replans one level below its control priority (rate-monotonic order:
 the 150 Hz pose-to-command path above the 40 Hz replan). Under SCHED_FIFO a task of equal
 priority is never preempted, so a replan (about a millisecond) at control priority holds back
-the command of any robot whose pose arrives meanwhile on that core: with N = 4 (Study 1,
-4 alternating pairs, 2026-12-14) the agents' pose-to-command p99 was 1.3-2.1 ms with replans
-one below and 1.4-2.3 ms at control priority; the sweep of ``zform bench runtime`` compares
-the two at every size (BENCHMARKS.md). See :func:`planning_priority`."""
+the command of any robot whose pose arrives meanwhile on that core; the sweep of
+``zform bench runtime`` compares the two at every size (BENCHMARKS.md). See
+:func:`planning_priority`."""
 
 GIL_SWITCH_INTERVAL_S: Final = 0.0001
 """``sys.setswitchinterval`` of the world and the agents: a thread waiting for the interpreter
@@ -137,10 +136,8 @@ def planning_priority(control: int, requested: int | None = None) -> int:
     Why replans may run at control priority: below it, a team's replans wait for every
     robot's control and Zenoh threads, and a replan thread preempted while it holds the
     interpreter lock also holds back its own control loop (priority inversion on the GIL).
-    From about seven robots on two cores that cost more than it saved: in alternating ring
-    runs under SCHED_FIFO (2026-12-14, one pair), at N = 8 the replans one level below
-    missed 1.4 % of their deadlines against 0.03 % at control priority, and the agents used
-    168 against 137 ms of CPU per second. At control priority the replan yields the CPU
+    For large teams on few cores that can cost more than it saves (BENCHMARKS.md). At control
+    priority the replan yields the CPU
     around its solve (``AgentProcess._plan``), so that the control loops that woke meanwhile
     do not wait for the whole replan. `zform bench runtime` measures both at every team size
     (BENCHMARKS.md).

@@ -533,9 +533,9 @@ class PullInbox:
     Why: every sample an :class:`Inbox` queues costs a Python callback on a Zenoh thread, a
     thread switch and a GIL hand-over. An agent hears every other robot's plan at 40 Hz
     (N - 1 of them), and at N = 8 those hand-overs cost the agents about a tenth of their CPU
-    (``zform bench runtime`` rows, 8 alternating pairs, 2026-12-14: agents 151-182 against
-    174-191 ms/s, lower in 8 of 8). The price: no wake-up on arrival (no blocking receive, so
-    only for a consumer that reads at its own pace, like the 40 Hz replan) and Zenoh's ring
+    (BENCHMARKS.md, "Notes on the runtime measurements"). The price: no wake-up on arrival
+    (no blocking receive, so only for a consumer that reads at its own pace, like the 40 Hz
+    replan) and Zenoh's ring
     drops its oldest samples when full without telling. A consumer that must account for
     every message counts the gaps in its senders' sequence numbers instead
     (``plans_missed`` of the agents and the world).

@@ -214,11 +214,10 @@ class WorldProcess:
         n1 = self.n + 1  # robots and the virtual leader
         self._command_inbox = t.subscribe_ring(keys.commands_all(s), capacity=8 * self.n)
         # Plans wait raw in Zenoh's own rings (no Python callback per plan: PullInbox); the
-        # frame loop decodes them. Decoding them on Zenoh's callback threads cost the world a
-        # tenth of a core at N = 8, mostly in handing the interpreter back and forth with the
-        # frame loop; queueing them through a Python callback still cost it 229-251 against
-        # 247-296 ms/s (N = 8, 4 alternating pairs, 2026-12-14). Plans the rings push out
-        # show as gaps in their senders' sequences (plans_missed).
+        # frame loop decodes them. On Zenoh's callback threads, every plan would hand the
+        # interpreter back and forth with the frame loop (BENCHMARKS.md, "Notes on the
+        # runtime measurements"). Plans the rings push out show as gaps in their senders'
+        # sequences (plans_missed).
         capacity = PLAN_RING_PER_ROBOT * n1
         self._plan_inboxes = (
             t.subscribe_pull(keys.plans_all(s), capacity),
@@ -451,10 +450,9 @@ class WorldProcess:
                 next_frame = start + (frame + 1) * frame_dt
                 if report_due:
                     # The partial report (1-2 ms of this loop) waits for the middle of the
-                    # frame: built right after the poses, it kept a core from the agents
-                    # answering them. Square-to-line, N = 4, SCHED_FIFO, 20 alternating pairs
-                    # (2026-12-14): agents' commands slower than 2 ms at whole simulated
-                    # seconds, 0-7 a run (median 3) before, 0-2 (median 0) after.
+                    # frame: built right after the poses, it would keep a core from the
+                    # agents answering them (BENCHMARKS.md, "Notes on the runtime
+                    # measurements").
                     time.sleep(max(0.0, next_frame - frame_dt / 2 - time.monotonic()))
                     self._write_report(t, partial=True, background=True)
                 wait = next_frame - time.monotonic()
