@@ -4,7 +4,9 @@ leaves a readable partial report and recording that say they are partial."""
 from __future__ import annotations
 
 import json
+import math
 import os
+import re
 import signal
 from pathlib import Path
 from typing import Any
@@ -154,3 +156,78 @@ def test_sigterm_of_the_world_leaves_a_partial_report_and_recording(tmp_path: Pa
     assert bool(rec["partial"]) is True
     assert rec["time"][-1] >= 2.0
     assert rec["positions"].shape[-1] == 3 and np.all(np.isfinite(rec["positions"]))
+
+
+def test_a_sim_report_says_what_produced_it(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from zform import __version__
+    from zform.cli.main import app
+    from zform.records import scenario_hash
+    from zform.scenario import load_scenario
+
+    out = tmp_path / "r.json"
+    args = ["sim", "square-to-line", "--trials", "2", "--seed", "5", "--delay", "50"]
+    result = CliRunner().invoke(app, [*args, "--workers", "1", "--json", str(out)])
+    assert result.exit_code == 0, result.output
+    origin = json.loads(out.read_text())["provenance"]
+    assert origin["seeds"] == [5, 6]
+    assert origin["zform_version"] == __version__
+    flown = load_scenario("square-to-line").with_overrides(delay_ms=50.0)
+    assert origin["scenario_sha256"] == scenario_hash(flown)
+    # The hash tells the definitions apart: the same file without the delay is another run.
+    assert origin["scenario_sha256"] != scenario_hash(load_scenario("square-to-line"))
+    assert origin["git_commit"] is None or len(origin["git_commit"].split("+")[0]) == 40
+    # Read back through the schema it was written with, strictly.
+    from zform.records import parse_report
+
+    report = parse_report(json.loads(out.read_text()))
+    assert [t.seed for t in report.trials] == [5, 6] and report.summary.trials == 2
+    assert report.provenance is not None and report.provenance.seeds == (5, 6)
+
+
+@pytest.mark.parametrize(
+    ("edit", "field"),
+    [
+        (lambda d: d.pop("summary"), "'summary'"),
+        (lambda d: d.update(extra=1), "extra"),
+        (lambda d: d["trials"][0].pop("collisions"), "collisions"),
+        (lambda d: d["trials"][0].update(collisions=1.5), "report.trials[0].collisions"),
+        (lambda d: d["trials"][0].update(converged=1), "report.trials[0].converged"),
+        (lambda d: d["summary"].update(bogus=0), "bogus"),
+        (lambda d: d["provenance"].update(seeds="0-9"), "report.provenance.seeds"),
+        (lambda d: d.update(partial="no"), "report.partial"),
+    ],
+)
+def test_a_report_that_breaks_its_schema_is_refused_naming_the_field(
+    edit: Any, field: str
+) -> None:
+    from zform.errors import InvalidReport
+    from zform.records import json_text, parse_report, provenance, report_document
+    from zform.scenario import load_scenario
+    from zform.team.outcome import TrialResult, summarise
+
+    sc = load_scenario("square-to-line")
+    trial = TrialResult(
+        seed=1,
+        collisions=0,
+        near_misses=0,
+        min_separation_m=float("inf"),  # written as null, read back as NaN
+        final_shape_error_m=0.01,
+        rms_shape_error_m=0.02,
+        rms_shape_error_axis_m=[0.01, 0.01, 0.0],
+        swaps=2,
+        converged=True,
+        time_to_shape_s=[3.5, None],
+    )
+    doc = json.loads(
+        json_text(
+            report_document(sc.name, [trial], summarise([trial], 1.0), origin=provenance(sc, [1]))
+        )
+    )
+    good = parse_report(json.loads(json.dumps(doc)))
+    assert good.trials[0].time_to_shape_s == [3.5, None]
+    assert math.isnan(good.trials[0].min_separation_m)
+    edit(doc)
+    with pytest.raises(InvalidReport, match=re.escape(field)):
+        parse_report(doc)

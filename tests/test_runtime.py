@@ -8,6 +8,7 @@ terminated on every exit path; each test checks that none is left behind.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import signal
 import subprocess
@@ -15,6 +16,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from short_scenarios import short_study1
 from testkit import assert_all_gone, children_of, fifo_granted, run_launcher, wait_for
@@ -150,6 +152,20 @@ def test_lockstep_matches_the_in_process_simulator(tmp_path: Path) -> None:
     assert s["collisions"] == 0 and ref.collisions == 0
     assert s["converged"] == 1 and ref.converged
     assert abs(s["max_final_shape_error_m"] - ref.final_shape_error_m) <= LOCKSTEP_VS_SIM_M
+    # The report and the recording say what produced them: the same scenario, as flown here.
+    from zform.records import scenario_hash
+
+    origin = doc["provenance"]
+    assert origin["scenario_sha256"] == scenario_hash(load_scenario(str(path)))
+    assert origin["seeds"] == [5] and "world" in origin["command"]
+    recorded = np.load(tmp_path / "run" / "report.npz")["provenance"]
+    assert json.loads(str(recorded)) == origin
+    # The whole report reads back through its schema, strictly (zform.records.parse_report).
+    from zform.records import parse_report
+
+    report = parse_report(doc)
+    assert report.summary.converged == 1 and report.trials[0].seed == 5
+    assert report.partial is False and report.runtime is not None
     assert doc["runtime"]["world"]["lockstep_timeouts"] <= 5
     # What ran where, as the processes report it: the world's compiled physics (numba) when
     # available, and the launcher's own CPU while the team flew (part of the team's budget).

@@ -53,3 +53,8 @@ class InvalidMessage(ZformError, ValueError):
 
 class TransportError(ZformError):
     """The Zenoh session could not be opened or used."""
+
+
+class InvalidReport(ZformError, ValueError):
+    """A run report does not follow its schema (zform.records.parse_report); names the
+    field."""

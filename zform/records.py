@@ -10,15 +10,115 @@ a file. The simulator's CLI, the world and the agents write through this module.
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import json
 import math
 import os
+import subprocess
+import sys
 import tempfile
 from collections.abc import Callable
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
-from typing import Any, BinaryIO
+from types import UnionType
+from typing import Any, BinaryIO, Union, get_args, get_origin, get_type_hints
 
+from zform.errors import InvalidReport
+from zform.scenario import Scenario
 from zform.team.outcome import RunSummary, TrialResult
+
+GIT_TIMEOUT_S = 2.0
+"""How long :func:`git_commit` waits for ``git`` before saying the commit is unknown."""
+
+
+@dataclass(frozen=True)
+class Provenance:
+    """What produced a report or a recording, so that it can be reproduced and told apart.
+
+    Attributes
+    ----------
+    zform_version : the installed package's version
+    git_commit : the commit of the source tree zform runs from, or None (an installed wheel,
+        no git); ``+dirty`` when the tree has uncommitted changes
+    scenario : the scenario's name
+    scenario_sha256 : hash of the scenario as flown, overrides included (``--delay``,
+        ``--h``, ``--no-safety`` ...): two runs with equal hashes flew the same definitions
+    seeds : the trials' seeds (one per trial)
+    command : the command line of the process that wrote it
+    """
+
+    zform_version: str
+    git_commit: str | None
+    scenario: str
+    scenario_sha256: str
+    seeds: tuple[int, ...]
+    command: tuple[str, ...]
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "zform_version": self.zform_version,
+            "git_commit": self.git_commit,
+            "scenario": self.scenario,
+            "scenario_sha256": self.scenario_sha256,
+            "seeds": list(self.seeds),
+            "command": list(self.command),
+        }
+
+
+def scenario_hash(scenario: Scenario) -> str:
+    """SHA-256 of the scenario's every field as flown (its dataclass repr, which names each
+    field and value, with the file it came from left out)."""
+    return hashlib.sha256(repr(replace(scenario, source=None)).encode()).hexdigest()
+
+
+@functools.lru_cache(maxsize=1)
+def git_commit() -> str | None:
+    """The commit of the git checkout this package runs from, or None when it is not one."""
+    here = Path(__file__).resolve().parent
+    try:
+        out = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "--show-toplevel", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=GIT_TIMEOUT_S,
+            check=True,
+        ).stdout.split()
+        top, commit = Path(out[0]), out[1]
+        if here.parent != top:  # zform/ is not at the top of that checkout: not ours
+            return None
+        dirty = subprocess.run(
+            ["git", "-C", str(top), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=GIT_TIMEOUT_S,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError, IndexError):
+        return None
+    return commit + ("+dirty" if dirty else "")
+
+
+def provenance(
+    scenario: Scenario, seeds: list[int] | range, command: list[str] | None = None
+) -> Provenance:
+    """The provenance of a run of ``scenario`` with ``seeds``, by this process."""
+    from zform import __version__
+
+    try:
+        from importlib.metadata import version
+
+        installed = version("zform")
+    except Exception:  # not installed (run from a source tree)
+        installed = __version__
+    return Provenance(
+        zform_version=installed,
+        git_commit=git_commit(),
+        scenario=scenario.name,
+        scenario_sha256=scenario_hash(scenario),
+        seeds=tuple(int(s) for s in seeds),
+        command=tuple(sys.argv if command is None else command),
+    )
 
 
 def report_document(
@@ -26,15 +126,132 @@ def report_document(
     results: list[TrialResult],
     summary: RunSummary,
     extra: dict[str, Any] | None = None,
+    *,
+    origin: Provenance | None = None,
 ) -> dict[str, Any]:
+    """The report: scenario, trials, summary, ``provenance`` (what produced it) when
+    known, then ``extra`` (the runtime's own sections)."""
     doc: dict[str, Any] = {
         "scenario": scenario,
         "trials": [r.to_json() for r in results],
         "summary": summary.to_json(),
     }
+    if origin is not None:
+        doc["provenance"] = origin.to_json()
     if extra:
         doc.update(extra)
     return doc
+
+
+@dataclass(frozen=True)
+class Report:
+    """A run report as read back (:func:`parse_report`): the typed parts of the document
+    :func:`report_document` writes, and the runtime's own sections as they are."""
+
+    scenario: str
+    trials: tuple[TrialResult, ...]
+    summary: RunSummary
+    provenance: Provenance | None = None
+    partial: bool | None = None
+    runtime: dict[str, Any] | None = None
+
+
+_REPORT_KEYS = {"scenario", "trials", "summary", "provenance", "partial", "runtime"}
+
+
+def parse_report(doc: Any) -> Report:
+    """Read a report document strictly: a missing or unknown field, or a value of the wrong
+    type, raises :class:`~zform.errors.InvalidReport` naming it. Numbers that were not
+    finite were written as ``null`` (strict JSON) and read back as NaN.
+
+    The ``runtime`` section (``zform up``) is taken as it is: its layout is not typed yet.
+    """
+    if not isinstance(doc, dict):
+        raise InvalidReport(f"report: expected an object, got {type(doc).__name__}")
+    unknown = set(doc) - _REPORT_KEYS
+    if unknown:
+        raise InvalidReport(f"report: unknown field(s) {sorted(unknown)}")
+    for key in ("scenario", "trials", "summary"):
+        if key not in doc:
+            raise InvalidReport(f"report: missing field {key!r}")
+    if not isinstance(doc["scenario"], str):
+        raise InvalidReport("report.scenario: expected a string")
+    if not isinstance(doc["trials"], list):
+        raise InvalidReport("report.trials: expected a list")
+    trials = tuple(
+        _typed(TrialResult, t, f"report.trials[{i}]") for i, t in enumerate(doc["trials"])
+    )
+    origin = doc.get("provenance")
+    partial = doc.get("partial")
+    if partial is not None and not isinstance(partial, bool):
+        raise InvalidReport("report.partial: expected true or false")
+    runtime = doc.get("runtime")
+    if runtime is not None and not isinstance(runtime, dict):
+        raise InvalidReport("report.runtime: expected an object")
+    return Report(
+        scenario=doc["scenario"],
+        trials=trials,
+        summary=_typed(RunSummary, doc["summary"], "report.summary"),
+        provenance=None if origin is None else _provenance(origin),
+        partial=partial,
+        runtime=runtime,
+    )
+
+
+def _provenance(raw: Any) -> Provenance:
+    p = _typed(Provenance, raw, "report.provenance")
+    return replace(p, seeds=tuple(p.seeds), command=tuple(p.command))
+
+
+def _typed(cls: Any, raw: Any, where: str) -> Any:
+    """``cls(**raw)`` after checking that ``raw`` has exactly ``cls``'s fields, each of the
+    declared kind (int, float, bool, str, list, optional)."""
+    if not isinstance(raw, dict):
+        raise InvalidReport(f"{where}: expected an object, got {type(raw).__name__}")
+    hints = get_type_hints(cls)
+    names = [f.name for f in fields(cls)]
+    missing = [n for n in names if n not in raw]
+    unknown = sorted(set(raw) - set(names))
+    if missing or unknown:
+        raise InvalidReport(f"{where}: missing {missing}, unknown {unknown}")
+    values = {n: _value(hints[n], raw[n], f"{where}.{n}") for n in names}
+    return cls(**values)
+
+
+def _value(hint: Any, value: Any, where: str) -> Any:
+    """``value`` as a field of type ``hint`` (a JSON null of a float field is NaN)."""
+    origin, args = get_origin(hint), get_args(hint)
+    if origin in (Union, UnionType) and type(None) in args:
+        if value is None:
+            return None
+        (inner,) = [a for a in args if a is not type(None)]
+        return _value(inner, value, where)
+    if hint is float:
+        if value is None:
+            return math.nan
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise InvalidReport(f"{where}: expected a number, got {value!r}")
+        return float(value)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise InvalidReport(f"{where}: expected true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise InvalidReport(f"{where}: expected an integer, got {value!r}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise InvalidReport(f"{where}: expected a string, got {value!r}")
+        return value
+    if origin in (list, tuple):
+        if not isinstance(value, list):
+            raise InvalidReport(f"{where}: expected a list, got {value!r}")
+        item = args[0] if args else Any
+        return [_value(item, v, f"{where}[{i}]") for i, v in enumerate(value)]
+    if hint is Any:
+        return value
+    raise InvalidReport(f"{where}: no reader for {hint!r}")  # a schema this code cannot read
 
 
 def _write_atomic(path: str | Path, write: Callable[[BinaryIO], None]) -> None:

@@ -318,7 +318,7 @@ def sim(
     from rich.progress import Progress
 
     from zform.cli.report import print_summary
-    from zform.records import report_document, write_json_atomic
+    from zform.records import provenance, report_document, write_json_atomic
     from zform.sim.simulator import run_trials
     from zform.team.outcome import summarise
 
@@ -352,7 +352,8 @@ def sim(
     summary = summarise(results, wall)
     name = sc.name
     if json_path is not None:
-        write_json_atomic(json_path, report_document(name, results, summary))
+        origin = provenance(sc, range(seed, seed + trials))
+        write_json_atomic(json_path, report_document(name, results, summary, origin=origin))
     if plots is not None:
         from zform.cli.plots import plot_run
 

@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from zform.assignment import COMMITTED
+from zform.records import provenance
 from zform.runtime import keys
 from zform.runtime.health import Heartbeat
 from zform.runtime.messages import (
@@ -127,6 +128,8 @@ class WorldProcess:
     ) -> None:
         self.scenario = scenario
         self.settings = settings
+        # What produced this run's report and recording (zform.records.Provenance).
+        self._origin = provenance(scenario, [seed])
         self.rt_priority = check_priority(rt_priority)
         self.scheduling = Scheduling(0, "other", 0)
         self.swarm = transport.swarm
@@ -687,7 +690,7 @@ class WorldProcess:
         """Write the report (and, if ``recordings``, default: the final report, the ``.npz``
         recordings), each atomically. The per-second partial reports skip the recordings (they
         grow with the run); a world stopped by SIGTERM/SIGINT writes both, marked partial."""
-        from zform.records import report_document, write_json_atomic, write_npz_atomic
+        from zform.records import json_text, report_document, write_json_atomic, write_npz_atomic
 
         summ = self.safety.summary()
         des, flying = self._desired(t)
@@ -790,7 +793,11 @@ class WorldProcess:
             "alive": sorted(alive),
         }
         doc = report_document(
-            self.scenario.name, [trial], summary, {"partial": partial, "runtime": runtime}
+            self.scenario.name,
+            [trial],
+            summary,
+            {"partial": partial, "runtime": runtime},
+            origin=self._origin,
         )
         if self.report_path is not None and background:
             self._write_in_background(doc)
@@ -806,6 +813,7 @@ class WorldProcess:
                         "desired": np.asarray(self._rec_des)[:, None],
                         "reference": np.asarray(self._rec_ref),
                         "partial": np.asarray(partial),
+                        "provenance": np.asarray(json_text(self._origin.to_json())),
                     },
                 )
         return doc
