@@ -281,17 +281,25 @@ def test_health_with_a_bad_role_never_reaches_the_network() -> None:
     assert result.exit_code == 2 and isinstance(result.exception, SystemExit)
 
 
-def test_the_leader_and_every_robot_id_are_accepted(monkeypatch: pytest.MonkeyPatch) -> None:
-    made: dict[str, Any] = {}
+class Made(Exception):
+    """Raised by the stand-in launcher once ``zform up`` has built its arguments."""
 
-    class Made(Exception):
-        pass
+
+@pytest.fixture
+def launcher_kwargs(monkeypatch: pytest.MonkeyPatch) -> dict[str, Any]:
+    """The keyword arguments ``zform up`` passes to the Launcher, which never starts."""
+    made: dict[str, Any] = {}
 
     def fake_launcher(*args: Any, **kwargs: Any) -> Any:
         made.update(kwargs)
         raise Made
 
     monkeypatch.setattr("zform.runtime.launcher.Launcher", fake_launcher)
+    return made
+
+
+def test_the_leader_and_every_robot_id_are_accepted(launcher_kwargs: dict[str, Any]) -> None:
+    made = launcher_kwargs
     args = ["up", "square-to-line", "--kill", "0@2", "--kill", "4@3.5", "--stop", "1@0"]
     result = runner.invoke(app, [*args, "--clock", "lockstep", "--topology", "star"])
     assert isinstance(result.exception, Made), result.output
@@ -305,20 +313,11 @@ def test_the_leader_and_every_robot_id_are_accepted(monkeypatch: pytest.MonkeyPa
 
 
 def test_up_flies_the_scenarios_network_section_unless_faults_are_given(
-    monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+    launcher_kwargs: dict[str, Any], tmp_path: Path
 ) -> None:
     from importlib import resources
 
-    made: dict[str, Any] = {}
-
-    class Made(Exception):
-        pass
-
-    def fake_launcher(*args: Any, **kwargs: Any) -> Any:
-        made.update(kwargs)
-        raise Made
-
-    monkeypatch.setattr("zform.runtime.launcher.Launcher", fake_launcher)
+    made = launcher_kwargs
     text = (resources.files("zform") / "scenarios" / "square-to-line.toml").read_text()
     path = tmp_path / "lossy.toml"
     path.write_text(text + "\n[network]\nloss = 0.2\ndelay_ms = 40.0\n")
