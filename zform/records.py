@@ -77,26 +77,24 @@ def git_commit() -> str | None:
     """The commit of the git checkout this package runs from, or None when it is not one."""
     here = Path(__file__).resolve().parent
     try:
-        out = subprocess.run(
-            ["git", "-C", str(here), "rev-parse", "--show-toplevel", "HEAD"],
-            capture_output=True,
-            text=True,
-            timeout=GIT_TIMEOUT_S,
-            check=True,
-        ).stdout.split()
-        top, commit = Path(out[0]), out[1]
-        if here.parent != top:  # zform/ is not at the top of that checkout: not ours
+        top, commit = _git(here, "rev-parse", "--show-toplevel", "HEAD").split()
+        if here.parent != Path(top):  # zform/ is not at the top of that checkout: not ours
             return None
-        dirty = subprocess.run(
-            ["git", "-C", str(top), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=GIT_TIMEOUT_S,
-            check=True,
-        ).stdout.strip()
-    except (OSError, subprocess.SubprocessError, IndexError):
+        dirty = _git(here.parent, "status", "--porcelain", "--untracked-files=no").strip()
+    except (OSError, subprocess.SubprocessError, ValueError):
         return None
     return commit + ("+dirty" if dirty else "")
+
+
+def _git(folder: Path, *args: str) -> str:
+    """What ``git -C folder args`` prints (CalledProcessError if it fails)."""
+    return subprocess.run(
+        ["git", "-C", str(folder), *args],
+        capture_output=True,
+        text=True,
+        timeout=GIT_TIMEOUT_S,
+        check=True,
+    ).stdout
 
 
 def provenance(
