@@ -16,21 +16,6 @@ from pathlib import Path
 
 import pytest
 
-CORE = [
-    "zform.polynomials",
-    "zform.planner",
-    "zform.trajectory",
-    "zform.shapes",
-    "zform.confidence",
-    "zform.assignment",
-    "zform.consensus",
-    "zform.scenario",
-    "zform.team.agent_core",
-    "zform.team.world_core",
-    "zform.vehicle.quadrotor",
-    "zform.control.se3",
-    "zform.control.estimator",
-]
 ADAPTERS = ["zenoh", "typer", "matplotlib", "msgpack"]
 
 
@@ -47,7 +32,14 @@ def _loaded_after(modules: list[str], watch: list[str]) -> list[str]:
 
 
 def test_the_numerical_core_imports_no_adapter_library() -> None:
-    assert _loaded_after(CORE, ADAPTERS) == []
+    # Every module of the core and team layers (LAYERS below), each imported.
+    core = [
+        name
+        for name in map(_module_name, _modules())
+        if (rank := _layer(name)) is not None and LAYERS[rank][0] in ("core", "team")
+    ]
+    assert "zform.planner" in core and "zform.team.agent_core" in core
+    assert _loaded_after(core, ADAPTERS) == []
 
 
 # ----------------------------------------------------------------------- layer contracts
