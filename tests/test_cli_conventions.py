@@ -413,7 +413,8 @@ class FakeLauncher:
         FakeLauncher.instances.append(self)
 
     def run(self, on_tick: Any = None) -> dict[str, Any]:
-        raise NotImplementedError
+        # Each test sets its own run (a flight that ends, or one interrupted by a signal).
+        raise NotImplementedError("the test did not set FakeLauncher.run")
 
     def stop_all(self) -> None:
         self.stop_calls += 1
