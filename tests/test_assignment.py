@@ -26,6 +26,7 @@ from zform.assignment import (
     optimal_assignment,
     owned_slots_are_unique,
     ownership_violations,
+    resolved_slot_map,
     rule_by_name,
     shape_sum_of_squares,
     simulate_trades,
@@ -696,3 +697,68 @@ def test_idle_fast_path_changes_what_the_full_rules_change() -> None:
         for f in STATE_FIELDS:
             np.testing.assert_array_equal(np.asarray(getattr(full, f))[:b], getattr(state, f))
     assert 20 < fast_taken < 400  # both paths taken
+
+
+# ------------------------------------------------------------ slot maps from the shapes
+
+
+def _builtin_schedules() -> list[tuple[str, object]]:
+    from zform.scenario import builtin_names, load_scenario
+    from zform.team.schedule import ShapeSchedule
+
+    return [(n, ShapeSchedule.from_scenario(load_scenario(n))) for n in builtin_names()]
+
+
+@pytest.mark.parametrize(("name", "schedule"), _builtin_schedules())
+def test_resolved_maps_leave_no_trade_and_keep_pairs_apart(name: str, schedule: object) -> None:
+    """After the map no pair of a built-in change wants a trade by eq. (9), and synchronised
+    straight paths keep every pair Δ/√2 apart (the closed form, checked by sampling)."""
+    from zform.team.schedule import ShapeSchedule
+
+    assert isinstance(schedule, ShapeSchedule)
+    for k in range(1, schedule.offsets.shape[0]):
+        old, new = schedule.offsets[k - 1, :, :3], schedule.offsets[k, :, :3]
+        m = schedule.slot_maps[k]
+        assert sorted(m.tolist()) == list(range(len(m)))
+        v = old[None] - old[:, None]
+        w = new[m][None] - new[m][:, None]
+        assert np.einsum("ijk,ijk->ij", v, w).min() >= -1e-9, (name, k)
+        spacing = min(
+            float(np.min(np.linalg.norm(x[None] - x[:, None], axis=-1) + 1e9 * np.eye(len(x))))
+            for x in (old, new)
+        )
+        b = np.linspace(0.0, 1.0, 401)[:, None, None]
+        path = (1.0 - b) * old[None] + b * new[m][None]  # (B, N, 3)
+        gaps = np.linalg.norm(path[:, None] - path[:, :, None], axis=-1)
+        gaps += 1e9 * np.eye(len(m))
+        assert gaps.min() >= spacing / np.sqrt(2.0) - 1e-9, (name, k)
+        assert abs(kinematic_min_distance(old, new[m]) - gaps.min()) < 1e-3
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(min_value=0, max_value=10_000), st.integers(min_value=2, max_value=7))
+def test_resolved_map_is_a_stable_permutation_no_worse_than_staying(seed: int, n: int) -> None:
+    rng = np.random.default_rng(seed)
+    old, new = rng.normal(size=(n, 3)), rng.normal(size=(n, 3))
+    m = resolved_slot_map(old, new)
+    assert sorted(m.tolist()) == list(range(n))
+    # No improving swap is left (brute force over every pair, independent of local_descent).
+    for i, j in itertools.combinations(range(n), 2):
+        swapped = m.copy()
+        swapped[[i, j]] = swapped[[j, i]]
+        before = np.sum((old - new[m]) ** 2)
+        assert np.sum((old - new[swapped]) ** 2) >= before - 1e-9
+    assert np.sum((old - new[m]) ** 2) <= np.sum((old - new) ** 2) + 1e-12
+
+
+def test_resolved_map_ignores_ties_below_the_rounding_of_another_machine() -> None:
+    """Square to line has pairs with v.w = 0 exactly: noise of 1e-12 m must not flip them."""
+    from zform.shapes import builtin_shape
+
+    square = np.asarray(builtin_shape("square", 4, edge=1.0).offsets)[:, :3]
+    line = np.asarray(builtin_shape("line", 4, spacing=1.0).offsets)[:, :3]
+    reference = resolved_slot_map(square, line)
+    rng = np.random.default_rng(5)
+    for _ in range(50):
+        noisy = square + 1e-12 * rng.normal(size=square.shape)
+        assert resolved_slot_map(noisy, line).tolist() == reference.tolist()

@@ -138,17 +138,17 @@ def test_a_fault_cell_is_judged_against_the_no_fault_cell_of_the_same_layer() ->
     from zform.tooling.faults import Cell, _row
 
     seeds = range(0, 2)
-    clean = _row("s", Cell(0.0, 0.0), True, seeds, [_trial(), _trial()], 1.0, None)
+    clean = _row("s", Cell(0.0, 0.0), "local", True, seeds, [_trial(), _trial()], 1.0, None)
     late = [
         _trial(rms_shape_error_m=0.04, time_to_shape_s=[4.2, 5.0]),
         _trial(min_separation_m=0.55),
     ]
-    row = _row("s", Cell(0.3, 300.0), True, seeds, late, 1.0, clean)
+    row = _row("s", Cell(0.3, 300.0), "local", True, seeds, late, 1.0, clean)
     assert row["rms_vs_nofault"] == pytest.approx(np.sqrt((0.04**2 + 0.02**2) / 2) / 0.02)
     assert row["to_shape_vs_nofault_s"] == pytest.approx((5.0 + 3.7) / 2 - 3.7)
     assert row["below_0.6m"] == 1
     never = [_trial(time_to_shape_s=[3.7, None]), _trial(time_to_shape_s=[3.7, None])]
-    assert _row("s", Cell(0.3, 300.0), True, seeds, never, 1.0, clean)[
+    assert _row("s", Cell(0.3, 300.0), "local", True, seeds, never, 1.0, clean)[
         "to_shape_vs_nofault_s"
     ] == float("inf")
     assert Cell(0.1, 100.0, jitter_ms=50.0).label == "50-150 ms, loss 0.1"

@@ -106,7 +106,7 @@ def test_help_names_values_by_metavar() -> None:
         assert label in up, (label, up)
     assert "--quiet / --no-quiet  " in up  # a flag takes no value: no metavar
     sim = runner.invoke(app, ["sim", "-h"]).stdout
-    assert "--assignment [local|optimal]" in sim and "--trials N" in sim
+    assert "--assignment [local|live|optimal]" in sim and "--trials N" in sim
     health = runner.invoke(app, ["health", "-h"]).stdout
     assert "--role [agent|world|leader-host|ready]" in health
 
@@ -118,13 +118,14 @@ def test_choices_match_what_the_runtime_accepts() -> None:
     from zform.runtime.keys import ROLES
     from zform.runtime.messages import CLOCKS
     from zform.runtime.transport import MODES, TOPOLOGIES
+    from zform.scenario import ASSIGNMENT_RULES
     from zform.tooling.bench import RUNNERS
 
     assert tuple(cli.Clock) == CLOCKS
     assert tuple(cli.Topology) == TOPOLOGIES
     assert tuple(cli.Mode) == MODES
     assert tuple(cli.Role) == ROLES
-    assert tuple(cli.Assignment) == ("local", "optimal")
+    assert tuple(cli.Assignment) == ASSIGNMENT_RULES
     assert tuple(cli.Benchmark) == tuple(RUNNERS)
 
 

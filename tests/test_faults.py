@@ -541,7 +541,7 @@ SHORT_STUDY1 = short_study1("study1-faults", duration_s=7.0)
 def test_simulated_handshake_stays_a_permutation_under_heavy_faults(tmp_path: Path) -> None:
     path = tmp_path / "s.toml"
     path.write_text(SHORT_STUDY1)
-    sc = load_scenario(str(path))
+    sc = load_scenario(str(path)).with_overrides(assignment="live")  # every trade by messages
     clean, _ = run_batch(sc, list(range(8)))
     faulty, _ = run_batch(sc.with_overrides(loss=0.3, delay_ms=100.0), list(range(8)))
     assert sum(r.swaps for r in clean) > 0  # trades happen: the check is not vacuous

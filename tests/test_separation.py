@@ -219,7 +219,8 @@ def test_an_invalid_setting_names_its_field() -> None:
 
 @pytest.mark.slow
 def test_study1_at_300_ms_collides_without_the_layer_and_not_with_it() -> None:
-    sc = load_scenario("square-to-line").with_overrides(delay_ms=300.0)
+    # Every trade through the handshake ("live"): trades then take a second at 300 ms.
+    sc = load_scenario("square-to-line").with_overrides(delay_ms=300.0, assignment="live")
     seeds = [9, 10, 11]
     with_layer, _ = run_batch(sc, seeds)
     without, _ = run_batch(sc.with_overrides(safety=False), seeds)

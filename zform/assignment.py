@@ -57,6 +57,7 @@ __all__ = [
     "optimal_assignment",
     "owned_slots_are_unique",
     "ownership_violations",
+    "resolved_slot_map",
     "rule_by_name",
     "shape_sum_of_squares",
     "simulate_trades",
@@ -137,6 +138,7 @@ def local_descent(
     assignment: ArrayLike,
     neighbour_mask: ArrayLike | None = None,
     rng: np.random.Generator | None = None,
+    tolerance_m2: float = 0.0,
 ) -> tuple[IntArray, int]:
     """Centralised kinematic replica of Algorithm 2 with the shape points held fixed.
 
@@ -161,6 +163,9 @@ def local_descent(
         Pairs allowed to trade (symmetric; e.g. ``||q_i - q_j|| <= h``).  Default: all.
     rng : numpy Generator, optional
         Selects the random pivot rule.
+    tolerance_m2 : float, m^2
+        A pair trades only if ``v.w < -tolerance_m2``: pairs at ``v.w = 0`` in exact
+        arithmetic then do not trade on one machine's rounding and not on another's.
 
     Returns
     -------
@@ -187,7 +192,7 @@ def local_descent(
     cap = max(1, n * n * n * n)
     while trades < cap:
         prod = _pair_products(qx, slots[sigma])
-        eligible = upper & (prod < 0.0)
+        eligible = upper & (prod < -tolerance_m2)
         if not eligible.any():
             break
         if rng is None:
@@ -200,6 +205,38 @@ def local_descent(
         sigma[i], sigma[j] = sigma[j], sigma[i]
         trades += 1
     return sigma, trades
+
+
+#: Ties of eq. (9) below this, m^2, do not trade when a slot map is resolved from the shapes.
+RESOLVE_TOLERANCE_M2 = 1e-9
+
+
+def resolved_slot_map(previous: ArrayLike, following: ArrayLike) -> IntArray:
+    """The trades of Algorithm 2 that two shapes alone decide, as a slot map.
+
+    At the start of a change every robot sits at its slot of the previous shape and heads
+    for the same slot of the next one, so eq. (9) for every pair depends only on the two
+    shapes' offsets, which every robot knows. Running Algorithm 2 to its end on them
+    (:func:`local_descent` from the identity, steepest pair first, no range limit since no
+    message is needed) gives the same map on every robot; applying it at the change's start
+    is the same as making all those trades at once, which the paper assumes trades take.
+
+    After it no pair has ``v.w < 0`` at b = 0, hence none along the synchronised change,
+    where ``v(b).w = (1 - b) v(0).w + b |w|^2 >= 0``; with both shapes' points at least Δ
+    apart, every pair then stays at least Δ/√2 apart (docs/model.md §8).
+
+    Parameters
+    ----------
+    previous, following : (S, 3|4) arrays, m — slot offsets of the two shapes
+
+    Returns
+    -------
+    (S,) int array: slot k of ``previous`` leads to slot ``map[k]`` of ``following``.
+    """
+    start = _xyz(previous)
+    n = start.shape[0]
+    sigma, _ = local_descent(start, following, np.arange(n), tolerance_m2=RESOLVE_TOLERANCE_M2)
+    return sigma
 
 
 def optimal_assignment(positions: ArrayLike, goals: ArrayLike) -> IntArray:

@@ -68,6 +68,15 @@ class TrajectorySpec:
     speed_factor: float
 
 
+#: ``formation.assignment``: how robots come to own the slots of each new shape.
+#: "local": Algorithm 2; the trades that the shapes alone decide are resolved by every robot
+#: at the change's start, the handshake makes the rest (docs/model.md §8).
+#: "live": Algorithm 2 with every trade made by the handshake, as published.
+#: "optimal": the Hungarian (CAPT) assignment of each new shape (no pairwise trade improves
+#: it); the handshake trades for robots that are off their slots.
+ASSIGNMENT_RULES = ("local", "live", "optimal")
+
+
 @dataclass(frozen=True)
 class FormationSpec:
     """Formation parameters: range h (A3), d_r (A4), Δ (eq. (10)) and the rules in force."""
@@ -76,7 +85,7 @@ class FormationSpec:
     effective_diameter_m: float
     delta_m: float
     confidence: str  # "uniform" | "distance"
-    assignment: str  # "local" | "optimal"
+    assignment: str  # one of ASSIGNMENT_RULES
     progress: str  # "linear" | "constant-snap"
     shapes: tuple[ShapeStep, ...]
     # The paper requires h >= Δ; a scenario may fly below it only by saying so (reported).
@@ -279,7 +288,7 @@ class Scenario:
         if safety is not None:
             s = replace(s, safety=replace(s.safety, enabled=bool(safety)))
         if assignment is not None:
-            _check_choice(s.source, "formation.assignment", assignment, ("local", "optimal"))
+            _check_choice(s.source, "formation.assignment", assignment, ASSIGNMENT_RULES)
             s = replace(s, formation=replace(s.formation, assignment=assignment))
         if speed_factor is not None:
             # The whole mission runs faster: the group trajectory and the shape schedule alike
@@ -563,7 +572,7 @@ def _formation(source: str | None, f: Any, robots: int) -> FormationSpec:
             source, "formation.confidence", f.get("confidence", "uniform"), ("uniform", "distance")
         ),
         assignment=_choice(
-            source, "formation.assignment", f.get("assignment", "local"), ("local", "optimal")
+            source, "formation.assignment", f.get("assignment", "local"), ASSIGNMENT_RULES
         ),
         progress=_choice(
             source, "formation.progress", f.get("progress", "linear"), ("linear", "constant-snap")

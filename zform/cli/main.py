@@ -100,6 +100,7 @@ class Assignment(StrEnum):
     """``zform sim --assignment`` (the scenario's ``formation.assignment``)."""
 
     local = "local"
+    live = "live"
     optimal = "optimal"
 
 
@@ -278,7 +279,9 @@ def sim(
     assignment: Annotated[
         Assignment | None,
         typer.Option(
-            metavar=_choices(Assignment), help="local (Algorithm 2) or optimal (Hungarian)"
+            metavar=_choices(Assignment),
+            help="local (Algorithm 2, trades the shapes decide made at each change's start), "
+            "live (Algorithm 2, every trade by messages) or optimal (Hungarian)",
         ),
     ] = None,
     loss: Annotated[

@@ -280,7 +280,7 @@ class AgentBatch:
         position, velocity = self.estimate_position, self.estimate_velocity
         coefficients, plan_t0 = self._plan
 
-        # Slot map at a transition start (identity for Algorithm 2; Hungarian for "optimal").
+        # Slot map at a transition start (ShapeSchedule.slot_maps: the trades the shapes decide).
         idx = sched.active(tb)
         new_shape = idx > self.shape_index
         if np.any(new_shape):

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from zform.assignment import optimal_assignment, resolved_slot_map
 from zform.planner import FollowerSolver
 from zform.scenario import Scenario
 from zform.shapes import Progress, builtin_shape, progress, progress_derivatives
@@ -76,9 +77,12 @@ class ShapeSchedule:
     kind : Progress
         b(t) profile (linear in the experiments, Sect. V).
     slot_maps : (S, N) int array
-        for the ``optimal`` assignment rule: slot k of shape s-1 maps to slot_maps[s, k] of
-        shape s (Hungarian on the slot offsets, CAPT); the identity for the ``local`` rule,
-        where Algorithm 2 trades fix the assignment on the fly.
+        slot k of shape s-1 leads to slot slot_maps[s, k] of shape s, applied by every robot
+        at the change's start: the trades of Algorithm 2 that the two shapes decide for the
+        ``local`` rule (``zform.assignment.resolved_slot_map``), the Hungarian assignment
+        (CAPT) for ``optimal``, the identity for ``live``, whose trades all go through the
+        handshake. Trades the shapes cannot foresee (a robot off its slot) use the handshake
+        under every rule.
     """
 
     offsets: FloatArray
@@ -98,11 +102,12 @@ class ShapeSchedule:
             Progress.LINEAR if scenario.formation.progress == "linear" else Progress.CONSTANT_SNAP
         )
         maps = np.tile(np.arange(n), (len(shapes), 1))
-        if scenario.formation.assignment == "optimal":
-            from zform.assignment import optimal_assignment
-
-            for s in range(1, len(shapes)):
+        rule = scenario.formation.assignment
+        for s in range(1, len(shapes)):
+            if rule == "optimal":
                 maps[s] = optimal_assignment(offsets[s - 1, :, :3], offsets[s, :, :3])
+            elif rule == "local":
+                maps[s] = resolved_slot_map(offsets[s - 1, :, :3], offsets[s, :, :3])
         return cls(offsets=offsets, starts=starts, ends=ends, kind=kind, slot_maps=maps)
 
     @property

@@ -457,7 +457,9 @@ DESCRIPTIONS = {
     "faults": "The in-process simulator under injected message faults (zform.tooling.faults): "
     "Study 1 (`square-to-line`) over one-way delay x loss, a jitter cell (delay uniform in "
     "50-150 ms) and a burst cell (Gilbert-Elliott, mean run 5 messages) at loss 0.1, and the "
-    "worst cell again on seeds from 10000. " + _FAULT_COLUMNS,
+    "worst cell again on seeds from 10000, then the 300 ms cells at loss 0.1 and 0.3 with "
+    "`assignment = live` (Algorithm 2 with every trade through the handshake, compared with the "
+    "same layer setting's no-fault `local` cell). " + _FAULT_COLUMNS,
     "faults-scenarios": "The other scenarios in the in-process simulator at 0 / 100 / 300 ms "
     "with loss 0.1 (none at 0 ms), as `zform bench faults` does Study 1. " + _FAULT_COLUMNS,
 }

@@ -74,6 +74,10 @@ class Cell:
         return ", ".join(parts)
 
 
+LIVE_CELLS = (Cell(0.1, 300.0), Cell(0.3, 300.0))
+"""Study 1 cells flown again with ``assignment = "live"`` (every trade by messages)."""
+
+
 def study1_cells() -> list[Cell]:
     cells = [Cell(loss, delay) for loss in FAULT_LOSSES for delay in FAULT_DELAYS_MS]
     cells.append(Cell(0.1, 100.0, jitter_ms=50.0))
@@ -84,6 +88,7 @@ def study1_cells() -> list[Cell]:
 def _row(
     scenario: str,
     cell: Cell,
+    assignment: str,
     layer: bool,
     seeds: range,
     results: list[TrialResult],
@@ -100,6 +105,7 @@ def _row(
     row: dict[str, Any] = {
         "scenario": scenario,
         "faults": cell.label,
+        "assignment": assignment,
         "layer": "on" if layer else "off",
         "seeds": f"{seeds.start}-{seeds.stop - 1}",
         "collisions": sum(r.collisions for r in results),
@@ -137,7 +143,12 @@ def _worst_delay(medians: list[float], reference: dict[str, Any] | None) -> floa
 
 
 def _run_cell(
-    base: Scenario, cell: Cell, layer: bool, seeds: range, workers: int
+    base: Scenario,
+    cell: Cell,
+    layer: bool,
+    seeds: range,
+    workers: int,
+    assignment: str | None = None,
 ) -> tuple[list[TrialResult], float]:
     from zform.sim.simulator import run_trials
 
@@ -147,6 +158,7 @@ def _run_cell(
         jitter_ms=cell.jitter_ms,
         burst_messages=cell.burst,
         safety=layer,
+        assignment=assignment,
     )
     results, _, wall = run_trials(sc, len(seeds), seeds.start, workers=workers, record=0)
     return results, wall
@@ -161,11 +173,12 @@ def _sweep(
     seeds = range(seed, seed + trials)
     rows: list[dict[str, Any]] = []
     reference: dict[bool, dict[str, Any]] = {}
+    rule = base.formation.assignment
     for layer in (True, False):
         for cell in cells:
             results, wall = _run_cell(base, cell, layer, seeds, workers)
             ref = reference.get(layer)
-            row = _row(name, cell, layer, seeds, results, wall, ref)
+            row = _row(name, cell, rule, layer, seeds, results, wall, ref)
             if cell.loss == 0.0 and cell.delay_ms == 0.0 and not cell.jitter_ms:
                 reference[layer] = row
             rows.append(row)
@@ -183,12 +196,23 @@ def bench_faults(opts: BenchOptions, *, workers: int = 2) -> dict[str, Any]:
     nofault = next(r for r in layer_rows if r["faults"] == Cell(0.0, 0.0).label)
     from zform.scenario import load_scenario
 
-    seeds = range(FRESH_SEED, FRESH_SEED + trials)
+    nofault_off = next(r for r in rows if r["layer"] == "off" and r["faults"] == nofault["faults"])
+    base = load_scenario("square-to-line")
+    fresh = range(FRESH_SEED, FRESH_SEED + trials)
     for layer in (True, False):
-        results, wall = _run_cell(load_scenario("square-to-line"), cell, layer, seeds, workers)
-        ref = nofault if layer else None
-        rows.append(_row("square-to-line", cell, layer, seeds, results, wall, ref))
+        results, wall = _run_cell(base, cell, layer, fresh, workers)
+        ref = nofault if layer else nofault_off
+        rows.append(_row("square-to-line", cell, "local", layer, fresh, results, wall, ref))
         _log(rows[-1])
+    # Algorithm 2 with every trade through the handshake, at the slowest cells: what the
+    # slot maps resolved from the shapes take away (docs/safety.md §5).
+    seeds = range(0, trials)
+    for layer in (True, False):
+        for live_cell in LIVE_CELLS:
+            results, wall = _run_cell(base, live_cell, layer, seeds, workers, assignment="live")
+            ref = nofault if layer else nofault_off
+            rows.append(_row("square-to-line", live_cell, "live", layer, seeds, results, wall, ref))
+            _log(rows[-1])
     for r in rows:
         r.pop("_medians", None)
     return {"rows": rows, "trials_per_cell": trials, "fresh_seeds_cell": worst["faults"]}
