@@ -91,3 +91,64 @@ def test_study2_error_grows_with_speed_and_stays_bounded() -> None:
     assert fast.rms_shape_error_m > 1.5 * slow.rms_shape_error_m
     assert fast.rms_shape_error_m < 0.3
     assert fast.collisions == 0 and slow.collisions == 0
+
+
+def _children(pid: int) -> list[int]:
+    """Live child processes of ``pid`` (Linux /proc)."""
+    from pathlib import Path
+
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(stat.parent.name))
+    return out
+
+
+def test_sigterm_stops_zform_sim_and_its_workers_at_once() -> None:
+    """A Monte Carlo run stopped by SIGTERM exits 143 within seconds and leaves no worker
+    running the chunks still queued (they would run on for minutes)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "zform", "sim", "square-to-line", "--trials", "400"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 60.0
+        while len(workers := _children(proc.pid)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert len(workers) >= 2, "the workers never started"
+        time.sleep(1.0)  # inside their first chunks
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=10.0) == 128 + signal.SIGTERM
+        end = time.monotonic() + 5.0
+        while any(_children_alive(w) for w in workers) and time.monotonic() < end:
+            time.sleep(0.1)
+        assert not any(_children_alive(w) for w in workers)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+        for w in workers:  # started by this test: never left running
+            if _children_alive(w):
+                os.kill(w, signal.SIGKILL)
+
+
+def _children_alive(pid: int) -> bool:
+    from pathlib import Path
+
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"

@@ -339,6 +339,9 @@ def sim(
     )
     _check_output("--json", json_path)
     _check_output("--plots", plots, folder=True)
+    from zform.runtime.transport import exit_on_signals
+
+    exit_on_signals()  # SIGTERM unwinds like Ctrl-C: the worker processes are stopped
     try:
         with Progress(console=console, transient=True, disable=trials < 2) as bar:
             task = bar.add_task(f"{sc.name}: {trials} trials", total=trials)

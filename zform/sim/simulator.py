@@ -264,6 +264,13 @@ def _worker(args: tuple[Scenario, list[int], int]) -> tuple[list[TrialResult], R
     return run_batch(scenario, seeds, record=record)
 
 
+def _indexed_worker(
+    job: tuple[int, tuple[Scenario, list[int], int]],
+) -> tuple[int, tuple[list[TrialResult], Recording]]:
+    index, args = job
+    return index, _worker(args)
+
+
 def run_trials(
     scenario: Scenario,
     trials: int,
@@ -296,18 +303,13 @@ def run_trials(
             if on_progress:
                 on_progress(done, trials)
     else:
-        import concurrent.futures as cf
         import multiprocessing as mp
 
-        ctx = mp.get_context("fork")
-        with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
-            futures = {
-                pool.submit(_worker, (scenario, c, record if i == 0 else 0)): i
-                for i, c in enumerate(chunks)
-            }
-            for fut in cf.as_completed(futures):
-                i = futures[fut]
-                res, r = fut.result()
+        jobs = [(i, (scenario, c, record if i == 0 else 0)) for i, c in enumerate(chunks)]
+        # A Pool, not a ProcessPoolExecutor: leaving its block on an exception (SIGTERM made
+        # SystemExit, Ctrl-C) terminates the workers instead of running the queued chunks.
+        with mp.get_context("fork").Pool(processes=workers) as pool:
+            for i, (res, r) in pool.imap_unordered(_indexed_worker, jobs):
                 if i == 0:
                     rec = r
                 by_index[i] = res
