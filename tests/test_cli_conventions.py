@@ -420,7 +420,7 @@ class FakeLauncher:
     def stop_all(self) -> None:
         self.stop_calls += 1
 
-    def _report(self) -> dict[str, Any]:
+    def report(self) -> dict[str, Any]:
         return {"scenario": "square-to-line", "partial": True, "runtime": {"pids": {}}}
 
     def discard_workdir(self) -> bool:

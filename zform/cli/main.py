@@ -905,12 +905,12 @@ class UpView:
     def __call__(self) -> RenderableType:
         from rich.spinner import Spinner
 
-        from zform.runtime.status import _table
+        from zform.runtime.status import status_table
 
         live = self.launcher.live
         self.flying = self.flying or bool(live.alive)
         if self.flying:
-            return _table(self.launcher)
+            return status_table(self.launcher)
         exited = [
             f"{name} exited {p.returncode}"
             for name, p in self.launcher.procs.items()
@@ -1069,7 +1069,7 @@ def up(
             # team at the end of the run (idempotent: stopped processes are skipped).
             launcher.stop_all()
             # The world wrote its report so far (marked partial) on its SIGTERM.
-            doc = launcher._report()
+            doc = launcher.report()
             doc.setdefault("partial", True)
     if json_path is not None:
         write_json_atomic(json_path, doc)

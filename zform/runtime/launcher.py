@@ -442,7 +442,7 @@ class Launcher:
             self._wait_agents(AGENT_EXIT_S)
         finally:
             self.stop_all()
-        return self._report()
+        return self.report()
 
     def discard_workdir(self) -> bool:
         """Remove the work folder if this launcher made it (no ``workdir`` was given).
@@ -490,7 +490,9 @@ class Launcher:
             }
         )
 
-    def _report(self) -> dict[str, Any]:
+    def report(self) -> dict[str, Any]:
+        """The team's report: the world's ``report.json`` (as far as it got, marked partial by
+        the world if it was stopped) merged with what the launcher and the agents counted."""
         path = self.workdir / "report.json"
         doc: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {}
         runtime = doc.setdefault("runtime", {})

@@ -11,7 +11,8 @@ from rich.table import Table
 from zform.runtime.launcher import Launcher
 
 
-def _table(launcher: Launcher) -> Table:
+def status_table(launcher: Launcher) -> Table:
+    """One frame of the table: time, safety counts and drops, then a row per agent."""
     live = launcher.live
     table = Table(
         title=f"zform up — t = {live.time:6.2f} s  collisions {live.collisions}  "
@@ -39,5 +40,6 @@ def live_table(launcher: Launcher, *, quiet: bool, console: Console) -> dict[str
     """Run the launcher, refreshing the table a few times a second; returns the report."""
     if quiet or not console.is_terminal:
         return launcher.run()
-    with Live(_table(launcher), console=console, refresh_per_second=4, transient=False) as view:
-        return launcher.run(on_tick=lambda lch: view.update(_table(lch)))
+    first = status_table(launcher)
+    with Live(first, console=console, refresh_per_second=4, transient=False) as view:
+        return launcher.run(on_tick=lambda lch: view.update(status_table(lch)))
