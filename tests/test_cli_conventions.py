@@ -517,3 +517,33 @@ def test_plot_title_counts_trials_in_the_right_number(
     }
     plots.plot_run(tmp_path, "square-to-line", arrays, [])
     assert titles[0] == f"square-to-line: x-y paths of {word}"
+
+
+def test_the_separation_plot_merges_every_agents_activity(tmp_path: Path) -> None:
+    import json
+
+    from zform.cli import plots
+
+    for i, (t0, shift) in enumerate([(0.0, 0.2), (0.025, 0.0), (0.0, 0.0)], start=1):
+        times = [t0 + k * 0.05 for k in range(10)]
+        activity = {
+            "period_s": 0.05,
+            "t": times,
+            "layer_shift_m": [shift if k == 3 else 0.0 for k in range(10)],
+            "hold": [4 if (i == 2 and k >= 5) else 0 for k in range(10)],
+        }
+        (tmp_path / f"agent{i}.json").write_text(json.dumps({"activity": activity}))
+    a = plots.agents_activity(tmp_path, 4)  # robot 4 wrote nothing
+    assert a["layer_shift_m"].shape == (a["activity_time"].size, 1, 4)
+    assert a["layer_shift_m"][3, 0].tolist() == [0.2, 0.0, 0.0, 0.0]
+    assert a["hold"][:, 0, 1].tolist()[-4:] == [4, 4, 4, 4] and a["hold"][:, 0, 3].max() == 0
+    arrays = {
+        "time": np.linspace(0.0, 0.5, 11),
+        "positions": np.arange(11 * 4 * 3, dtype=float).reshape(11, 1, 4, 3),
+        "reference": np.zeros((11, 4)),
+        "desired": np.zeros((11, 1, 4, 4)),
+        **a,
+    }
+    written = plots.plot_run(tmp_path / "out", "square-to-line", arrays, [], 0.7)
+    assert [p.name for p in written] == ["fig5-paths.png", "fig6-shape.png", "separation.png"]
+    assert plots.agents_activity(tmp_path / "out", 4) == {}  # no agent file: no panel

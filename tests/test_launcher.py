@@ -64,7 +64,10 @@ def test_a_passing_zform_up_leaves_no_folder_behind_and_writes_its_outputs(
     assert proc.returncode == 0, proc.stdout + proc.stderr
     doc = json.loads(report.read_text())
     assert_all_gone(doc["runtime"]["pids"].values())
-    assert any(plots.glob("*.png"))  # the recording was read before the folder went
+    # The recording and the agents' activity were read before the folder went.
+    assert {p.name for p in plots.glob("*.png")} == {
+        "fig5-paths.png", "fig6-shape.png", "separation.png"
+    }  # fmt: skip
     assert not [p.name for p in tmp.iterdir() if p.name.startswith("zform-up-")]
 
 

@@ -230,3 +230,35 @@ def test_study1_at_300_ms_collides_without_the_layer_and_not_with_it() -> None:
     assert all(r.converged for r in with_layer)
     assert all(r.swaps > 0 for r in with_layer)  # trades complete at 300 ms
     assert sum(r.safety_interventions for r in with_layer) > 0
+
+
+def test_activity_log_keeps_the_largest_shift_and_hold_of_each_window() -> None:
+    from zform.team.separation import ActivityLog
+
+    log = ActivityLog(2, rate_hz=20.0)
+    rng = np.random.default_rng(1)
+    shifts = rng.uniform(0.0, 0.5, size=(40, 2))
+    holds = rng.integers(0, 5, size=(40, 2))
+    for k in range(40):  # 1 s of 40 Hz replans, two per window
+        log.update(k / 40.0, shifts[k], holds[k])
+    a = log.arrays()
+    assert a["activity_time"].tolist() == pytest.approx([k / 20.0 for k in range(20)])
+    # A sample is taken at the first replan of its window and holds what came before it.
+    assert a["layer_shift_m"][0].tolist() == shifts[0].tolist()
+    for w in range(1, 20):
+        window = slice(2 * w - 1, 2 * w + 1)
+        assert a["layer_shift_m"][w].tolist() == shifts[window].max(axis=0).tolist()
+        assert a["hold"][w].tolist() == holds[window].max(axis=0).tolist()
+    assert log.arrays(slice(1, 2))["layer_shift_m"].shape == (20, 1)
+
+
+@pytest.mark.slow
+def test_the_recording_shows_what_the_layer_did_as_the_trial_counted_it() -> None:
+    sc = load_scenario("square-to-line").with_overrides(delay_ms=300.0, assignment="live")
+    results, rec = run_batch(sc, [9, 10], record=2)
+    a = rec.arrays()
+    assert a["layer_shift_m"].shape == (a["activity_time"].size, 2, 4) == a["hold"].shape
+    for r, result in enumerate(results):
+        assert result.safety_max_shift_m > 0.0
+        assert a["layer_shift_m"][:, r].max() == pytest.approx(result.safety_max_shift_m)
+    assert a["hold"].max() > 0  # robots waited for their trades at 300 ms

@@ -363,7 +363,8 @@ def sim(
     if plots is not None:
         from zform.cli.plots import plot_run
 
-        for p in plot_run(plots, name, rec.arrays(), rec.transitions):
+        diameter = sc.formation.effective_diameter_m
+        for p in plot_run(plots, name, rec.arrays(), rec.transitions, diameter):
             console.print(f"plot written: {p}")
     print_summary(name, summary, Console())
     if summary.collisions > 0 or summary.converged < summary.trials:

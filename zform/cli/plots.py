@@ -5,7 +5,9 @@ Only this module imports matplotlib (with the Agg backend: no display needed).
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -108,13 +110,68 @@ def plot_relative_shape(
     return path
 
 
+def plot_separation(
+    path: Path,
+    time: FloatArray,
+    positions: FloatArray,
+    activity: dict[str, FloatArray],
+    transitions: list[tuple[float, float]],
+    title: str,
+    diameter_m: float | None = None,
+) -> Path:
+    """The separation layer at work, trial 0: the closest pair's distance over time (top),
+    how far the layer moved each robot's plan, with the time any robot held its shape point
+    shaded (bottom).
+
+    positions (S, R, N, 3) at ``time``; ``activity`` as ``ActivityLog.arrays`` with
+    ``layer_shift_m`` and ``hold`` (A, R, N) at ``activity_time`` (A,).
+    """
+    plt = _pyplot()
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    x = positions[:, 0]  # (S, N, 3)
+    gaps = np.linalg.norm(x[:, :, None] - x[:, None, :], axis=-1)
+    n = x.shape[1]
+    gaps[:, np.arange(n), np.arange(n)] = np.inf
+    top.plot(time, gaps.min(axis=(1, 2)), color="k", lw=1.2, label="closest pair")
+    if diameter_m is not None:
+        top.axhline(diameter_m, color="tab:red", ls="--", lw=0.9, label=f"d_r = {diameter_m} m")
+    top.set_ylabel("distance (m)")
+    top.legend(loc="upper right")
+    at = activity["activity_time"]
+    shift = activity["layer_shift_m"][:, 0]  # (A, N)
+    held = np.any(activity["hold"][:, 0] > 0, axis=1)
+    colours = plt.get_cmap("tab10")
+    for i in range(shift.shape[1]):
+        bottom.plot(at, shift[:, i], color=colours(i % 10), lw=1.0, label=f"robot {i + 1}")
+    if np.any(held):
+        bottom.fill_between(
+            at, 0.0, 1.0, where=held, color="0.85", transform=bottom.get_xaxis_transform(),
+            label="a robot holds",
+        )  # fmt: skip
+    bottom.set_ylabel("plan moved by the layer (m)")
+    bottom.set_xlabel("time (s)")
+    bottom.legend(loc="upper right", fontsize="small", ncol=2)
+    for ax in (top, bottom):
+        for t1, t2 in transitions:
+            ax.axvline(t1, color="k", ls=":", lw=0.8)
+            ax.axvline(t2, color="k", ls=":", lw=0.8)
+        ax.grid(True, alpha=0.3)
+    top.set_title(title)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
 def plot_run(
     directory: str | Path,
     scenario: str,
     arrays: dict[str, FloatArray],
     transitions: list[tuple[float, float]],
+    diameter_m: float | None = None,
 ) -> list[Path]:
-    """Write fig5-paths.png and fig6-shape.png into ``directory``; returns the paths."""
+    """Write fig5-paths.png, fig6-shape.png and, when the arrays hold what the separation
+    layer did, separation.png into ``directory``; returns the paths."""
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     if arrays["positions"].size == 0:
@@ -137,6 +194,18 @@ def plot_run(
             f"{scenario}: relative shape",
         ),
     ]
+    if arrays.get("layer_shift_m") is not None and arrays["layer_shift_m"].size:
+        written.append(
+            plot_separation(
+                out / "separation.png",
+                arrays["time"],
+                arrays["positions"],
+                arrays,
+                transitions,
+                f"{scenario}: separation layer",
+                diameter_m,
+            )
+        )
     return written
 
 
@@ -146,5 +215,39 @@ def plot_recording(directory: str | Path, scenario: str, npz_path: Path, sc: obj
         return []
     data = np.load(npz_path)
     arrays = {k: data[k] for k in ("time", "positions", "desired", "reference")}
+    arrays.update(agents_activity(Path(npz_path).parent, int(sc.robots)))  # type: ignore[attr-defined]
     transitions = [(s.start_s, s.start_s + s.duration_s) for s in sc.transitions]  # type: ignore[attr-defined]
-    return plot_run(directory, scenario, arrays, transitions)
+    diameter = float(sc.formation.effective_diameter_m)  # type: ignore[attr-defined]
+    return plot_run(directory, scenario, arrays, transitions, diameter)
+
+
+def agents_activity(workdir: Path, robots: int) -> dict[str, FloatArray]:
+    """What each agent's separation layer did (``activity`` of ``agent<i>.json`` in
+    ``workdir``) on one time grid: ``activity_time`` (A,), ``layer_shift_m`` and ``hold``
+    (A, 1, N); robots without a file are zeros. Empty when no agent wrote one."""
+    import json
+
+    series: dict[int, dict[str, Any]] = {}
+    for i in range(1, robots + 1):
+        try:
+            doc = json.loads((workdir / f"agent{i}.json").read_text())
+        except (OSError, ValueError):
+            continue
+        act = doc.get("activity") if isinstance(doc, dict) else None
+        if isinstance(act, dict) and act.get("t"):
+            series[i] = act
+    if not series:
+        return {}
+    period = min(float(a["period_s"]) for a in series.values())
+    start = min(float(a["t"][0]) for a in series.values())
+    end = max(float(a["t"][-1]) for a in series.values())
+    grid = start + period * np.arange(math.floor((end - start) / period + 1e-6) + 1.0)
+    shift = np.zeros((grid.size, 1, robots))
+    hold = np.zeros((grid.size, 1, robots))
+    for i, act in series.items():
+        # A sample is taken at the first replan at or after its tick: it belongs to that tick.
+        ticks = np.floor((np.asarray(act["t"]) - start) / period + 1e-6).astype(int)
+        at = np.clip(ticks, 0, grid.size - 1)
+        np.maximum.at(shift[:, 0, i - 1], at, np.asarray(act["layer_shift_m"], dtype=float))
+        np.maximum.at(hold[:, 0, i - 1], at, np.asarray(act["hold"], dtype=float))
+    return {"activity_time": grid, "layer_shift_m": shift, "hold": hold}

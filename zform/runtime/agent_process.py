@@ -417,6 +417,13 @@ class AgentProcess:
             doc = self.stats.to_json(self.drops.snapshot())
             doc["faults"] = self.transport.fault_stats()
             doc["separation"] = self.core.safety.row(0)
+            act = self.core.activity.arrays()
+            doc["activity"] = {  # what the layer and the holds did over time (plots)
+                "period_s": self.core.activity.period_s,
+                "t": [round(float(v), 4) for v in act["activity_time"]],
+                "layer_shift_m": [round(float(v), 4) for v in act["layer_shift_m"][:, 0]],
+                "hold": [int(v) for v in act["hold"][:, 0]],
+            }
             # Best effort at exit: a full disk must not turn a clean stop into a crash.
             with contextlib.suppress(OSError):
                 write_json_atomic(self.stats_path, doc)

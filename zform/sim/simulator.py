@@ -47,6 +47,9 @@ class Recording:
     desired: list[FloatArray] = field(default_factory=list)  # each (R, N, 4): g + q_i
     reference: list[FloatArray] = field(default_factory=list)  # each (4,): g(t)
     transitions: list[tuple[float, float]] = field(default_factory=list)
+    # The separation layer and the holds at ACTIVITY_HZ (team.separation.ActivityLog):
+    # activity_time (A,), layer_shift_m and hold (A, R, N).
+    activity: dict[str, FloatArray] = field(default_factory=dict)
 
     def arrays(self) -> dict[str, FloatArray]:
         return {
@@ -54,6 +57,7 @@ class Recording:
             "positions": np.asarray(self.positions),
             "desired": np.asarray(self.desired),
             "reference": np.asarray(self.reference),
+            **self.activity,
         }
 
 
@@ -239,6 +243,11 @@ def run_batch(
         )
         for i in range(trials)
     ]
+    if record:
+        activity = agents.activity.arrays(slice(0, record * n))
+        for key in ("layer_shift_m", "hold"):
+            activity[key] = activity[key].reshape(-1, record, n)
+        rec.activity = activity
     return results, rec
 
 

@@ -56,6 +56,7 @@ from zform.team.broadcast import (
 )
 from zform.team.schedule import ShapeSchedule, project_trajectory
 from zform.team.separation import (
+    ActivityLog,
     AssumptionMonitor,
     LayerCounters,
     Neighbours,
@@ -226,6 +227,7 @@ class AgentBatch:
         self.separation = SeparationLayer(config.separation, self.solver)
         self._continuations: dict[int, FloatArray] = {}
         self.safety = LayerCounters.zeros(b)
+        self.activity = ActivityLog(b)  # what the layer and the holds did over time (plots)
         self.assumptions = AssumptionMonitor(
             config.separation, b, senders, config.order, config.horizon_s, config.plan_period_s
         )
@@ -450,6 +452,8 @@ class AgentBatch:
         )
         alpha = outcome.coefficients
         self.safety.record(outcome, self.alive, cfg.plan_period_s)
+        shifted_by = np.where(outcome.filtered & self.alive, outcome.shift_m, 0.0)
+        self.activity.update(t, shifted_by, np.where(self.alive, self.hold_level, 0))
         self.assumptions.check(
             t, latest, keep_apart & self.alive[:, None], own[0, :, :3], position, self.safety
         )

@@ -495,3 +495,45 @@ class AssumptionMonitor:
         )
         self._t0 = np.where(held, latest.t0, self._t0)
         self._seq = np.where(held, latest.seq, self._seq)
+
+
+ACTIVITY_HZ = 20.0
+"""Rate of :class:`ActivityLog`'s samples (the simulator's recording rate)."""
+
+
+class ActivityLog:
+    """What the layer and the holds did over time, per robot (B,), for plots.
+
+    Each sample covers the replans since the previous one: the largest distance the layer
+    moved a plan (m, 0 where it kept the QP's) and the highest hold level broadcast (0: none;
+    1..MAX_HOLD_HOPS near a dead robot; above: waiting for a trade).
+    """
+
+    def __init__(self, b: int, rate_hz: float = ACTIVITY_HZ) -> None:
+        self.period_s = 1.0 / rate_hz
+        self.times: list[float] = []
+        self.shift_m: list[FloatArray] = []
+        self.hold: list[IntArray] = []
+        self._next = -math.inf
+        self._shift = np.zeros(b)
+        self._hold = np.zeros(b, dtype=np.int64)
+
+    def update(self, t: float, shift_m: FloatArray, hold: IntArray) -> None:
+        """One replan at t: the layer's shift of each robot's plan and its hold level."""
+        self._shift = np.maximum(self._shift, shift_m)
+        self._hold = np.maximum(self._hold, hold)
+        if t >= self._next - 1e-6 * self.period_s:  # a replan exactly on a tick opens it
+            self.times.append(t)
+            self.shift_m.append(self._shift)
+            self.hold.append(self._hold)
+            self._shift = np.zeros_like(self._shift)
+            self._hold = np.zeros_like(self._hold)
+            self._next = (math.floor(t / self.period_s + 1e-9) + 1) * self.period_s
+
+    def arrays(self, rows: slice | None = None) -> dict[str, FloatArray]:
+        """``activity_time`` (S,), ``layer_shift_m`` and ``hold`` (S, B') of ``rows``."""
+        pick = slice(None) if rows is None else rows
+        b = self._shift.shape[0]
+        shift = np.asarray(self.shift_m).reshape(-1, b)[:, pick]
+        hold = np.asarray(self.hold, dtype=np.float64).reshape(-1, b)[:, pick]
+        return {"activity_time": np.asarray(self.times), "layer_shift_m": shift, "hold": hold}
