@@ -80,3 +80,20 @@ def test_a_point_held_past_the_end_of_its_change_goes_on_without_jumping() -> No
     np.testing.assert_allclose(sched.advance(mid, goal, end + 0.35, end + 0.6), later, atol=1e-12)
     # And it arrives (1.5 m at 0.8 m/s, before the next change starts at 7 s).
     np.testing.assert_allclose(sched.advance(q, goal, end + 0.1, end + 1.99), goal, atol=1e-12)
+
+
+def test_relabel_follows_the_slot_maps_of_every_change_in_between() -> None:
+    from zform.scenario import load_scenario
+
+    sched = ShapeSchedule.from_scenario(load_scenario("helix-12"))
+    m1, m2 = sched.slot_maps[1], sched.slot_maps[2]
+    slots = np.array([0, 5, 11, -1])
+    assert sched.relabel(slots, np.zeros(4, int), np.zeros(4, int)).tolist() == slots.tolist()
+    assert sched.relabel(slots, np.zeros(4, int), np.ones(4, int)).tolist() == [
+        int(m1[0]), int(m1[5]), int(m1[11]), -1
+    ]
+    two = sched.relabel(slots, np.zeros(4, int), np.full(4, 2))
+    assert two.tolist() == [int(m2[m1[0]]), int(m2[m1[5]]), int(m2[m1[11]]), -1]
+    # Per element: each slot from its own shape.
+    mixed = sched.relabel(np.array([3, 3]), np.array([0, 1]), np.array([2, 2]))
+    assert mixed.tolist() == [int(m2[m1[3]]), int(m2[3])]

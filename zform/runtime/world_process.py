@@ -599,18 +599,21 @@ class WorldProcess:
 
     def _metrics(self, t: float) -> None:
         des, flying = self._desired(t)
-        with self._lock:
-            live_slots = [
-                m.slot for r, m in self._plans.items() if r in self._alive and m.slot >= 0
-            ]
-        # The assignment must stay a permutation at every instant (docs/model.md §8).
-        if len(live_slots) != len(set(live_slots)):
-            self.stats.slot_conflicts += 1
-        slots = np.full(self.n, -1, dtype=np.int64)
+        # Each robot's slot in the numbering of the shape in force now: a plan sent before a
+        # change's start numbers the slots of the shape before it.
+        raw = np.full(self.n, -1, dtype=np.int64)
+        since = np.zeros(self.n, dtype=np.int64)
         with self._lock:
             for r, m in self._plans.items():
                 if 1 <= r <= self.n and r in self._alive:
-                    slots[r - 1] = m.slot
+                    raw[r - 1] = m.slot
+                    since[r - 1] = self.schedule.active(m.t0)
+        now = np.full(self.n, self.schedule.active(t), dtype=np.int64)
+        slots = self.schedule.relabel(raw, since, now)
+        # The assignment must stay a permutation at every instant (docs/model.md §8).
+        owned = slots[slots >= 0]
+        if owned.size != np.unique(owned).size:
+            self.stats.slot_conflicts += 1
         g = self.trajectory.evaluate(t)[:3]
         self.progress.update(
             t,

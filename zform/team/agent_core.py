@@ -17,7 +17,7 @@ Per robot and per call:
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -286,10 +286,16 @@ class AgentBatch:
         idx = sched.active(tb)
         new_shape = idx > self.shape_index
         if np.any(new_shape):
-            owned = new_shape & (self.slot >= 0)
-            self.slot[owned] = sched.slot_maps[idx[owned], self.slot[owned]]
-            self.shape_index = np.maximum(self.shape_index, idx)
-            self.trade = _with_slot(self.trade, self.slot)
+            # Every slot number this robot holds, its own and those of a trade under way,
+            # moves to the new shape's numbering together (the handshake goes on unchanged).
+            until = np.maximum(self.shape_index, idx)
+            relabel = lambda v: sched.relabel(v, self.shape_index, until)  # noqa: E731
+            self.slot = relabel(self.slot)
+            self.trade = replace(
+                self.trade, slot=self.slot.copy(), give=relabel(self.trade.give),
+                take=relabel(self.trade.take),
+            )  # fmt: skip
+            self.shape_index = until
 
         # Near a dead robot still in the air: hold where the plan is now (see docstring).
         # A holding robot no longer follows the schedule the others assume (Algorithm 2's
@@ -335,14 +341,10 @@ class AgentBatch:
         self.shape_point, self.shape_time = q, tb
 
         # Neighbours' shape points at t from their broadcast ones (eq. (8) is common knowledge).
+        # A message sent before a change's start numbers the slots of the shape before it.
         sender_idx = sched.active(latest.t0)
-        slot_j = np.where(
-            (sender_idx < idx[:, None]) & (latest.slot >= 0),
-            sched.slot_maps[
-                np.broadcast_to(idx[:, None], latest.slot.shape), np.clip(latest.slot, 0, None)
-            ],
-            latest.slot,
-        )
+        now_idx = np.broadcast_to(idx[:, None], latest.slot.shape)
+        slot_j = sched.relabel(latest.slot, sender_idx, now_idx)
         slot_goal_j = sched.goal(
             np.broadcast_to(idx[:, None], slot_j.shape), slot_j, hold=latest.shape_point
         )
@@ -561,16 +563,20 @@ class AgentBatch:
         off_goal = np.linalg.norm(goal[:, :3] - q[:, :3], axis=1) > OFF_GOAL_M
         moving = self.schedule.in_transition(np.full(self.size, t)) | off_goal
         may_propose = moving & self.alive & ~self.hazard
+        # Slot numbers heard are moved to this robot's shape (ShapeSchedule.relabel).
+        sender_idx = self.schedule.active(latest.t0)
+        now_idx = np.broadcast_to(self.shape_index[:, None], latest.slot.shape)
+        relabel = lambda v: self.schedule.relabel(v, sender_idx, now_idx)  # noqa: E731
         tv = TradeView(
             valid=usable & (latest.role != ROLE_VIRTUAL),
             alive=view.alive,
             # A dead robot owns nothing (its last message is kept for the handshake rules).
-            slot=np.where(view.alive, latest.slot, -1),
+            slot=np.where(view.alive, relabel(latest.slot), -1),
             phase=latest.trade_phase,
             partner=latest.trade_partner,
             epoch=latest.trade_epoch,
-            give=latest.trade_give,
-            take=latest.trade_take,
+            give=relabel(latest.trade_give),
+            take=relabel(latest.trade_take),
             want=want,
         )
         before = self.trade.trades
@@ -649,12 +655,6 @@ class AgentBatch:
             self.config.vehicle,
             self.config.gains,
         )
-
-
-def _with_slot(state: TradeState, slot: IntArray) -> TradeState:
-    from dataclasses import replace
-
-    return replace(state, slot=slot.copy())
 
 
 def virtual_leader_broadcast(

@@ -110,6 +110,23 @@ class ShapeSchedule:
                 maps[s] = resolved_slot_map(offsets[s - 1, :, :3], offsets[s, :, :3])
         return cls(offsets=offsets, starts=starts, ends=ends, kind=kind, slot_maps=maps)
 
+    def relabel(
+        self, slot: NDArray[np.int64], since: NDArray[np.int64], until: NDArray[np.int64]
+    ) -> NDArray[np.int64]:
+        """Slot numbers of shape ``since`` as the same slots of shape ``until`` (>= since):
+        the slot maps of every change started in between, in order; -1 stays -1.
+
+        A slot number means nothing without its shape: a message sent before a change's
+        start names the slots of the shape before it (a trade, an ownership check)."""
+        out = np.asarray(slot, dtype=np.int64).copy()
+        since = np.broadcast_to(np.asarray(since), out.shape)
+        until = np.broadcast_to(np.asarray(until), out.shape)
+        for k in range(1, self.offsets.shape[0]):
+            step = (since < k) & (k <= until) & (out >= 0)
+            if np.any(step):
+                out[step] = self.slot_maps[k, out[step]]
+        return out
+
     @property
     def slots(self) -> int:
         return int(self.offsets.shape[1])
