@@ -602,14 +602,14 @@ class WorldProcess:
         # Each robot's slot in the numbering of the shape in force now: a plan sent before a
         # change's start numbers the slots of the shape before it.
         raw = np.full(self.n, -1, dtype=np.int64)
-        since = np.zeros(self.n, dtype=np.int64)
+        sent = np.zeros(self.n)
         with self._lock:
             for r, m in self._plans.items():
                 if 1 <= r <= self.n and r in self._alive:
                     raw[r - 1] = m.slot
-                    since[r - 1] = self.schedule.active(m.t0)
+                    sent[r - 1] = m.t0
         now = np.full(self.n, self.schedule.active(t), dtype=np.int64)
-        slots = self.schedule.relabel(raw, since, now)
+        slots = self.schedule.relabel(raw, self.schedule.active(sent), now)
         # The assignment must stay a permutation at every instant (docs/model.md §8).
         owned = slots[slots >= 0]
         if owned.size != np.unique(owned).size:

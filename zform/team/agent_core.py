@@ -465,7 +465,10 @@ class AgentBatch:
         )
 
         # Algorithm 2 with the two-sided handshake (zform.assignment).
-        self._trade(t, view, latest, usable, in_range, q, trade_goal, q_j, trade_goal_j)
+        self._trade(
+            t, view, latest, usable, in_range, q, trade_goal, q_j, trade_goal_j,
+            slot_j, sender_idx,
+        )  # fmt: skip
 
         self.seq += 1
         return self.broadcast(position, velocity)
@@ -544,7 +547,11 @@ class AgentBatch:
         goal: FloatArray,
         q_j: FloatArray,
         goal_j: FloatArray,
+        slot_j: IntArray,
+        sender_idx: IntArray,
     ) -> None:
+        """Algorithm 2's handshake step. ``slot_j`` (B, K) are the neighbours' slots in this
+        robot's shape and ``sender_idx`` (B, K) the shape each message numbers its slots in."""
         v = q_j[..., :3] - q[:, None, :3]
         w = goal_j[..., :3] - goal[:, None, :3]
         score = np.einsum("bka,bka->bk", v, w)  # eq. (9): trade iff v_ij . w_ij < 0
@@ -564,14 +571,13 @@ class AgentBatch:
         moving = self.schedule.in_transition(np.full(self.size, t)) | off_goal
         may_propose = moving & self.alive & ~self.hazard
         # Slot numbers heard are moved to this robot's shape (ShapeSchedule.relabel).
-        sender_idx = self.schedule.active(latest.t0)
-        now_idx = np.broadcast_to(self.shape_index[:, None], latest.slot.shape)
+        now_idx = np.broadcast_to(self.shape_index[:, None], slot_j.shape)
         relabel = lambda v: self.schedule.relabel(v, sender_idx, now_idx)  # noqa: E731
         tv = TradeView(
             valid=usable & (latest.role != ROLE_VIRTUAL),
             alive=view.alive,
             # A dead robot owns nothing (its last message is kept for the handshake rules).
-            slot=np.where(view.alive, relabel(latest.slot), -1),
+            slot=np.where(view.alive, slot_j, -1),
             phase=latest.trade_phase,
             partner=latest.trade_partner,
             epoch=latest.trade_epoch,
