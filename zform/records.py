@@ -19,7 +19,7 @@ import subprocess
 import sys
 import tempfile
 from collections.abc import Callable
-from dataclasses import dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from types import UnionType
 from typing import Any, BinaryIO, Union, get_args, get_origin, get_type_hints
@@ -56,14 +56,7 @@ class Provenance:
     command: tuple[str, ...]
 
     def to_json(self) -> dict[str, Any]:
-        return {
-            "zform_version": self.zform_version,
-            "git_commit": self.git_commit,
-            "scenario": self.scenario,
-            "scenario_sha256": self.scenario_sha256,
-            "seeds": list(self.seeds),
-            "command": list(self.command),
-        }
+        return {**asdict(self), "seeds": list(self.seeds), "command": list(self.command)}
 
 
 def scenario_hash(scenario: Scenario) -> str:
