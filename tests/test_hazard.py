@@ -15,6 +15,7 @@ import pytest
 from zform.scenario import load_scenario
 from zform.team.agent_core import AgentBatch
 from zform.team.broadcast import NeighbourView, PlanBroadcast
+from zform.team.hazard import unpiloted_obstacles
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.team.setup import agent_config, initial_slots
 from zform.vehicle.params import load_vehicle
@@ -155,3 +156,79 @@ def test_the_world_measures_a_holding_robot_against_where_its_schedule_is() -> N
     q2 = sched.advance(q1, line_point, start + 1.0, start + 2.0)
     np.testing.assert_allclose(des[3], g(start + 2.0)[:3] + q2[:3], atol=1e-12)
     assert np.linalg.norm(q2[:3] - q1[:3]) > 0.5  # well away from the frozen point
+
+
+# ------------------------------------------------------------------ the obstacles (team.hazard)
+def _present(team) -> tuple[np.ndarray, NeighbourView]:
+    """Robots 2-4 hold every robot's plan, and every robot is present."""
+    robots, sent = team
+    view = _view(sent, 3)
+    view.alive[:] = view.valid
+    return robots.robot_ids, view
+
+
+def test_a_present_robot_piloted_is_no_obstacle_however_long_it_is_silent(team):
+    ids, view = _present(team)
+    assert not unpiloted_obstacles(view, ids).flying_dead.any()
+
+
+def test_a_robot_gone_or_unpiloted_is_an_obstacle_until_it_lands(team):
+    ids, view = _present(team)
+    unpiloted = np.zeros((3, 5), dtype=bool)
+    unpiloted[:, 3] = True  # robot 3's failsafe is on
+    view.alive[:, DEAD] = False  # robot 1's agent is gone
+    seen = np.full((3, 5, 3), np.nan)
+    seen[:, 3] = [1.0, 2.0, 0.5]
+    out = unpiloted_obstacles(view, ids, unpiloted, seen)
+    # Robot 3 (row 1) is not its own obstacle; the virtual leader (sender 0) never is one.
+    expected = np.zeros((3, 5), dtype=bool)
+    expected[:, [DEAD, 3]] = True
+    expected[1, 3] = False
+    assert out.flying_dead.tolist() == expected.tolist()
+    np.testing.assert_array_equal(out.position[0, 3], [1.0, 2.0, 0.5])
+    assert np.isnan(out.position[:, DEAD]).all()  # not seen: its last broadcast stands in
+    landed = np.zeros((3, 5), dtype=bool)
+    landed[:, [DEAD, 3]] = True
+    assert not unpiloted_obstacles(view, ids, unpiloted, seen, landed).flying_dead.any()
+
+
+def test_a_robot_whose_plan_is_not_held_is_no_obstacle(team):
+    ids, view = _present(team)
+    view.alive[:, DEAD] = False
+    view.valid[:, DEAD] = False
+    assert not unpiloted_obstacles(view, ids).flying_dead.any()
+
+
+def test_the_simulator_holds_robots_near_a_vehicle_its_failsafe_flies() -> None:
+    """zform sim runs the classification from its world's failsafe: when robot 1's commands
+    stop reaching its vehicle (its agent still broadcasting), the failsafe takes over after
+    the command timeout and the robots near it hold, as the agent processes would."""
+    from zform.sim import simulator
+
+    sc = load_scenario("leader-follow")
+    stop_s = 2.0
+    apply = simulator.WorldBatch.apply
+    seen: list[tuple[float, int]] = []
+    classify = simulator._obstacles
+
+    def apply_except_robot_1(world, command, mask=None):
+        mask = np.ones(world.size, dtype=bool) if mask is None else mask.copy()
+        mask[0] &= world.time < stop_s
+        apply(world, command, mask)
+
+    def counted(view, robot_ids, world, trials, n):
+        out = classify(view, robot_ids, world, trials, n)
+        seen.append((world.time, int(out.flying_dead.sum())))
+        return out
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(simulator.WorldBatch, "apply", apply_except_robot_1)
+        mp.setattr(simulator, "_obstacles", counted)
+        _, rec = simulator.run_batch(sc, [0], record=1)
+    timeout = sc.control.command_timeout_s
+    assert all(k == 0 for t, k in seen if t < stop_s + timeout)
+    assert max(k for t, k in seen) == 3  # robots 2-4 each hear of robot 1's failsafe
+    hold = rec.activity["hold"]  # (A, 1, N)
+    after = rec.activity["activity_time"] > stop_s + timeout
+    assert hold[after][:, 0, 1:].max() >= 1  # a robot near it held
+    assert hold[~after].max() == 0

@@ -82,6 +82,7 @@ from zform.runtime.wire import build_view, plan_message
 from zform.runtime.worker import LatestRequestWorker
 from zform.scenario import Scenario
 from zform.team.agent_core import MAX_HOLD_HOPS, AgentBatch, virtual_leader_broadcast, yaw_of
+from zform.team.hazard import unpiloted_obstacles
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.team.setup import agent_config, initial_slots
 from zform.team.zones import Zone, ZoneGrid, update_zones
@@ -89,7 +90,6 @@ from zform.vehicle.params import load_vehicle
 
 EPS_S = 1e-6
 SCOPED_FORGET_S = 1.5  # a live robot unheard this long has left our zones (lease: 0.5 s)
-HAZARD_SILENCE_S = 0.15  # 6 plan periods with no plan heard: treat the peer as an obstacle
 # A plan may be stamped this far ahead of our clock (the latest pose's time), s: a starved
 # agent's clock lags the team's by its stall, and a real plan must not be refused for it.
 PLAN_STAMP_AHEAD_S = 0.25
@@ -266,10 +266,10 @@ class AgentProcess:
             scenario.robots + 1,
         )
         self.senders = scenario.robots + 1
+        self._own_id = np.array([robot_id])
         self._team = set(range(1, scenario.robots + 1))
         self._lock = threading.Lock()
         self._latest: dict[int, PlanMessage] = {}
-        self._heard_at: dict[int, float] = {}  # when each sender's last plan was accepted, s
         self._sim_time = 0.0  # time of the latest pose, s (the team's clock)
         self._alive: set[int] = set()
         self._landed: set[int] = set()
@@ -453,7 +453,6 @@ class AgentProcess:
             if sender != 0 and sender in self._latest:
                 self.stats.plans_missed += skipped
             self._latest[sender] = msg
-            self._heard_at[sender] = now
             self.stats.plans_received += 1
 
     def _on_status(self, key: str, payload: bytes) -> None:
@@ -670,34 +669,36 @@ class AgentProcess:
                     if t - self._latest[k].t0 > SCOPED_FORGET_S:
                         del self._latest[k]
             latest = dict(self._latest)
-            heard_at = dict(self._heard_at)
             landed = set(self._landed)
             unpiloted = dict(self._unpiloted)
         view = build_view(
-            latest, alive, self.senders, self.config.order, now=t, stale_s=self.config.stale_s
+            latest,
+            alive,
+            self.senders,
+            self.config.order,
+            now=t,
+            stale_s=self.config.stale_s,
         )
-        # Dead robots whose vehicles the world still reports in the air are obstacles; a
-        # robot silent for HAZARD_SILENCE_S counts before its lease runs out (a stopped peer
-        # keeps flying its failsafe where it stopped, across the others' paths).
-        # Where they are now: the world's mocap position while it reports one, else their
-        # last broadcast (the world's 10 Hz status lags a fresh death by up to 0.1 s).
-        flying_dead = np.zeros((1, self.senders), dtype=bool)
-        dead_at = np.full((1, self.senders, 3), np.nan)
-        for k, m in latest.items():
-            # Silent: nothing heard from it for a while (by when its plans arrived, not by
-            # their stamps: on a slow link every plan is old when it arrives).
-            silent = t - heard_at.get(k, m.t0) > HAZARD_SILENCE_S
-            if 0 < k < self.senders and (k not in alive or silent) and k not in landed:
-                flying_dead[0, k] = True
-                if k in unpiloted:
-                    dead_at[0, k] = unpiloted[k]
+        # Robots whose vehicles fly with no agent piloting them are obstacles
+        # (zform.team.hazard), where the world last saw them (its 10 Hz status lags a fresh
+        # death: until it says, their last broadcast).
+        senders = [k for k in unpiloted if 0 < k < self.senders]
+        is_unpiloted = np.zeros((1, self.senders), dtype=bool)
+        is_unpiloted[0, senders] = True
+        unpiloted_at = np.full((1, self.senders, 3), np.nan)
+        for k in senders:
+            unpiloted_at[0, k] = unpiloted[k]
+        is_landed = np.zeros((1, self.senders), dtype=bool)
+        is_landed[0, [k for k in landed if 0 < k < self.senders]] = True
+        obstacles = unpiloted_obstacles(view, self._own_id, is_unpiloted, unpiloted_at, is_landed)
+        flying_dead = obstacles.flying_dead
         # At control priority under SCHED_FIFO, a running replan is never preempted by the
         # control loops (its own process's and other robots') that wake meanwhile: it lets
         # them run before and after its longest piece, the solve (`zform bench runtime`
         # compares replans at and below control priority).
         if self._cede_cpu:
             os.sched_yield()
-        out = self.core.plan(t, view, flying_dead, dead_at)
+        out = self.core.plan(t, view, flying_dead, obstacles.position)
         if self._cede_cpu:
             os.sched_yield()
         yaw = float(yaw_of(self.core.attitude)[0])

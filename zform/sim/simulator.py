@@ -22,7 +22,8 @@ from zform.scenario import Scenario
 from zform.sim.bus import MemoryBus, TrialStreams
 from zform.sim.handshake import HandshakeMonitor
 from zform.team.agent_core import AgentBatch, virtual_leader_broadcast
-from zform.team.broadcast import PlanBroadcast
+from zform.team.broadcast import NeighbourView, PlanBroadcast
+from zform.team.hazard import Obstacles, unpiloted_obstacles
 from zform.team.outcome import TrialResult
 from zform.team.progress import CONVERGED_TOLERANCE_M, ShapeProgress
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
@@ -148,7 +149,8 @@ def run_batch(
                 out = agents.broadcast()
             else:
                 before = agents.trade
-                out = agents.plan(t, view)
+                obstacles = _obstacles(view, robot_ids, world, trials, n)
+                out = agents.plan(t, view, obstacles.flying_dead, obstacles.position)
                 handshakes.update(t, before, agents.trade)
             leader = virtual_leader_broadcast(traj, agents.solver, t, plan_seq, (trials, 1))
             msgs = _concat_senders(leader, out.reshaped((trials, n)))
@@ -327,3 +329,20 @@ def run_trials(
                     on_progress(done, trials)
     results = [r for i in sorted(by_index) for r in by_index[i]]
     return results, rec, time.perf_counter() - start
+
+
+def _obstacles(
+    view: NeighbourView, robot_ids: NDArray[np.int64], world: WorldBatch, trials: int, n: int
+) -> Obstacles:
+    """The robots' obstacles (zform.team.hazard) from the world's failsafe state, as the
+    world process reports it: every receiver of a trial hears of every vehicle of it."""
+    senders = np.zeros((trials, n + 1), dtype=bool)
+    senders[:, 1:] = (world.failsafe != 0).reshape(trials, n) & ~world.landed.reshape(trials, n)
+    unpiloted = np.repeat(senders, n, axis=0)
+    at = np.full((trials, n + 1, 3), np.nan)
+    at[:, 1:] = world.state.position.reshape(trials, n, 3)
+    landed = np.zeros((trials, n + 1), dtype=bool)
+    landed[:, 1:] = world.landed.reshape(trials, n)
+    return unpiloted_obstacles(
+        view, robot_ids, unpiloted, np.repeat(at, n, axis=0), np.repeat(landed, n, axis=0)
+    )
