@@ -16,7 +16,6 @@ from zform.runtime.roundtrip import (
     STALLS_KEPT,
     RoundTripMeter,
     StallLog,
-    StolenTime,
     cpu_by_role,
     cpu_seconds,
     thread_cpu_seconds,
@@ -119,64 +118,31 @@ def test_peak_memory_is_the_processs_own() -> None:
     assert after - before >= 140.0  # the child's own 150 MB
 
 
-class _FakeSteal(StolenTime):
-    """Stolen time set by the test, s."""
-
-    def __init__(self) -> None:
-        self.now: float | None = 10.0
-
-    def seconds(self) -> float | None:
-        return self.now
-
-
-def test_a_stall_is_one_run_of_late_frames_with_the_time_stolen_around_it() -> None:
-    steal = _FakeSteal()
-    log = StallLog(steal)
-    steal.now = 10.5  # stolen before this mark: not the stall's
-    log.mark()
+def test_a_stall_is_one_run_of_late_frames() -> None:
+    log = StallLog()
     log.on_time()
-    steal.now = 10.54  # 40 ms stolen: the host took the CPUs
     log.late(1.0, 0.030)
-    log.mark()  # a mark while late does not move the window
-    steal.now = 10.56
     log.late(1.0067, 0.012)
     log.on_time()
-    log.late(2.0, 0.008)  # a second stall, nothing stolen since the first one's window
+    log.late(2.0, 0.008)  # a second stall
     doc = log.to_json()
-    assert doc["count"] == 2 and doc["steal_ms"] == pytest.approx(560.0)
+    assert doc["count"] == 2
     first, second = doc["listed"]
-    assert first["t"] == 1.0 and first["frames_late"] == 2 and first["behind_ms"] == 30.0
-    assert first["steal_ms"] == pytest.approx(60.0)
-    assert second["frames_late"] == 1 and second["steal_ms"] == pytest.approx(60.0)
-    assert first["window_ms"] >= 0.0
+    assert first == {"t": 1.0, "frames_late": 2, "behind_ms": 30.0}
+    assert second == {"t": 2.0, "frames_late": 1, "behind_ms": 8.0}
     # The report holds copies: a stall going on does not change a report being written.
     log.late(2.0067, 0.02)
     assert doc["listed"][1]["frames_late"] == 1
     json.dumps(doc)
 
 
-def test_stalls_listed_are_capped_and_counted_and_unknown_steal_is_none() -> None:
-    steal = _FakeSteal()
-    steal.now = None  # a kernel that does not say
-    log = StallLog(steal)
+def test_stalls_listed_are_capped_and_counted() -> None:
+    log = StallLog()
     for k in range(STALLS_KEPT + 5):
         log.late(float(k), 0.01)
         log.on_time()
     doc = log.to_json()
     assert doc["count"] == STALLS_KEPT + 5 and len(doc["listed"]) == STALLS_KEPT
-    assert doc["steal_ms"] is None and "steal_ms" not in doc["listed"][0]
-
-
-def test_stolen_time_of_this_machine_never_goes_back() -> None:
-    stolen = StolenTime()
-    try:
-        a = stolen.seconds()
-        b = stolen.seconds()
-        if a is not None:  # Linux: /proc/stat has the steal column
-            assert b is not None and 0.0 <= a <= b
-    finally:
-        stolen.close()
-    assert stolen.seconds() is None  # closed
 
 
 def test_cpu_by_role_names_threads_by_id_then_zenoh_by_name_else_other() -> None:

@@ -16,7 +16,6 @@ from __future__ import annotations
 import math
 import os
 import resource
-import time
 from array import array
 from typing import Any, Final
 
@@ -150,63 +149,22 @@ def cpu_by_role(
     return {k: round(v, 4) for k, v in out.items()}
 
 
-class StolenTime:
-    """CPU time the hypervisor gave to others while this virtual machine wanted it (``steal``
-    in ``/proc/stat``, all CPUs together), read cheaply and often.
-
-    Why: now and then every process of a team stalls at once for tens of milliseconds; a
-    stall that coincides with stolen time is the host's, not ours. :meth:`seconds` is None
-    where the kernel does not say (no ``/proc/stat``, or no steal column).
-    """
-
-    def __init__(self) -> None:
-        self._fd: int | None = None
-        try:
-            self._fd = os.open("/proc/stat", os.O_RDONLY)
-        except OSError:
-            return
-        self._ticks_per_s = float(os.sysconf("SC_CLK_TCK"))
-
-    def seconds(self) -> float | None:
-        """Stolen time since the machine booted, s (10 ms steps on most kernels)."""
-        if self._fd is None:
-            return None
-        try:
-            head = os.pread(self._fd, 256, 0).split(b"\n", 1)[0].split()
-            return int(head[8]) / self._ticks_per_s  # cpu user nice system idle ... steal
-        except (OSError, ValueError, IndexError):
-            return None
-
-    def close(self) -> None:
-        if self._fd is not None:
-            os.close(self._fd)
-            self._fd = None
-
-
 STALLS_KEPT: Final = 100
 """Stalls listed in a report (the count goes on)."""
 
 
 class StallLog:
-    """The world's runs of late frames (stalls), each with the time stolen around it.
+    """The world's runs of late frames (stalls): when each began, how many frames it held and
+    how far behind its deadline the world fell, s.
 
-    The world calls :meth:`mark` every few frames while it keeps time, :meth:`late` for a frame
-    that missed its deadline and :meth:`on_time` for one that did not. A stall's ``steal_ms``
-    is the time stolen (:class:`StolenTime`) from the last mark before it to its last late
-    frame, a window ``window_ms`` long that holds the stall and up to a few frames before it.
+    The world calls :meth:`late` for a frame that missed its deadline and :meth:`on_time` for
+    one that did not; consecutive late frames are one stall.
     """
 
-    def __init__(self, stolen: StolenTime) -> None:
-        self._stolen = stolen
-        self._first = stolen.seconds()
-        self._mark: tuple[float | None, float] = (self._first, time.monotonic())
-        self._open: dict[str, Any] | None = None  # the stall going on; it freezes the mark
+    def __init__(self) -> None:
+        self._open: dict[str, Any] | None = None  # the stall going on
         self.stalls: list[dict[str, Any]] = []
         self.count = 0
-
-    def mark(self) -> None:
-        if self._open is None:
-            self._mark = (self._stolen.seconds(), time.monotonic())
 
     def late(self, t: float, behind_s: float) -> None:
         """Frame at simulated time ``t`` published ``behind_s`` s after its deadline."""
@@ -218,21 +176,13 @@ class StallLog:
         stall = self._open
         stall["frames_late"] += 1
         stall["behind_ms"] = round(max(stall["behind_ms"], behind_s * 1e3), 2)
-        steal_then, wall_then = self._mark
-        steal_now = self._stolen.seconds()
-        stall["window_ms"] = round((time.monotonic() - wall_then) * 1e3, 1)
-        if steal_now is not None and steal_then is not None:
-            stall["steal_ms"] = round((steal_now - steal_then) * 1e3, 1)
 
     def on_time(self) -> None:
         self._open = None
 
     def to_json(self) -> dict[str, Any]:
-        now = self._stolen.seconds()
-        total = None if now is None or self._first is None else (now - self._first) * 1e3
         # Copies: a partial report is serialised on another thread while stalls go on.
-        listed = [dict(stall) for stall in self.stalls]
-        return {"count": self.count, "listed": listed, "steal_ms": total}
+        return {"count": self.count, "listed": [dict(stall) for stall in self.stalls]}
 
 
 def usable_cpus() -> int:

@@ -53,7 +53,6 @@ from zform.runtime.realtime import (
 from zform.runtime.roundtrip import (
     RoundTripMeter,
     StallLog,
-    StolenTime,
     cpu_seconds,
     peak_memory_mb,
 )
@@ -71,7 +70,6 @@ from zform.vehicle.quadrotor import AttitudeCommand
 from zform.vehicle.safety import SafetyMonitor
 
 STATUS_HZ = 10.0
-STEAL_MARK_FRAMES = 10  # stolen time read every 10 frames (67 ms) while the world keeps time
 METRICS_HZ = 40.0
 RECORD_HZ = 20.0
 PLAN_RING_PER_ROBOT = 16  # plans held per sender between two frames (one expected)
@@ -193,8 +191,7 @@ class WorldProcess:
         self._frame_seq = 0
         # The whole pose-to-command loop on the world's clock (zform.runtime.roundtrip).
         self.round_trips = RoundTripMeter(self.n, 1.0 / scenario.rates.mocap_hz)
-        self._stolen = StolenTime()
-        self._stalls = StallLog(self._stolen)  # started again with the flight (run)
+        self._stalls = StallLog()  # started again with the flight (run)
         self._cpu_at_run = cpu_seconds()
         self._writer: threading.Thread | None = None
         self.started_wall: float | None = None
@@ -233,7 +230,6 @@ class WorldProcess:
     def close(self) -> None:
         self._heartbeat.clear()
         self.transport.close()
-        self._stolen.close()
 
     # ------------------------------------------------------------------ callbacks
     def _key_id(self, key: str) -> int | None:
@@ -415,7 +411,7 @@ class WorldProcess:
         duration = sc.duration_s
         self.started_wall = time.time()
         self._cpu_at_run = cpu_seconds()
-        self._stalls = StallLog(self._stolen)
+        self._stalls = StallLog()
         start = time.monotonic()
         step = 0
         frame = 0
@@ -466,8 +462,6 @@ class WorldProcess:
                     self._stalls.late(t, -wait)
                 else:
                     self._stalls.on_time()
-                    if frame % STEAL_MARK_FRAMES == 0:
-                        self._stalls.mark()
             else:
                 if report_due:
                     self._write_report(t, partial=True, background=True)
@@ -765,7 +759,7 @@ class WorldProcess:
                 "scheduling": self.scheduling.to_json(),
                 # Pose handed to Zenoh -> the command answering it in the world's inbox.
                 "round_trip_us": self.round_trips.to_json(),
-                # Runs of late frames, with the time the hypervisor stole around each.
+                # Runs of late frames (zform.runtime.roundtrip.StallLog).
                 "stalls": self._stalls.to_json(),
                 "cpu_s": {k: v - self._cpu_at_run[k] for k, v in cpu_seconds().items()},
                 "peak_memory_mb": peak_memory_mb(),

@@ -30,6 +30,7 @@ from zform.runtime.settings import (
 )
 from zform.scenario import load_scenario
 from zform.tooling.bench import BenchOptions
+from zform.tooling.steal import stolen_ms_during
 
 MISS_LIMIT = 0.01
 
@@ -91,7 +92,7 @@ def _run(
         agent_settings=agent_settings,
         world_settings=world_settings,
     )
-    doc = _run_and_discard(launcher)
+    doc, steal_ms = stolen_ms_during(lambda: _run_and_discard(launcher))
     rt = doc.get("runtime", {})
     agents = rt.get("agents", [])
     # Control deadlines: each command sent within one mocap period of its pose's arrival
@@ -154,6 +155,10 @@ def _run(
             (float(a["peak_memory_mb"]) for a in agents if "peak_memory_mb" in a), default=None
         ),
         "world_peak_mb": world.get("peak_memory_mb"),
+        # The machine's stolen time during the run (zform.tooling.steal): the host's share of
+        # any stall the run had.
+        "steal_ms": steal_ms,
+        "world_stalls": (world.get("stalls") or {}).get("count"),
         "collisions": s.get("collisions"),
         "converged": s.get("converged"),
     }
