@@ -15,6 +15,10 @@ Secure profile (Zenoh user/password + access control, see `zform secure init --h
 The output is valid for docker-compose 1.29 (Python v1) and Compose v2: no ``version`` key (v1.29
 then reads it as a Compose-spec file, which is what admits ``profiles``), no v2-only keys.
 Every setting comes from an environment variable when Compose runs; see docker/README.md.
+
+Each service's ``command:`` is the argv of its process spec (zform.runtime.process_spec), the
+one the launcher of ``zform up`` spawns too. The spec module needs the standard library alone
+(Python 3.11+), and is imported from this checkout: zform itself need not be installed.
 """
 
 from __future__ import annotations
@@ -23,6 +27,9 @@ import argparse
 import json
 import sys
 from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's zform
+from zform.runtime.process_spec import AgentSpec, WorldSpec  # noqa: E402
 
 # Every container's zenoh process listens here; agents reach the world (seed peer) through it.
 ZENOH_PORT = 7447
@@ -181,18 +188,15 @@ def render(n_robots: int, first_id: int = 1, credentials: Path | None = None) ->
             *world_extra,
             *_secret_mounts(credentials, ["world.json", "users.txt", "acl.json"]),
         ]
+    world = WorldSpec(
+        scenario=scenario,
+        clock="${ZFORM_CLOCK:-realtime}",
+        endpoint=f"${{ZFORM_ENDPOINT:-tcp/0.0.0.0:{ZENOH_PORT}}}",
+        report=Path("/out/report.json"),
+    )
     out += _service(
         "world",
-        [
-            "world",
-            scenario,
-            "--clock",
-            "${ZFORM_CLOCK:-realtime}",
-            "--endpoint",
-            f"${{ZFORM_ENDPOINT:-tcp/0.0.0.0:{ZENOH_PORT}}}",
-            "--report",
-            "/out/report.json",
-        ],
+        world.argv(),
         world_env,
         [
             *world_extra,
@@ -218,7 +222,8 @@ def render(n_robots: int, first_id: int = 1, credentials: Path | None = None) ->
             extra += [_run_as(), "    volumes:"]
             extra += _secret_mounts(credentials, [f"robot-{robot_id}.json"])
         out.append("")
-        out += _service(f"agent{k}", ["agent", scenario, "--id", str(robot_id)], env, extra)
+        agent = AgentSpec(scenario=scenario, robot_id=robot_id)
+        out += _service(f"agent{k}", agent.argv(), env, extra)
 
     # The seed router authenticates nobody: left out of the secure profile.
     router = [

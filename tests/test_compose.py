@@ -8,13 +8,15 @@ is left behind.
 The test is skipped, loudly, only when no Docker engine answers ``docker info``. A failing
 image build or a missing Compose binary is a failure, not a skip.
 
-The generator tests at the bottom need neither Docker nor the runtime.
+The generator tests at the bottom need neither Docker nor a running process.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import os
+import re
 import shutil
 import subprocess
 import sys
@@ -24,6 +26,7 @@ import warnings
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import pytest
@@ -447,6 +450,73 @@ def _make_compose(*args: str) -> str:
 def test_compose_file_is_generator_output() -> None:
     """docker/compose.yaml is exactly ``make-compose.py 4`` (edit the generator, not the file)."""
     assert COMPOSE_FILE.read_text() == _make_compose(str(N_AGENTS))
+
+
+def test_the_generator_needs_the_standard_library_alone() -> None:
+    """Without site-packages (``-S``) or PYTHON* variables (``-I``): zform need not be
+    installed where the Compose file is written, only checked out."""
+    out = run(
+        [sys.executable, "-I", "-S", str(MAKE_COMPOSE), str(N_AGENTS)], timeout=DOCKER_TIMEOUT_S
+    )
+    assert out.stdout == COMPOSE_FILE.read_text()
+
+
+def _generator() -> ModuleType:
+    """docker/make-compose.py as a module."""
+    spec = importlib.util.spec_from_file_location("make_compose", MAKE_COMPOSE)
+    assert spec is not None and spec.loader is not None
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _commands(text: str) -> dict[str, list[str]]:
+    """Each service's ``command:`` of a generated Compose file (a JSON list, as written)."""
+    out, service = {}, ""
+    for line in text.splitlines():
+        if line.startswith("  ") and not line.startswith("   ") and line.endswith(":"):
+            service = line.strip().rstrip(":")
+        elif line.startswith("    command: "):
+            out[service] = json.loads(line.removeprefix("    command: "))
+    return out
+
+
+def test_each_command_parses_back_into_its_services_process_spec(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Interpolated as Compose does in an empty environment (``${VAR:-default}`` is the
+    default), each command is what ``zform world``/``zform agent`` read as that service's
+    spec; the rest of its settings come from the service's environment."""
+    from testkit import cli_spec
+
+    from zform.runtime.process_spec import AgentSpec, WorldSpec
+
+    commands = _commands(_make_compose("3", "--first-id", "5"))
+    assert commands.pop("router") == []  # the seed router runs its own script
+
+    def interpolated(argv: list[str]) -> list[str]:
+        return [re.sub(r"\$\{[A-Z_]+:-([^}]*)\}", r"\1", a) for a in argv]
+
+    specs = {name: cli_spec(monkeypatch, interpolated(c)) for name, c in commands.items()}
+    assert specs == {
+        "world": WorldSpec(
+            scenario=SCENARIO,
+            clock="realtime",
+            endpoint="tcp/0.0.0.0:7447",
+            report=Path("/out/report.json"),
+        ),
+        **{f"agent{k}": AgentSpec(scenario=SCENARIO, robot_id=4 + k) for k in range(1, 4)},
+    }
+
+
+def test_the_commands_are_the_process_specs_argv(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The generator writes no option of its own: what a spec writes, the file says."""
+    from zform.runtime.process_spec import FlightSpec
+
+    written = FlightSpec.argv
+    monkeypatch.setattr(FlightSpec, "argv", lambda self: [*written(self), "--from-the-spec"])
+    commands = _commands(_generator().render(2))
+    assert [c[-1] for name, c in commands.items() if name != "router"] == ["--from-the-spec"] * 3
 
 
 @pytest.mark.parametrize("n_robots", [1, 8, 16])

@@ -406,7 +406,9 @@ def test_launcher_passes_faults_to_agents_only(tmp_path: Path) -> None:
         faults=faults,
         workdir=tmp_path,
     )
-    args = launcher._fault_args()
+    agent = launcher.agent_spec(1).argv()
+    at = agent.index("--loss")
+    args = agent[at : at + 10]
     assert args == [
         "--loss",
         "0.1",
@@ -427,8 +429,10 @@ def test_launcher_passes_faults_to_agents_only(tmp_path: Path) -> None:
         topics=tuple(parsed["--fault-topics"].split(",")),
         burst_messages=float(parsed["--burst"]),
     ) == replace(faults, seed=0)
+    fault_options = {"--loss", "--delay", "--jitter", "--burst", "--fault-topics"}
+    assert not fault_options & set(launcher.world_spec().argv())  # the referee sees all
     off = Launcher("square-to-line", sc, agents=4, clock="lockstep", actions=[], workdir=tmp_path)
-    assert off._fault_args() == []
+    assert not fault_options & set(off.agent_spec(1).argv())
     # Nor do the user's own fault variables reach any child through inheritance.
     env = child_environment({"ZFORM_LOSS": "0.5", "ZFORM_DELAY_MS": "100", "PATH": "/bin"})
     assert env["PATH"] == "/bin" and not [k for k in env if k.startswith("ZFORM_")]

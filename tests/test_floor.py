@@ -8,12 +8,14 @@ not flow, and that no process outlives the run.
 
 from __future__ import annotations
 
+import json
 import os
+from pathlib import Path
 
 import pytest
 
 from zform.errors import InvalidParameter
-from zform.tooling.floor import FloorSpec, _ticks, measure_floor
+from zform.tooling.floor import FloorAgent, FloorSpec, FloorWorld, _ticks, measure_floor
 
 DURATION_S = 2.0
 
@@ -76,3 +78,23 @@ def test_ticks_split_the_pose_stream_into_the_slower_rates() -> None:
 def test_bad_specs_are_refused(kw: dict[str, object]) -> None:
     with pytest.raises(InvalidParameter):
         FloorSpec(**kw)  # type: ignore[arg-type]
+
+
+def test_the_children_are_process_specs_sent_as_json() -> None:
+    floor = FloorSpec(robots=2, codec=True, topology="star", plan_hz=20.0)
+    seed = "tcp/127.0.0.1:7000"
+    world = FloorWorld(floor=floor, swarm="s", mode="router", endpoint=seed, report=Path("w"))
+    agent = FloorAgent(
+        floor=floor, swarm="s", mode="client", endpoint=seed, robot_id=2, stats=Path("a2")
+    )
+    assert FloorWorld.from_json(world.to_json()) == world
+    assert FloorAgent.from_json(agent.to_json()) == agent
+    # Linked as the runtime's processes: the world listens on the seed, the agents connect.
+    w, a = world.transport_config(), agent.transport_config()
+    assert (w.mode, w.listen, w.connect) == ("router", (seed,), ())
+    assert (a.mode, a.listen, a.connect) == ("client", (), (seed,))
+    # What the child reads is checked as the parent's own spec is.
+    doc = json.loads(agent.to_json())
+    doc["floor"]["robots"] = 0
+    with pytest.raises(InvalidParameter):
+        FloorAgent.from_json(json.dumps(doc))

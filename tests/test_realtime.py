@@ -149,20 +149,23 @@ def test_the_launcher_runs_the_world_one_level_above_the_agents(tmp_path: Path) 
             **kw,
         )
 
+    def option(argv: list[str], name: str) -> list[str]:
+        return argv[argv.index(name) : argv.index(name) + 2] if name in argv else []
+
     lch = launcher("a", rt_priority=10)
-    assert lch._priority_args(realtime.WORLD_PRIORITY_OFFSET) == ["--rt-priority", "11"]
-    assert lch._priority_args(0) == ["--rt-priority", "10"]
-    assert lch._plan_priority_args() == []  # the agents' own default: one below
-    assert launcher("e", rt_priority=10, plan_priority=10)._plan_priority_args() == [
-        "--plan-priority",
-        "10",
-    ]
+    assert option(lch.world_spec().argv(), "--rt-priority") == ["--rt-priority", "11"]
+    assert option(lch.agent_spec(1).argv(), "--rt-priority") == ["--rt-priority", "10"]
+    # The agents' own default: one below.
+    assert option(lch.agent_spec(1).argv(), "--plan-priority") == []
+    assert option(
+        launcher("e", rt_priority=10, plan_priority=10).agent_spec(1).argv(), "--plan-priority"
+    ) == ["--plan-priority", "10"]
     with pytest.raises(InvalidParameter):  # refused before any process starts
         launcher("f", rt_priority=10, plan_priority=11)
     top = launcher("b", rt_priority=98)
-    assert top._priority_args(realtime.WORLD_PRIORITY_OFFSET) == ["--rt-priority", "98"]
+    assert option(top.world_spec().argv(), "--rt-priority") == ["--rt-priority", "98"]
     off = launcher("c")
-    assert off._priority_args(realtime.WORLD_PRIORITY_OFFSET) == []
+    assert option(off.world_spec().argv(), "--rt-priority") == []
     with pytest.raises(InvalidParameter):
         launcher("d", rt_priority=-3)
 

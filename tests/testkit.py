@@ -59,6 +59,25 @@ def run_launcher(launcher: Any, on_tick: Any = None) -> tuple[dict[str, Any], li
     return doc, pids
 
 
+def cli_spec(monkeypatch: pytest.MonkeyPatch, argv: list[str]) -> Any:
+    """The process spec that ``zform world`` or ``zform agent`` parses from ``argv`` (the
+    process itself is not started), in an environment without any ``ZFORM_*`` variable, as
+    the launcher's children have it."""
+    from typer.testing import CliRunner
+
+    from zform.cli import main as cli
+
+    for name in [k for k in os.environ if k.startswith("ZFORM_")]:
+        monkeypatch.delenv(name)
+    seen: list[Any] = []
+    monkeypatch.setattr(cli, "_run_world", seen.append)
+    monkeypatch.setattr(cli, "_run_agent", seen.append)
+    result = CliRunner().invoke(cli.app, argv)
+    assert result.exit_code == 0, result.output
+    (spec,) = seen
+    return spec
+
+
 def fifo_granted() -> bool:
     """True if a process of this user may switch itself to SCHED_FIFO (tried in a child)."""
     probe = "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(5))"

@@ -37,8 +37,10 @@ from zform.runtime.settings import (
 if TYPE_CHECKING:
     from rich.console import RenderableType
 
+    from zform.runtime.faults import FaultConfig
     from zform.runtime.launcher import Action, Launcher
-    from zform.runtime.transport import FaultConfig, TransportConfig
+    from zform.runtime.process_spec import AgentSpec, ProcessSpec, WorldSpec
+    from zform.runtime.transport import TransportConfig
     from zform.scenario import Scenario
 
 HELP_OPTIONS = {"help_option_names": ["-h", "--help"]}
@@ -483,7 +485,7 @@ def _split(value: str | None) -> tuple[str, ...]:
     return tuple(v.strip() for v in value.split(",") if v.strip()) if value else ()
 
 
-# Injected faults (zform.runtime.transport.FaultConfig): the runtime twins of `zform sim`'s
+# Injected faults (zform.runtime.faults.FaultConfig): the runtime twins of `zform sim`'s
 # --loss/--delay/--jitter, applied on receive to the --fault-topics (default: plans).
 LossOpt = Annotated[
     float,
@@ -533,10 +535,10 @@ FaultTopicsOpt = Annotated[
 
 
 def _faults(
-    loss: float, delay: float, jitter: float, topics: str, seed: int, burst: float = 0.0
+    loss: float, delay: float, jitter: float, burst: float, topics: str, *, seed: int = 0
 ) -> FaultConfig:
     """A validated FaultConfig (exit 2 on a bad value)."""
-    from zform.runtime.transport import FaultConfig
+    from zform.runtime.faults import FaultConfig
 
     with _bad_input():
         return FaultConfig(
@@ -560,26 +562,10 @@ def _network(
     return net.loss, net.delay_ms, net.jitter_ms, net.burst_messages
 
 
-def _transport(
-    swarm: str,
-    listen: tuple[str, ...],
-    connect: tuple[str, ...],
-    multicast: bool,
-    *,
-    mode: str = "peer",
-    gossip: bool = True,
-) -> TransportConfig:
-    from zform.runtime.transport import TransportConfig
-
+def _session(spec: ProcessSpec) -> TransportConfig:
+    """The Zenoh session of the process of ``spec`` (exit 2 on a bad value)."""
     with _bad_input():
-        return TransportConfig(
-            swarm=swarm,
-            listen=listen,
-            connect=connect,
-            multicast_scouting=multicast,
-            mode=mode,
-            gossip=gossip,
-        )
+        return spec.transport_config()
 
 
 # Realtime scheduling (zform.runtime.realtime): SCHED_FIFO at this priority, 0 = default.
@@ -704,6 +690,7 @@ def world(
     listen: ListenOpt = None,
     connect: ConnectOpt = None,
     multicast: ScoutOpt = False,
+    gossip: GossipOpt = True,
     report: Annotated[
         Path | None,
         typer.Option(envvar="ZFORM_REPORT", metavar="PATH", help="write the report JSON here"),
@@ -724,35 +711,61 @@ def world(
     loss: LossOpt = 0.0,
     delay: DelayOpt = 0.0,
     jitter: JitterOpt = 0.0,
+    burst: BurstOpt = 0.0,
     fault_topics: FaultTopicsOpt = "plan",
     rt_priority: RtPriorityOpt = 0,
     physics: PhysicsOpt = Physics.compiled,
     health_file: HealthFileOpt = None,
 ) -> None:
     """The world process: physics of every vehicle, mocap at 150 Hz, safety, the report."""
+    from zform.runtime.process_spec import WorldSpec
+
+    with _bad_input():
+        spec = WorldSpec(
+            scenario=scenario,
+            clock=clock.value,
+            endpoint=endpoint,
+            listen=_split(listen),
+            connect=_split(connect),
+            multicast=multicast,
+            gossip=gossip,
+            mode="router" if router else "peer",
+            report=report,
+            swarm=swarm,
+            seed=seed,
+            range_m=h,
+            startup_timeout_s=startup_timeout,
+            credentials=credentials,
+            faults=_faults(loss, delay, jitter, burst, fault_topics),
+            rt_priority=rt_priority,
+            settings=WorldSettings(physics=physics, health_file=health_file),
+        )
+    _run_world(spec)
+
+
+def _run_world(spec: WorldSpec) -> None:
+    """Fly the world process of ``spec``; exit 1 unless its verdict passes."""
     from zform.records import json_text
     from zform.runtime.transport import exit_on_signals
     from zform.runtime.world_process import WorldProcess
 
-    sc = _load(scenario, range_m=h)
-    _check_output("--report", report)
-    lst = _split(listen) + ((endpoint,) if endpoint else ())
-    cfg = _transport(swarm, lst, _split(connect), multicast, mode="router" if router else "peer")
-    cfg = _secure(cfg, credentials, role="world")
-    # The world is robot id 0 for the fault seed; faulting its plan view only blinds the
-    # referee (swap and slot-conflict counts), so `zform up` never passes faults to it.
-    cfg = replace(cfg, faults=_faults(loss, delay, jitter, fault_topics, seed))
+    sc = _load(spec.scenario, range_m=spec.range_m)
+    _check_output("--report", spec.report)
+    cfg = _secure(_session(spec), spec.credentials, role="world")
+    # Faulting the world's plan view only blinds the referee (swap and slot-conflict
+    # counts), so `zform up` never passes faults to it.
+    cfg = replace(cfg, faults=spec.faults)
     exit_on_signals()
     with _bad_input():
         wp = WorldProcess(
             sc,
             cfg,
-            clock=clock.value,
-            seed=seed,
-            report_path=report,
-            startup_timeout_s=startup_timeout,
-            rt_priority=rt_priority,
-            settings=WorldSettings(physics=physics, health_file=health_file),
+            clock=spec.clock,
+            seed=spec.seed,
+            report_path=spec.report,
+            startup_timeout_s=spec.startup_timeout_s,
+            rt_priority=spec.rt_priority,
+            settings=spec.settings,
         )
     with wp:
         try:
@@ -810,32 +823,62 @@ def agent(
     health_file: HealthFileOpt = None,
 ) -> None:
     """One robot: estimation, planning at 40 Hz, trades, SE(3) control, over Zenoh."""
+    from zform.runtime.process_spec import AgentSpec
+
+    with _bad_input():
+        spec = AgentSpec(
+            scenario=scenario,
+            robot_id=robot_id,
+            endpoint=endpoint,
+            listen=_split(listen),
+            connect=_split(connect),
+            multicast=multicast,
+            clock=clock.value,
+            swarm=swarm,
+            seed=seed,
+            range_m=h,
+            gossip=gossip,
+            mode=mode.value,
+            stats=stats,
+            credentials=credentials,
+            faults=_faults(loss, delay, jitter, burst, fault_topics),
+            scoped=scoped,
+            rt_priority=rt_priority,
+            plan_priority=plan_priority,
+            safety=safety,
+            settings=AgentSettings(
+                aligned_replans=aligned_replans, mocap_intake=mocap_intake, health_file=health_file
+            ),
+        )
+    _run_agent(spec)
+
+
+def _run_agent(spec: AgentSpec) -> None:
+    """Fly the agent process of ``spec`` until the world is done."""
     from zform.runtime.agent_process import AgentProcess
     from zform.runtime.transport import exit_on_signals
 
-    sc = _load(scenario, range_m=h, safety=safety)
-    _check_output("--stats", stats)
-    con = _split(connect) + ((endpoint,) if endpoint else ())
-    cfg = _transport(swarm, _split(listen), con, multicast, gossip=gossip, mode=mode.value)
-    cfg = _secure(cfg, credentials, role="agent", robot_id=robot_id)
-    # Each robot its own fault stream: seed + robot id.
-    loss, delay, jitter, burst = _network(sc, loss, delay, jitter, burst)
-    cfg = replace(cfg, faults=_faults(loss, delay, jitter, fault_topics, seed + robot_id, burst))
+    sc = _load(spec.scenario, range_m=spec.range_m, safety=spec.safety)
+    _check_output("--stats", spec.stats)
+    cfg = _secure(_session(spec), spec.credentials, role="agent", robot_id=spec.robot_id)
+    f = spec.faults  # with no loss, delay, jitter or burst: the scenario's [network] section
+    loss, delay, jitter, burst = _network(sc, f.loss, f.delay_ms, f.jitter_ms, f.burst_messages)
+    with _bad_input():
+        faults = replace(f, loss=loss, delay_ms=delay, jitter_ms=jitter, burst_messages=burst)
+    cfg = replace(cfg, faults=faults)
     exit_on_signals()
     with _bad_input():
         ap = AgentProcess(
             sc,
-            robot_id,
+            spec.robot_id,
             cfg,
-            seed=seed,
-            lockstep=clock is Clock.lockstep,
-            stats_path=stats,
-            scoped=scoped,
-            rt_priority=rt_priority,
-            plan_priority=plan_priority,
-            settings=AgentSettings(
-                aligned_replans=aligned_replans, mocap_intake=mocap_intake, health_file=health_file
-            ),
+            seed=spec.seed,
+            lockstep=spec.clock == "lockstep",
+            stats_path=spec.stats,
+            scoped=spec.scoped,
+            rt_priority=spec.rt_priority,
+            plan_priority=spec.plan_priority,
+            settings=spec.settings,
         )
     with ap:
         ap.run()
@@ -1040,7 +1083,7 @@ def up(
             actions=actions,
             seed=seed,
             workdir=workdir,
-            faults=_faults(loss, delay, jitter, fault_topics, seed, burst),
+            faults=_faults(loss, delay, jitter, burst, fault_topics, seed=seed),
             credentials=credentials,
             scoped=scoped,
             rt_priority=rt_priority,
@@ -1118,10 +1161,12 @@ def health(
 ) -> None:
     """Exit 0 if the process ROLE/ID of the swarm is alive on Zenoh (for HEALTHCHECK)."""
     from zform.runtime import keys
-    from zform.runtime.transport import Transport
+    from zform.runtime.transport import Transport, TransportConfig
 
     con = _split(connect) + ((endpoint,) if endpoint else ())
-    cfg = _secure(_transport(swarm, (), con, False), credentials, role="probe")
+    with _bad_input():
+        probe = TransportConfig(swarm=swarm, connect=con)
+    cfg = _secure(probe, credentials, role="probe")
     with _bad_input():
         key = keys.presence(swarm, role.value, robot_id)
     with Transport(cfg) as t:

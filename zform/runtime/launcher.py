@@ -27,12 +27,14 @@ from typing import Any
 
 from zform.errors import InvalidParameter
 from zform.runtime import keys
+from zform.runtime.faults import NO_FAULTS, FaultConfig
 from zform.runtime.messages import (
     DropCounter,
     decode_counted,
     decode_plan,
     decode_world_status,
 )
+from zform.runtime.process_spec import AgentSpec, FlightSpec, WorldSpec
 from zform.runtime.realtime import (
     MAX_PRIORITY,
     WORLD_PRIORITY_OFFSET,
@@ -48,8 +50,6 @@ from zform.runtime.settings import (
     WorldSettings,
 )
 from zform.runtime.transport import (
-    NO_FAULTS,
-    FaultConfig,
     Inbox,
     PullInbox,
     Transport,
@@ -193,11 +193,11 @@ class Launcher:
         self._flight_cpu_s: dict[str, float] | None = None  # this process's, world start-exit
 
     # ------------------------------------------------------------------ processes
-    def _spawn(self, name: str, args: list[str]) -> None:
+    def _spawn(self, name: str, spec: FlightSpec) -> None:
         log = open(self.workdir / f"{name}.log", "wb")  # noqa: SIM115 - closed with the process
         env = child_environment(os.environ)
         proc = subprocess.Popen(
-            [sys.executable, "-m", "zform", *args],
+            [sys.executable, "-m", "zform", *spec.argv()],
             stdout=log,
             stderr=subprocess.STDOUT,
             stdin=subprocess.DEVNULL,
@@ -207,56 +207,53 @@ class Launcher:
         log.close()
         self.procs[name] = proc
 
+    def world_spec(self) -> WorldSpec:
+        """The world process of this run: the seed endpoint's listener, the router of a star
+        (the secure profile's credentials make it one themselves), one priority level above
+        the agents."""
+        return WorldSpec(
+            scenario=self.scenario_arg,
+            clock=self.clock,
+            endpoint=self.endpoint,
+            report=self.workdir / "report.json",
+            swarm=self.swarm,
+            seed=self.seed,
+            credentials=self._credentials("world"),
+            mode="router" if self.topology == "star" and not self.team else "peer",
+            rt_priority=self._priority(WORLD_PRIORITY_OFFSET),
+            settings=self.world_settings,
+        )
+
+    def agent_spec(self, robot_id: int) -> AgentSpec:
+        """Robot ``robot_id``'s process: it connects to the world's endpoint; in a star it is a
+        client of the world's router and listens on nothing (the secure profile's credentials
+        set its mode themselves), in a mesh a peer listening on a port of its own."""
+        star = self.topology == "star"  # always, with a team
+        port = self._agent_ports[robot_id - 1]
+        return AgentSpec(
+            scenario=self.scenario_arg,
+            robot_id=robot_id,
+            clock=self.clock,
+            endpoint=self.endpoint,
+            stats=self.workdir / f"agent{robot_id}.json",
+            swarm=self.swarm,
+            seed=self.seed,
+            faults=self.faults,
+            credentials=self._credentials(f"robot-{robot_id}"),
+            scoped=self.scoped,
+            safety=self.safety,
+            rt_priority=self._priority(0),
+            plan_priority=self.plan_priority,
+            settings=self.agent_settings,
+            mode="client" if star and not self.team else "peer",
+            listen=() if star else (f"tcp/127.0.0.1:{port}",),
+        )
+
     def start(self) -> None:
         self.started_wall = time.time()
-        common = ["--swarm", self.swarm, "--seed", str(self.seed)]
-        self._spawn(
-            "world",
-            [
-                "world",
-                self.scenario_arg,
-                "--clock",
-                self.clock,
-                "--endpoint",
-                self.endpoint,
-                "--report",
-                str(self.workdir / "report.json"),
-                *common,
-                *self._credential_args("world"),
-                *(["--router"] if self.topology == "star" and not self.team else []),
-                *self._priority_args(WORLD_PRIORITY_OFFSET),
-                *self.world_settings.argv(),
-            ],
-        )
+        self._spawn("world", self.world_spec())
         for i in range(1, self.agents + 1):
-            self._spawn(
-                f"agent{i}",
-                [
-                    "agent",
-                    self.scenario_arg,
-                    "--id",
-                    str(i),
-                    "--endpoint",
-                    self.endpoint,
-                    *self._link_args(i),
-                    "--clock",
-                    self.clock,
-                    "--stats",
-                    str(self.workdir / f"agent{i}.json"),
-                    *common,
-                    *self._fault_args(),
-                    *self._credential_args(f"robot-{i}"),
-                    *(["--scoped"] if self.scoped else []),
-                    *(
-                        []
-                        if self.safety is None
-                        else ["--safety" if self.safety else "--no-safety"]
-                    ),
-                    *self._priority_args(0),
-                    *self._plan_priority_args(),
-                    *self.agent_settings.argv(),
-                ],
-            )
+            self._spawn(f"agent{i}", self.agent_spec(i))
         cfg = TransportConfig(swarm=self.swarm, connect=(self.endpoint,), **self._monitor())
         # The launcher hears every plan too (roles and slots for the table and for
         # --kill-leader-at): the small Zenoh runtime of its children suits it as well (52 ->
@@ -286,25 +283,12 @@ class Launcher:
         ]
         t.watch_presence(keys.presence_all(self.swarm), self._on_presence)
 
-    def _priority_args(self, offset: int) -> list[str]:
-        if self.rt_priority == 0:
-            return []
-        return ["--rt-priority", str(min(self.rt_priority + offset, MAX_PRIORITY))]
+    def _priority(self, offset: int) -> int:
+        """The realtime priority of a child ``offset`` levels above the agents (0: none)."""
+        return min(self.rt_priority + offset, MAX_PRIORITY) if self.rt_priority else 0
 
-    def _plan_priority_args(self) -> list[str]:
-        return [] if self.plan_priority is None else ["--plan-priority", str(self.plan_priority)]
-
-    def _link_args(self, robot_id: int) -> list[str]:
-        # In a star an agent is a client of the world's router and listens on nothing (the
-        # secure profile's credentials set its mode themselves).
-        if self.team:
-            return []
-        if self.topology == "star":
-            return ["--mode", "client"]
-        return ["--listen", f"tcp/127.0.0.1:{self._agent_ports[robot_id - 1]}"]
-
-    def _credential_args(self, principal: str) -> list[str]:
-        return ["--credentials", str(self.team.path_of(principal))] if self.team else []
+    def _credentials(self, principal: str) -> Path | None:
+        return self.team.path_of(principal) if self.team else None
 
     def _monitor(self) -> dict[str, Any]:
         """The launcher's own session: the team's read-only monitor in the secure profile, a
@@ -317,23 +301,6 @@ class Launcher:
         if self.team is None:
             return {"mode": "client", **retry} if self.topology == "star" else retry
         return transport_settings(load_credentials(self.team.path_of(MONITOR))) | retry
-
-    def _fault_args(self) -> list[str]:
-        f = self.faults
-        if not f.active:
-            return []
-        return [
-            "--loss",
-            repr(f.loss),
-            "--delay",
-            repr(f.delay_ms),
-            "--jitter",
-            repr(f.jitter_ms),
-            "--burst",
-            repr(f.burst_messages),
-            "--fault-topics",
-            ",".join(f.topics),
-        ]
 
     def pids(self) -> dict[str, int]:
         return {name: p.pid for name, p in self.procs.items()}

@@ -66,7 +66,7 @@ class AgentSettings:
         object.__setattr__(self, "mocap_intake", _choice(MocapIntake, self.mocap_intake))
 
     def argv(self) -> list[str]:
-        """The ``zform agent`` options that give these settings (the launcher's children)."""
+        """The ``zform agent`` options that give these settings (an AgentSpec's argv)."""
         out = ["--mocap-intake", self.mocap_intake.value]
         out.append("--aligned-replans" if self.aligned_replans else "--no-aligned-replans")
         if self.health_file is not None:
@@ -91,7 +91,7 @@ class WorldSettings:
         object.__setattr__(self, "physics", _choice(Physics, self.physics))
 
     def argv(self) -> list[str]:
-        """The ``zform world`` options that give these settings (the launcher's child)."""
+        """The ``zform world`` options that give these settings (a WorldSpec's argv)."""
         out = ["--physics", self.physics.value]
         if self.health_file is not None:
             out += ["--health-file", str(self.health_file)]

@@ -17,8 +17,11 @@ What it answers: the share of the machine that the architecture (one Python proc
 over Zenoh, at the paper's rates) takes before a robot computes anything. ``zform bench
 floor`` runs it beside the full team; the difference is what zform's own code costs.
 
-The children are ``python -m zform.tooling.floor world|agent SPEC_JSON ...``; the parent
-(:func:`measure_floor`) bounds them in time and kills the ones left, by PID.
+The children are ``python -m zform.tooling.floor world|agent JSON``, the JSON of a
+:class:`FloorWorld` or a :class:`FloorAgent`: process specs of the runtime's own kind
+(:class:`zform.runtime.process_spec.ProcessSpec`, the swarm and the Zenoh links, as the
+launcher of ``zform up`` sets them) with the run's :class:`FloorSpec` and an output file. The
+parent (:func:`measure_floor`) bounds them in time and kills the ones left, by PID.
 """
 
 from __future__ import annotations
@@ -31,9 +34,9 @@ import sys
 import tempfile
 import time
 import uuid
-from dataclasses import asdict, dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -48,6 +51,7 @@ from zform.runtime.messages import (
     encode,
     encode_mocap,
 )
+from zform.runtime.process_spec import ProcessSpec
 from zform.runtime.roundtrip import cpu_seconds, usable_cpus
 from zform.runtime.transport import Transport, TransportConfig, check_topology, free_tcp_ports
 from zform.scenario import RatesSpec
@@ -170,18 +174,31 @@ def _pose(robot_id: int, seq: int, t: float, frame: int) -> bytes:
 # ----------------------------------------------------------------------------- the children
 
 
-def _swarm_of(spec: FloorSpec) -> str:
-    if spec.swarm is None:
-        raise InvalidParameter("a floor process needs the swarm name its parent drew")
-    return spec.swarm
+@dataclass(frozen=True, kw_only=True)
+class FloorWorld(ProcessSpec):
+    """The floor's world: it listens on ``endpoint`` and writes its counts to ``report``."""
+
+    role: ClassVar[str] = "world"
+    floor: FloorSpec
+    report: Path
 
 
-def run_world(spec: FloorSpec, port: int, out: Path) -> None:
+@dataclass(frozen=True, kw_only=True)
+class FloorAgent(ProcessSpec):
+    """Robot ``robot_id`` of the floor: it connects to ``endpoint`` and writes its counts to
+    ``stats``."""
+
+    role: ClassVar[str] = "agent"
+    floor: FloorSpec
+    robot_id: int
+    stats: Path
+
+
+def run_world(world: FloorWorld) -> None:
     """Publish every robot's pose at mocap rate for ``duration_s``; take commands and plans."""
-    n, swarm = spec.robots, _swarm_of(spec)
-    mode = "router" if spec.topology == "star" else "peer"
-    cfg = TransportConfig(swarm=swarm, mode=mode, listen=(f"tcp/127.0.0.1:{port}",))
-    t = Transport(cfg).start()
+    spec, swarm = world.floor, world.swarm
+    n = spec.robots
+    t = Transport(world.transport_config()).start()
     try:
         commands = t.subscribe_ring(keys.commands_all(swarm), capacity=8 * n)
         plans = t.subscribe_pull(keys.plans_all(swarm), capacity=8 * (n + 1))
@@ -228,7 +245,7 @@ def run_world(spec: FloorSpec, port: int, out: Path) -> None:
         cpu = _cpu_s() - cpu0
     finally:
         t.close()
-    out.write_text(
+    world.report.write_text(
         json.dumps(
             {
                 "cpu_ms_per_s": 1000.0 * cpu / elapsed,
@@ -254,17 +271,10 @@ def _start_when_listening(cfg: TransportConfig) -> Transport:
             time.sleep(0.1)
 
 
-def run_agent(spec: FloorSpec, robot_id: int, port: int, listen_port: int, out: Path) -> None:
+def run_agent(agent: FloorAgent) -> None:
     """Answer poses with commands and plans at their rates until the poses stop."""
-    s = _swarm_of(spec)
-    star = spec.topology == "star"
-    cfg = TransportConfig(
-        swarm=s,
-        mode="client" if star else "peer",
-        listen=() if star else (f"tcp/127.0.0.1:{listen_port}",),
-        connect=(f"tcp/127.0.0.1:{port}",),
-    )
-    t = _start_when_listening(cfg)
+    spec, s, robot_id = agent.floor, agent.swarm, agent.robot_id
+    t = _start_when_listening(agent.transport_config())
     try:
         mocap = t.subscribe_wait(keys.mocap(s, robot_id), capacity=8)
         plans = t.subscribe_pull(
@@ -312,7 +322,7 @@ def run_agent(spec: FloorSpec, robot_id: int, port: int, listen_port: int, out: 
     finally:
         t.close()
     elapsed = max(last - first, 1e-9)
-    out.write_text(
+    agent.stats.write_text(
         json.dumps(
             {
                 "cpu_ms_per_s": 1000.0 * cpu / elapsed if poses else 0.0,
@@ -339,21 +349,21 @@ def measure_floor(spec: FloorSpec) -> dict[str, Any]:
     """
     from zform.runtime.launcher import ZENOH_RUNTIME_SMALL
 
-    if spec.swarm is None:
-        spec = replace(spec, swarm=f"floor-{uuid.uuid4().hex[:8]}")
+    swarm = spec.swarm or f"floor-{uuid.uuid4().hex[:8]}"
+    star = spec.topology == "star"
     port, *agent_ports = free_tcp_ports(1 + spec.robots)
+    endpoint = f"tcp/127.0.0.1:{port}"
     env = dict(os.environ)
     env.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME_SMALL)
-    spec_json = json.dumps(asdict(spec))
     with tempfile.TemporaryDirectory(prefix="zform-floor-") as tmp:
         folder = Path(tmp)
 
-        def spawn(name: str, *args: str) -> tuple[str, subprocess.Popen[bytes]]:
+        def spawn(name: str, child: ProcessSpec) -> tuple[str, subprocess.Popen[bytes]]:
             # stderr to a file: a pipe nobody reads while the parent waits on another child
             # would block a chatty child once full.
             with open(folder / f"{name}.log", "wb") as log:
                 proc = subprocess.Popen(
-                    [sys.executable, "-m", "zform.tooling.floor", *args],
+                    [sys.executable, "-m", "zform.tooling.floor", child.role, child.to_json()],
                     stdin=subprocess.DEVNULL,
                     stdout=subprocess.DEVNULL,
                     stderr=log,
@@ -362,12 +372,28 @@ def measure_floor(spec: FloorSpec) -> dict[str, Any]:
                 )
             return name, proc
 
-        named = [spawn("world", "world", spec_json, str(port), str(folder / "world.json"))]
+        # Linked as `zform up` links its team: the world listens on the seed endpoint (a
+        # router in a star), each agent connects to it (a client in a star; in a mesh a peer
+        # listening on a port of its own).
+        world_spec = FloorWorld(
+            floor=spec,
+            swarm=swarm,
+            mode="router" if star else "peer",
+            endpoint=endpoint,
+            report=folder / "world.json",
+        )
+        named = [spawn("world", world_spec)]
         for i, listen in enumerate(agent_ports, start=1):
-            out = str(folder / f"a{i}.json")
-            named.append(
-                spawn(f"agent{i}", "agent", spec_json, str(i), str(port), str(listen), out)
+            agent_spec = FloorAgent(
+                floor=spec,
+                swarm=swarm,
+                robot_id=i,
+                mode="client" if star else "peer",
+                endpoint=endpoint,
+                listen=() if star else (f"tcp/127.0.0.1:{listen}",),
+                stats=folder / f"a{i}.json",
             )
+            named.append(spawn(f"agent{i}", agent_spec))
         bound_s = JOIN_TIMEOUT_S + spec.duration_s + EXIT_MARGIN_S
         deadline = time.monotonic() + bound_s
         try:
@@ -408,12 +434,13 @@ def measure_floor(spec: FloorSpec) -> dict[str, Any]:
 
 
 def main(argv: list[str]) -> int:
-    """Entry of a child process: ``world SPEC PORT OUT`` or ``agent SPEC ID PORT LISTEN OUT``."""
-    role, spec = argv[0], FloorSpec(**json.loads(argv[1]))
+    """Entry of a child process: ``world JSON`` (a FloorWorld) or ``agent JSON`` (a
+    FloorAgent)."""
+    role, text = argv
     if role == "world":
-        run_world(spec, int(argv[2]), Path(argv[3]))
+        run_world(FloorWorld.from_json(text))
     elif role == "agent":
-        run_agent(spec, int(argv[2]), int(argv[3]), int(argv[4]), Path(argv[5]))
+        run_agent(FloorAgent.from_json(text))
     else:
         raise InvalidParameter(f"unknown floor role {role!r}")
     return 0
