@@ -703,7 +703,8 @@ def test_idle_fast_path_changes_what_the_full_rules_change() -> None:
 
 
 def _builtin_schedules() -> list[tuple[str, object]]:
-    from zform.scenario import builtin_names, load_scenario
+    from zform.scenario import builtin_names
+    from zform.scenario_file import load_scenario
     from zform.team.schedule import ShapeSchedule
 
     return [(n, ShapeSchedule.from_scenario(load_scenario(n))) for n in builtin_names()]

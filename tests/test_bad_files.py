@@ -1,6 +1,6 @@
 """Broken scenario and vehicle files through the CLI: ``zform sim``, ``zform up``,
-``zform world`` (and ``zform fuzz``) each answer with one error naming the file and the field,
-and exit code 2.
+``zform world`` (and ``zform fuzz``) each answer with one error line a mistake, naming the
+file and the field, and exit code 2.
 
 Each case writes a scenario (and, for the vehicle cases, the vehicle file it names) into a
 temporary folder and runs the real typer app in-process. No process is started: the scenario
@@ -86,7 +86,7 @@ CASES = [
     Case(
         "wrong type in an array",
         _replace("[[0.0, 0.0, 1.5, 0.0]]", '[[0.0, "north", 1.5, 0.0]]'),
-        "trajectory.waypoints[0]",
+        "trajectory.waypoints[0][1]",
     ),
     Case(
         "wrong type of a table",
@@ -240,6 +240,61 @@ def test_broken_file_is_one_error_naming_file_and_field(
     assert "Traceback" not in output
 
 
+def _error_lines(output: str) -> list[str]:
+    return [line for line in output.splitlines() if line.startswith("error: ")]
+
+
+THREE_MISTAKES = [
+    # (edit of GOOD_SCENARIO, the field named, a text of what it accepts)
+    (_replace("robots = 4", "robots = 1"), "robots", "[2, 64]"),
+    (
+        _replace("params = { spacing = 1.0 }", 'params = { spacing = "wide" }'),
+        "formation.shapes[1].params.spacing",
+        "a number",
+    ),
+    (lambda t: t + "\n[network]\nloss = 1.0\n", "network.loss", "[0, 1)"),
+]
+
+
+@pytest.mark.parametrize("command", list(COMMANDS))
+def test_three_mistakes_in_three_sections_are_three_errors(tmp_path: Path, command: str) -> None:
+    text = GOOD_SCENARIO
+    for edit, _, _ in THREE_MISTAKES:
+        text = edit(text)
+    scenario = tmp_path / "scenario.toml"
+    scenario.write_text(text)
+    result = CliRunner().invoke(app, [command, str(scenario), *COMMANDS[command]])
+    assert result.exit_code == EXIT_BAD_INPUT, (result.output, result.exception)
+    assert isinstance(result.exception, SystemExit)
+    lines = result.stderr.splitlines()
+    assert len(lines) == 3 and lines == _error_lines(result.stderr), result.stderr
+    for _, field, accepted in THREE_MISTAKES:
+        named = [line for line in lines if line.startswith(f"error: {scenario}: field '{field}':")]
+        assert len(named) == 1 and accepted in named[0], (field, lines)
+
+
+def test_mistakes_in_the_scenario_and_its_vehicle_file_are_reported_together(
+    tmp_path: Path,
+) -> None:
+    scenario = tmp_path / "scenario.toml"
+    too_short = GOOD_SCENARIO.replace("duration_s = 8.0", "duration_s = 2.0")
+    scenario.write_text(_with_vehicle(too_short))
+    vehicle = tmp_path / "quad.toml"
+    vehicle.write_text(
+        _hummingbird()
+        .replace("mass_kg = 0.500", "mass_kg = -0.5")
+        .replace("k_thrust = 5.57e-6", "k_thrust = true")
+    )
+    code, output, _ = _invoke("sim", str(scenario))
+    assert code == EXIT_BAD_INPUT
+    lines = _error_lines(output)
+    assert len(lines) == 3, output
+    assert lines[0].startswith(f"error: {vehicle}: field 'mass_kg'"), lines
+    assert lines[1].startswith(f"error: {vehicle}: field 'k_thrust'"), lines
+    assert all(f"in the vehicle file {scenario} names" in line for line in lines[:2])
+    assert lines[2].startswith(f"error: {scenario}: field 'duration_s'"), lines
+
+
 @pytest.mark.parametrize("command", list(COMMANDS))
 def test_missing_scenario_file(tmp_path: Path, command: str) -> None:
     path = tmp_path / "nowhere" / "scenario.toml"
@@ -262,8 +317,8 @@ def test_scenario_that_is_not_utf8(tmp_path: Path, command: str) -> None:
 def test_good_scenario_with_a_good_vehicle_file_loads(tmp_path: Path) -> None:
     """The reference the cases are edits of: with a valid vehicle file it loads, and the
     scenario points at that file (relative to the scenario's folder)."""
-    from zform.scenario import load_scenario
-    from zform.vehicle.params import load_vehicle
+    from zform.scenario_file import load_scenario
+    from zform.vehicle.params_file import load_vehicle
 
     scenario = tmp_path / "scenario.toml"
     scenario.write_text(_with_vehicle(GOOD_SCENARIO))

@@ -5,10 +5,12 @@ and Ctrl-C. In-process (typer's CliRunner): no team, no benchmark is run (fakes 
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import time
 from collections.abc import Iterator
+from importlib import resources
 from importlib.metadata import version
 from pathlib import Path
 from typing import Any, ClassVar
@@ -61,6 +63,7 @@ def _one_error_line(result: Any) -> str:
 def test_every_command_is_found() -> None:
     names = {p[-1] for p in ALL_PATHS if p}
     assert {"sim", "bench", "world", "agent", "up", "health", "fuzz", "secure", "init"} <= names
+    assert "schema" in names
 
 
 @pytest.mark.parametrize("path", ALL_PATHS, ids=lambda p: " ".join(p) or "zform")
@@ -196,6 +199,7 @@ def no_work(monkeypatch: pytest.MonkeyPatch) -> None:
         (["fuzz", "square-to-line", "--json", "/proc/nope/f.json"], "--json"),
         (["world", "square-to-line", "--report", "/proc/nope/r.json"], "--report"),
         (["agent", "square-to-line", "--id", "1", "--stats", "/proc/nope/s.json"], "--stats"),
+        (["schema", "scenario", "--output", "/proc/nope/s.json"], "--output"),
     ],
 )
 def test_an_output_path_that_cannot_be_written_fails_up_front(args: list[str], option: str) -> None:
@@ -328,6 +332,116 @@ def test_up_flies_the_scenarios_network_section_unless_faults_are_given(
     result = runner.invoke(app, ["up", str(path), "--delay", "10"])
     assert isinstance(result.exception, Made), result.output
     assert (made["faults"].loss, made["faults"].delay_ms) == (0.0, 10.0)
+
+
+# ------------------------------------------------------------------------------ zform schema
+
+
+def _schema(what: str) -> dict[str, Any]:
+    result = runner.invoke(app, ["schema", what])
+    assert result.exit_code == 0, result.output
+    document = json.loads(result.stdout)  # valid JSON, and nothing else on stdout
+    assert isinstance(document, dict)
+    return document
+
+
+def _covers(value: Any, schema: dict[str, Any], defs: dict[str, Any], at: str = "") -> None:
+    """``value`` is valid under ``schema``, for the keywords zform's schemas use (jsonschema
+    is not a dependency): each table and field one it describes, of its type, range, choices
+    and length."""
+    if "$ref" in schema:
+        schema = defs[schema["$ref"].rsplit("/", 1)[-1]]
+    if "anyOf" in schema:  # the alternative of the value's type (range_m: a number or "delta")
+        fits = [s for s in schema["anyOf"] if _is(s.get("type"), _json_type(value))]
+        assert fits, (at, value, schema)
+        schema = fits[0]
+    assert _is(schema.get("type", _json_type(value)), _json_type(value)), (at, value, schema)
+    assert value in schema.get("enum", [value]) and value == schema.get("const", value), at
+    if _json_type(value) in ("integer", "number"):
+        assert schema.get("minimum", value) <= value <= schema.get("maximum", value), at
+        assert value > schema.get("exclusiveMinimum", value - 1), at
+        assert value < schema.get("exclusiveMaximum", value + 1), at
+    if isinstance(value, dict):
+        fields = schema.get("properties")
+        for key, item in value.items():
+            assert fields is None or key in fields, (at, key)
+            sub = fields[key] if fields is not None else schema["additionalProperties"]
+            _covers(item, sub, defs, f"{at}.{key}")
+        assert set(schema.get("required", ())) <= set(value), (at, schema["required"])
+    elif isinstance(value, list):
+        for k, item in enumerate(value):
+            _covers(item, schema["items"], defs, f"{at}[{k}]")
+        assert schema.get("minItems", 0) <= len(value) <= schema.get("maxItems", len(value))
+
+
+def _is(kind: str | None, found: str) -> bool:
+    """Whether a value of JSON type ``found`` is of the schema's type ``kind``."""
+    return kind == found or (kind, found) == ("number", "integer")
+
+
+def _json_type(value: Any) -> str:
+    for kind, types in (
+        ("boolean", bool),
+        ("integer", int),
+        ("number", float),
+        ("string", str),
+        ("array", list),
+        ("object", dict),
+    ):
+        if isinstance(value, types):
+            return kind
+    raise AssertionError(value)
+
+
+def test_schema_of_the_scenario_file_describes_every_section_and_builtin() -> None:
+    import tomllib
+
+    from zform.scenario import builtin_names
+    from zform.scenario_file import ScenarioFile
+
+    schema = _schema("scenario")
+    assert schema["$schema"].startswith("https://json-schema.org/")
+    sections = {
+        "vehicle", "trajectory", "formation", "planner", "rates", "mocap", "network",
+        "control", "bounds", "safety",
+    }  # fmt: skip
+    assert sections | {"name", "description", "robots", "duration_s"} <= set(schema["properties"])
+    assert set(schema["properties"]) == set(ScenarioFile.model_fields)
+    assert schema["additionalProperties"] is False and "robots" in schema["required"]
+    duration = schema["properties"]["duration_s"]
+    assert duration["title"] == "duration_s" and duration["description"].startswith(
+        "flight length, s"
+    )
+    assert (duration["minimum"], duration["maximum"]) == (0.5, 3600.0)
+    for name in builtin_names():
+        text = (resources.files("zform") / "scenarios" / f"{name}.toml").read_text()
+        data = tomllib.loads(text)
+        ScenarioFile.model_validate(data, context={"source": f"<builtin {name}>"})
+        _covers(data, schema, schema["$defs"], name)
+
+
+def test_schema_of_the_vehicle_file_describes_the_hummingbird(tmp_path: Path) -> None:
+    import tomllib
+
+    from zform.vehicle.params_file import VehicleFile
+
+    schema = _schema("vehicle")
+    data = tomllib.loads((resources.files("zform.vehicle") / "hummingbird.toml").read_text())
+    VehicleFile.model_validate(data)
+    _covers(data, schema, schema.get("$defs", {}))
+    assert set(schema["properties"]) == set(VehicleFile.model_fields)
+    assert "kg" in schema["properties"]["mass_kg"]["description"]
+    out = tmp_path / "schemas" / "vehicle.json"
+    result = runner.invoke(app, ["schema", "vehicle", "--output", str(out)])
+    assert result.exit_code == 0, result.output
+    assert result.stdout == "" and str(out) in result.stderr
+    assert json.loads(out.read_text()) == schema
+
+
+def test_schema_refuses_a_format_it_does_not_know() -> None:
+    result = runner.invoke(app, ["schema", "mission"])
+    assert result.exit_code == 2 and isinstance(result.exception, SystemExit)
+    assert "'scenario'" in result.stderr and "'vehicle'" in result.stderr
 
 
 # ------------------------------------------------------------------------------ zform bench

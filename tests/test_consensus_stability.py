@@ -136,7 +136,7 @@ def test_leader_floor_grows_with_plan_age() -> None:
 def test_study1_survives_100_ms_of_plan_delay() -> None:
     """With the fixed floor this cell collided in 356 of 500 trials (BENCHMARKS.md, faults):
     the age-aware floor keeps the formation loop stable."""
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
     from zform.sim.simulator import run_batch
 
     sc = load_scenario("square-to-line").with_overrides(delay_ms=100.0)

@@ -14,7 +14,8 @@ from zform.control.se3 import PositionGains, position_control
 from zform.errors import InvalidParameter
 from zform.vehicle import quadrotor as quad
 from zform.vehicle.mocap import LatencyBuffer, MocapConfig, Pose, measure
-from zform.vehicle.params import GRAVITY_M_S2, load_vehicle
+from zform.vehicle.params import GRAVITY_M_S2
+from zform.vehicle.params_file import load_vehicle
 
 PARAMS = load_vehicle()
 DT = 1e-3

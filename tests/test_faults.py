@@ -45,7 +45,7 @@ from zform.runtime.transport import (
     TransportConfig,
     free_tcp_port,
 )
-from zform.scenario import load_scenario
+from zform.scenario_file import load_scenario
 from zform.sim.handshake import HandshakeMonitor, is_permutation, owner_conflict, slot_tokens
 from zform.sim.simulator import run_batch
 

@@ -12,7 +12,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from zform.scenario import load_scenario
+from zform.scenario_file import load_scenario
 from zform.sim.simulator import CONVERGED_TOLERANCE_M, run_batch
 from zform.team.schedule import ShapeSchedule
 

@@ -12,13 +12,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from zform.scenario import load_scenario
+from zform.scenario_file import load_scenario
 from zform.team.agent_core import AgentBatch
 from zform.team.broadcast import NeighbourView, PlanBroadcast
 from zform.team.hazard import unpiloted_obstacles
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.team.setup import agent_config, initial_slots
-from zform.vehicle.params import load_vehicle
+from zform.vehicle.params_file import load_vehicle
 
 DEAD = 1  # robot 1 (the leader) is dead
 

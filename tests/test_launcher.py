@@ -20,7 +20,7 @@ from zform.runtime.faults import FaultConfig
 from zform.runtime.launcher import Launcher
 from zform.runtime.process_spec import AgentSpec, FlightSpec, WorldSpec
 from zform.runtime.settings import AgentSettings, MocapIntake, Physics, WorldSettings
-from zform.scenario import load_scenario
+from zform.scenario_file import load_scenario
 
 
 def _launcher(workdir: Path | None, **options: Any) -> Launcher:

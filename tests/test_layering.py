@@ -1,8 +1,9 @@
 """The numerical core imports no adapter library: checked in a fresh interpreter.
 
 The planner, trajectories, shapes, assignment and the team and vehicle logic import no
-transport, message encoding, CLI or plotting library (zenoh, msgpack, typer, matplotlib),
-so that the same core runs in the simulator, in the processes and under any other adapter.
+transport, message encoding, CLI, plotting or file validation library (zenoh, msgpack,
+typer, matplotlib, pydantic), so that the same core runs in the simulator, in the processes
+and under any other adapter. The file loaders alone import pydantic.
 """
 
 from __future__ import annotations
@@ -16,7 +17,12 @@ from pathlib import Path
 
 import pytest
 
-ADAPTERS = ["zenoh", "typer", "matplotlib", "msgpack"]
+ADAPTERS = ["zenoh", "typer", "matplotlib", "msgpack", "pydantic"]
+# The modules that validate the scenario and vehicle files: the only ones that may import
+# pydantic (docs/contributing.md §4). The rest of the core never loads them, nor it.
+FILE_LOADERS = {
+    "pydantic": ("zform.toml_files", "zform.scenario_file", "zform.vehicle.params_file"),
+}
 
 
 def _loaded_after(modules: list[str], watch: list[str]) -> list[str]:
@@ -32,14 +38,31 @@ def _loaded_after(modules: list[str], watch: list[str]) -> list[str]:
 
 
 def test_the_numerical_core_imports_no_adapter_library() -> None:
-    # Every module of the core and team layers (LAYERS below), each imported.
+    # Every module of the core and team layers (LAYERS below) but the file loaders, each
+    # imported; then the loaders, which bring pydantic and no other adapter.
+    loaders = [m for modules in FILE_LOADERS.values() for m in modules]
     core = [
         name
         for name in map(_module_name, _modules())
-        if (rank := _layer(name)) is not None and LAYERS[rank][0] in ("core", "team")
+        if (rank := _layer(name)) is not None
+        and LAYERS[rank][0] in ("core", "team")
+        and name not in loaders
     ]
     assert "zform.planner" in core and "zform.team.agent_core" in core
     assert _loaded_after(core, ADAPTERS) == []
+    assert _loaded_after(loaders, ADAPTERS) == list(FILE_LOADERS)
+
+
+def test_only_the_file_loaders_import_pydantic() -> None:
+    # At module level or inside a function, anywhere in zform.
+    found = {
+        _module_name(path)
+        for path in _modules()
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8")))
+        if (isinstance(node, ast.Import) and any(a.name.startswith("pydantic") for a in node.names))
+        or (isinstance(node, ast.ImportFrom) and (node.module or "").startswith("pydantic"))
+    }
+    assert found == set(FILE_LOADERS["pydantic"])
 
 
 # ----------------------------------------------------------------------- layer contracts
@@ -61,6 +84,8 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
             "zform.consensus",
             "zform.network",
             "zform.scenario",
+            "zform.toml_files",
+            "zform.scenario_file",
             "zform.vehicle",
             "zform.control",
         ),
@@ -161,7 +186,7 @@ def test_a_real_agent_and_world_load_no_tooling(
     from testkit import run_launcher
 
     from zform.runtime.launcher import Launcher
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
 
     hook = tmp_path / "hook"
     hook.mkdir()

@@ -92,7 +92,7 @@ def test_the_world_counts_the_plans_it_missed_too() -> None:
 
     from zform.runtime.transport import TransportConfig
     from zform.runtime.world_process import WorldProcess
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
 
     world = WorldProcess(load_scenario("square-to-line"), TransportConfig(swarm=SWARM))
     plans = _plans_of(3, 4)

@@ -23,7 +23,7 @@ from zform.runtime import messages as m
 from zform.runtime.agent_process import AgentProcess
 from zform.runtime.transport import Transport, TransportConfig, free_tcp_port
 from zform.runtime.world_process import WorldProcess
-from zform.scenario import load_scenario
+from zform.scenario_file import load_scenario
 
 SWARM = "startup-test"
 ARRIVE_S = 10.0  # a token reaching another session on loopback (generous: noisy CI)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from zform.network import burst_loss_rates
-from zform.scenario import load_scenario
+from zform.scenario_file import load_scenario
 from zform.sim.bus import MemoryBus, TrialStreams
 from zform.team.progress import ShapeProgress
 from zform.team.schedule import ShapeSchedule, build_group_trajectory

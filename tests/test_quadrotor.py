@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import tomllib
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -16,7 +17,8 @@ from scipy.spatial.transform import Rotation
 from zform.errors import InvalidParameter, InvalidScenario
 from zform.vehicle import compiled
 from zform.vehicle import quadrotor as quad
-from zform.vehicle.params import GRAVITY_M_S2, VehicleParams, load_vehicle
+from zform.vehicle.params import GRAVITY_M_S2, VehicleParams
+from zform.vehicle.params_file import load_vehicle, vehicle_from_mapping
 
 DT = 1e-3
 HOVER_DRIFT_M = 1e-3
@@ -79,7 +81,7 @@ def _default_text() -> str:
             lambda t: t.replace(
                 "attitude_kp = [900.0, 900.0, 100.0]", "attitude_kp = [900.0, 900.0, true]"
             ),
-            "attitude_kp",
+            "attitude_kp[2]",
         ),
         (
             lambda t: t.replace("downwash_half_height_m = 1.4", "downwash_half_height_m = 0.3"),
@@ -113,14 +115,40 @@ def test_unparsable_toml_is_invalid_scenario(tmp_path: Path) -> None:
     assert caught.value.path == str(path)
 
 
-def test_from_mapping_with_prefix_and_defaults() -> None:
-    params = VehicleParams.from_mapping({"mass_kg": 0.6}, "scenario.toml", defaults=PARAMS)
+def test_a_mapping_validates_and_every_mistake_is_named() -> None:
+    data = tomllib.loads(_default_text())
+    params = vehicle_from_mapping({**data, "mass_kg": 0.6}, "vehicle.toml")
     assert params.mass_kg == 0.6 and params.k_thrust == PARAMS.k_thrust
+    assert params == dataclasses.replace(PARAMS, mass_kg=0.6)
+    broken = {**data, "mass_kg": 0, "body_drag": [0.2, 0.2], "wingspan_m": 1.0}
+    del broken["k_drag"]
     with pytest.raises(InvalidScenario) as caught:
-        VehicleParams.from_mapping(
-            {"mass_kg": 0}, "s.toml", field_prefix="vehicle", defaults=PARAMS
-        )
-    assert caught.value.field == "vehicle.mass_kg"
+        vehicle_from_mapping(broken, "vehicle.toml")
+    fields = [e.field for e in caught.value.errors]
+    assert sorted(fields) == ["body_drag", "k_drag", "mass_kg", "wingspan_m"]
+    assert caught.value.field == fields[0]
+    assert all(e.path == "vehicle.toml" for e in caught.value.errors)
+    lines = str(caught.value).splitlines()
+    assert len(lines) == 4
+    assert all(line.startswith("vehicle.toml: field '") for line in lines)
+    assert any("mass_kg" in line and "(0, 1000]" in line for line in lines)  # what it accepts
+
+
+def test_the_checks_across_fields_report_each_inconsistency() -> None:
+    data = tomllib.loads(_default_text())
+    inconsistent = {
+        **data,
+        "inertia_kg_m2": [1e-3, 1e-3, 7e-3],  # no rigid body
+        "effective_diameter_m": 0.4,  # inside the airframe
+        "downwash_half_height_m": 0.5,  # wider than tall
+    }
+    with pytest.raises(InvalidScenario) as caught:
+        vehicle_from_mapping(inconsistent, "vehicle.toml")
+    assert [e.field for e in caught.value.errors] == [
+        "inertia_kg_m2",
+        "effective_diameter_m",
+        "downwash_half_height_m",
+    ]
 
 
 # ---------------------------------------------------------------------- helpers
@@ -416,7 +444,7 @@ def test_single_vehicle_step_matches_the_batched_step() -> None:
     """step() (the compiled kernel when numba is there) one vehicle at a time, against the numpy
     step on the whole batch: the same physics, on random states and commands (ground contact
     and rotor saturation included) and over a long closed run."""
-    from zform.vehicle.params import load_vehicle
+    from zform.vehicle.params_file import load_vehicle
     from zform.vehicle.quadrotor import AttitudeCommand, VehicleState, step, step_numpy
 
     params = load_vehicle()
@@ -479,7 +507,7 @@ def test_compiled_held_ticks_match_the_numpy_step() -> None:
     """compiled.step_held (numba, the world's physics) against the numpy step it ports: random
     states and commands (ground contact and rotor saturation included), 300 ticks with the
     command held, every tick's position in the trace and the final state."""
-    from zform.vehicle.params import load_vehicle
+    from zform.vehicle.params_file import load_vehicle
     from zform.vehicle.quadrotor import step_numpy
 
     params = load_vehicle()
@@ -508,7 +536,7 @@ def test_world_batch_fast_path_agrees_with_the_per_step_loop(
     and tick by tick (numpy) otherwise: the two give the same flight, through a command loss
     that sends one vehicle into its failsafe (hover, descent, landing) in the middle of a frame."""
     from zform.team.world_core import FAILSAFE_LANDED, WorldBatch
-    from zform.vehicle.params import load_vehicle
+    from zform.vehicle.params_file import load_vehicle
 
     params = load_vehicle()
     start = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.5], [0.0, 1.0, 0.8]])
@@ -545,7 +573,7 @@ def test_a_kernel_that_cannot_compile_falls_back_to_numpy(
 ) -> None:
     """numba present but unable to compile: the process says so and runs the numpy physics."""
     from zform.team.world_core import WorldBatch
-    from zform.vehicle.params import load_vehicle
+    from zform.vehicle.params_file import load_vehicle
 
     def broken(*args: object) -> None:
         raise RuntimeError("LLVM failed")

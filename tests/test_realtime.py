@@ -134,7 +134,7 @@ def test_a_replan_priority_above_control_or_without_it_is_refused(
 
 def test_the_launcher_runs_the_world_one_level_above_the_agents(tmp_path: Path) -> None:
     from zform.runtime.launcher import Launcher
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
 
     sc = load_scenario("square-to-line")
 
@@ -289,7 +289,7 @@ def test_a_kernel_refusal_is_reported_as_the_default_scheduler() -> None:
 def test_an_agent_checks_its_replan_priority_and_reports_the_one_it_got() -> None:
     from zform.runtime.agent_process import AgentProcess
     from zform.runtime.transport import TransportConfig
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
 
     sc = load_scenario("square-to-line")
     cfg = TransportConfig(swarm="rt-test", connect=("tcp/127.0.0.1:9",))

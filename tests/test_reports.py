@@ -122,7 +122,7 @@ params = { radius = 1.0 }
 @pytest.mark.slow
 def test_sigterm_of_the_world_leaves_a_partial_report_and_recording(tmp_path: Path) -> None:
     from zform.runtime.launcher import Launcher
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
 
     path = tmp_path / "hover.toml"
     path.write_text(HOVER)
@@ -164,7 +164,7 @@ def test_a_sim_report_says_what_produced_it(tmp_path: Path) -> None:
     from zform import __version__
     from zform.cli.main import app
     from zform.records import scenario_hash
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
 
     out = tmp_path / "r.json"
     args = ["sim", "square-to-line", "--trials", "2", "--seed", "5", "--delay", "50"]
@@ -204,7 +204,7 @@ def test_a_report_that_breaks_its_schema_is_refused_naming_the_field(
 ) -> None:
     from zform.errors import InvalidReport
     from zform.records import json_text, parse_report, provenance, report_document
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
     from zform.team.outcome import TrialResult, summarise
 
     sc = load_scenario("square-to-line")

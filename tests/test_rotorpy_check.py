@@ -15,7 +15,8 @@ from rotorpy.vehicles.multirotor import Multirotor
 from zform.errors import InvalidParameter
 from zform.tooling import rotorpy_check as rc
 from zform.tooling.bench import DESCRIPTIONS, RUNNERS
-from zform.vehicle.params import VehicleParams, load_vehicle
+from zform.vehicle.params import VehicleParams
+from zform.vehicle.params_file import load_vehicle
 from zform.vehicle.quadrotor import (
     AttitudeCommand,
     VehicleState,

@@ -22,7 +22,7 @@ from short_scenarios import short_study1
 from testkit import assert_all_gone, children_of, fifo_granted, run_launcher, wait_for
 
 from zform.runtime.launcher import Action, Launcher
-from zform.scenario import load_scenario
+from zform.scenario_file import load_scenario
 from zform.sim.simulator import run_batch
 from zform.vehicle import compiled
 

@@ -16,7 +16,7 @@ from testkit import run_launcher
 
 from zform.runtime.launcher import Action, Launcher
 from zform.runtime.transport import NO_FAULTS, FaultConfig
-from zform.scenario import load_scenario
+from zform.scenario_file import load_scenario
 
 pytestmark = pytest.mark.slow
 

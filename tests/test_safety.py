@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from zform.errors import InvalidParameter
-from zform.vehicle.params import load_vehicle
+from zform.vehicle.params_file import load_vehicle
 from zform.vehicle.safety import (
     SafetyMonitor,
     inside_downwash,

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from zform.planner import follower_solver
-from zform.scenario import load_scenario
+from zform.scenario_file import load_scenario
 from zform.shapes import Progress, progress, progress_derivatives
 from zform.team.schedule import ShapeSchedule
 
@@ -83,7 +83,7 @@ def test_a_point_held_past_the_end_of_its_change_goes_on_without_jumping() -> No
 
 
 def test_relabel_follows_the_slot_maps_of_every_change_in_between() -> None:
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
 
     sched = ShapeSchedule.from_scenario(load_scenario("helix-12"))
     m1, m2 = sched.slot_maps[1], sched.slot_maps[2]

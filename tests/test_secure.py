@@ -30,7 +30,7 @@ from zform.errors import InvalidParameter, TransportError
 from zform.runtime import keys, security
 from zform.runtime.launcher import Launcher
 from zform.runtime.transport import Transport, TransportConfig, build_config, free_tcp_port
-from zform.scenario import load_scenario
+from zform.scenario_file import load_scenario
 
 MAKE_COMPOSE = Path(__file__).resolve().parents[1] / "docker" / "make-compose.py"
 COMPOSE_TIMEOUT_S = 30.0

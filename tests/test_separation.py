@@ -12,13 +12,13 @@ import pytest
 
 from zform import polynomials as poly
 from zform.planner import follower_solver
-from zform.scenario import load_scenario
+from zform.scenario_file import load_scenario
 from zform.sim.simulator import run_batch
 from zform.team.agent_core import AgentBatch
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.team.separation import Neighbours, SeparationConfig, SeparationLayer, predict
 from zform.team.setup import agent_config
-from zform.vehicle.params import load_vehicle
+from zform.vehicle.params_file import load_vehicle
 
 PLAN_TOLERANCE_M = 1e-9  # QP responses that must agree (float64, well-conditioned paths)
 KEEP_TOLERANCE_M = 0.02  # filtered plan vs the distance it keeps (projection of a sampled path)

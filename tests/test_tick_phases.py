@@ -62,7 +62,7 @@ def test_an_agent_staggers_its_replans_in_realtime_only(
     from zform.runtime.agent_process import AgentProcess
     from zform.runtime.settings import AgentSettings
     from zform.runtime.transport import TransportConfig
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
 
     scenario = load_scenario("square-to-line")
     agent = AgentProcess(

@@ -121,7 +121,7 @@ def test_scoped_team_hears_fewer_plans_and_flies_the_same(tmp_path: Path) -> Non
     """A 7.5 m line with h = 1.5 m: the end robots cannot hear each other in the scoped design,
     and the flight is as good as the flat one."""
     from zform.runtime.launcher import Launcher
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
 
     path = tmp_path / "spread-line.toml"
     path.write_text(SPREAD_LINE)

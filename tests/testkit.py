@@ -125,7 +125,7 @@ def offline_agent(
     from zform.runtime.agent_process import AgentProcess
     from zform.runtime.messages import PlanFilter, SequenceFilter
     from zform.runtime.transport import TransportConfig
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
 
     agent = AgentProcess(
         load_scenario(scenario),

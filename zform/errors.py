@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 
 class ZformError(Exception):
     """Base class of every error zform raises on purpose."""
@@ -19,28 +21,62 @@ class InfeasiblePlan(ZformError):
     """The constrained follower QP has no solution; the caller falls back to a safe plan."""
 
 
-class InvalidScenario(ZformError, ValueError):
-    """A scenario or vehicle file is malformed.
+@dataclass(frozen=True)
+class FieldError:
+    """One mistake in a scenario or vehicle file.
 
     Attributes
     ----------
     path : the file, or ``None`` for an in-memory scenario
-    field : dotted name of the offending field
-    allowed : what the field accepts
+    field : dotted location of the offending field (``formation.shapes[1].params.spacing``)
+    allowed : what the field accepts, in plain words
+    got : the value found, or ``None`` where there is none (a missing or unknown field)
     """
 
-    def __init__(self, path: str | None, field: str, allowed: str, got: object = None) -> None:
+    path: str | None
+    field: str
+    allowed: str
+    got: object = None
+
+    def __str__(self) -> str:
+        where = self.path if self.path is not None else "<scenario>"
+        detail = f" (got {self.got!r})" if self.got is not None else ""
+        return f"{where}: field '{self.field}': expected {self.allowed}{detail}"
+
+
+class InvalidScenario(ZformError, ValueError):
+    """A scenario or vehicle file is malformed: every mistake found in it, at once.
+
+    Attributes
+    ----------
+    path, field, allowed, got : those of the first mistake (:class:`FieldError`)
+    errors : every mistake, the first one first; ``str()`` gives one line each
+    """
+
+    def __init__(
+        self,
+        path: str | None,
+        field: str,
+        allowed: str,
+        got: object = None,
+        errors: tuple[FieldError, ...] = (),
+    ) -> None:
         self.path = path
         self.field = field
         self.allowed = allowed
         self.got = got
-        where = path if path is not None else "<scenario>"
-        detail = f" (got {got!r})" if got is not None else ""
-        super().__init__(f"{where}: field '{field}': expected {allowed}{detail}")
+        self.errors = errors or (FieldError(path, field, allowed, got),)
+        super().__init__("\n".join(map(str, self.errors)))
+
+    @classmethod
+    def of(cls, errors: tuple[FieldError, ...]) -> InvalidScenario:
+        """The error of the mistakes ``errors`` (at least one), named by the first."""
+        first = errors[0]
+        return cls(first.path, first.field, first.allowed, first.got, errors)
 
     def __reduce__(self) -> tuple[type[InvalidScenario], tuple[object, ...]]:
         # Raised in a simulator worker process, it must cross the process pool intact.
-        return (type(self), (self.path, self.field, self.allowed, self.got))
+        return (type(self), (self.path, self.field, self.allowed, self.got, self.errors))
 
 
 class InvalidMessage(ZformError, ValueError):

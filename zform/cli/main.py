@@ -1,8 +1,9 @@
 """The ``zform`` command line: a thin typer layer over keyword-only functions.
 
 Exit codes: 0 success, 1 the run's verdict failed (collisions or no convergence), 2 bad
-input (scenario file, options: one ``error:`` line on stderr, or click's usage error, before
-anything runs), 128 + N stopped by signal N (130: Ctrl-C).
+input (options: one ``error:`` line on stderr, or click's usage error; a scenario or vehicle
+file: one ``error:`` line a mistake; before anything runs), 128 + N stopped by signal N
+(130: Ctrl-C).
 """
 
 from __future__ import annotations
@@ -149,6 +150,13 @@ class Benchmark(StrEnum):
     fuzz = "fuzz"
 
 
+class FileFormat(StrEnum):
+    """``zform schema FORMAT``: the TOML files zform reads."""
+
+    scenario = "scenario"
+    vehicle = "vehicle"
+
+
 def _choices(kind: type[StrEnum]) -> str:
     """The metavar of a choice: ``[realtime|lockstep]``."""
     return "[" + "|".join(m.value for m in kind) + "]"
@@ -157,7 +165,7 @@ def _choices(kind: type[StrEnum]) -> str:
 # ---------------------------------------------------------------------------- errors
 
 
-def _error(message: BaseException | str) -> None:
+def _error(message: object) -> None:
     """Print one ``error:`` line on stderr; the message is user data (file names, values) and
     is printed verbatim, never read as rich markup, and never wrapped."""
     text = " ".join(line.strip() for line in str(message).splitlines())
@@ -165,8 +173,10 @@ def _error(message: BaseException | str) -> None:
 
 
 def _fail(message: BaseException | str) -> NoReturn:
-    """A user mistake: one ``error:`` line (what was wrong, what is accepted) and exit 2."""
-    _error(message)
+    """A user mistake: one ``error:`` line (what was wrong, what is accepted) and exit 2;
+    for a broken file, one line a mistake in it."""
+    for line in message.errors if isinstance(message, InvalidScenario) else (message,):
+        _error(line)
     raise typer.Exit(2)
 
 
@@ -247,7 +257,7 @@ def _passed(summary: dict[str, Any]) -> bool:
 
 
 def _load(scenario: str, **overrides: Any) -> Scenario:
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
 
     try:
         return load_scenario(scenario).with_overrides(**overrides)
@@ -1292,11 +1302,43 @@ def fuzz(
 @_command("List the built-in scenarios.")
 def scenarios() -> None:
     """List the built-in scenarios."""
-    from zform.scenario import builtin_names, load_scenario
+    from zform.scenario import builtin_names
+    from zform.scenario_file import load_scenario
 
     for name in builtin_names():
         sc = load_scenario(name)
         typer.echo(f"{name:18s} {sc.robots:3d} robots  {sc.description}")
+
+
+@_command("Print the JSON Schema of the scenario or vehicle file format.")
+def schema(
+    what: Annotated[
+        FileFormat,
+        typer.Argument(metavar="FORMAT", help="the file format: scenario or vehicle"),
+    ],
+    output: Annotated[
+        Path | None,
+        typer.Option("--output", metavar="PATH", help="write the schema here, not to stdout"),
+    ] = None,
+) -> None:
+    """Print the JSON Schema of a scenario or vehicle file (docs/contributing.md §4).
+
+    An editor that reads JSON Schema completes and checks the TOML with it: each field with
+    its description and units, range or choices, and default.
+    """
+    from zform.records import json_text, write_text_atomic
+
+    _check_output("--output", output)
+    if what is FileFormat.scenario:
+        from zform.scenario_file import json_schema
+    else:
+        from zform.vehicle.params_file import json_schema
+    text = json_text(json_schema()) + "\n"
+    if output is None:
+        typer.echo(text, nl=False)
+    else:
+        write_text_atomic(output, text)
+        console.print(f"{output}: JSON Schema of the {what.value} file written", soft_wrap=True)
 
 
 def main() -> None:  # pragma: no cover - console entry point

@@ -86,7 +86,7 @@ from zform.team.hazard import unpiloted_obstacles
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.team.setup import agent_config, initial_slots
 from zform.team.zones import Zone, ZoneGrid, update_zones
-from zform.vehicle.params import load_vehicle
+from zform.vehicle.params_file import load_vehicle
 
 EPS_S = 1e-6
 SCOPED_FORGET_S = 1.5  # a live robot unheard this long has left our zones (lease: 0.5 s)

@@ -65,7 +65,7 @@ from zform.team.progress import ShapeProgress
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.team.setup import initial_slots
 from zform.team.world_core import FailsafeConfig, WorldBatch
-from zform.vehicle.params import load_vehicle
+from zform.vehicle.params_file import load_vehicle
 from zform.vehicle.quadrotor import AttitudeCommand
 from zform.vehicle.safety import SafetyMonitor
 

@@ -29,7 +29,7 @@ from zform.team.progress import CONVERGED_TOLERANCE_M, ShapeProgress
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.team.setup import agent_config, initial_slots
 from zform.team.world_core import FailsafeConfig, WorldBatch
-from zform.vehicle.params import load_vehicle
+from zform.vehicle.params_file import load_vehicle
 from zform.vehicle.safety import SafetyMonitor
 
 FloatArray = NDArray[np.float64]

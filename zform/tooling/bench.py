@@ -213,7 +213,7 @@ def bench_physics() -> dict[str, Any]:
     the numpy step (one call per tick) against the compiled kernel the world and the simulator
     use (the ticks of one 150 Hz mocap frame, 7, in one call), in the same run."""
     from zform.vehicle import compiled
-    from zform.vehicle.params import load_vehicle
+    from zform.vehicle.params_file import load_vehicle
     from zform.vehicle.quadrotor import (
         AttitudeCommand,
         VehicleState,
@@ -256,7 +256,7 @@ def bench_physics() -> dict[str, Any]:
 
 def bench_study2() -> dict[str, Any]:
     """Study 2 (Sect. V-B) at the built-in speed v and at 2v, one trial each (seed 0)."""
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
     from zform.sim.simulator import run_batch
 
     base = load_scenario("study2")
@@ -281,7 +281,7 @@ def bench_study2() -> dict[str, Any]:
 
 def bench_sim(trials: int = 1000, workers: int = 2) -> dict[str, Any]:
     """Closed-loop real-time factor and Monte Carlo throughput for Study 1."""
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
     from zform.sim.simulator import run_batch, run_trials
     from zform.team.outcome import summarise
 
@@ -550,7 +550,7 @@ def _study1_variant(
     """Study 1 with one set of settings (h, transition time, gains, assignment rule)."""
     from dataclasses import replace
 
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
 
     sc = load_scenario("square-to-line")
     shapes = [
@@ -648,7 +648,7 @@ def bench_rotorpy() -> dict[str, Any]:
     import math
 
     from zform.tooling import rotorpy_check as rc
-    from zform.vehicle.params import load_vehicle
+    from zform.vehicle.params_file import load_vehicle
     from zform.vehicle.quadrotor import AttitudeCommand, hover_state, step
 
     params = load_vehicle()

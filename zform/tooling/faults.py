@@ -167,7 +167,7 @@ def _run_cell(
 def _sweep(
     name: str, cells: list[Cell], trials: int, workers: int, seed: int = 0
 ) -> list[dict[str, Any]]:
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
 
     base = load_scenario(name)
     seeds = range(seed, seed + trials)
@@ -194,7 +194,7 @@ def bench_faults(opts: BenchOptions, *, workers: int = 2) -> dict[str, Any]:
     worst = max(layer_rows, key=lambda r: (r["collisions"], -r["min_sep_m"]))
     cell = next(c for c in study1_cells() if c.label == worst["faults"])
     nofault = next(r for r in layer_rows if r["faults"] == Cell(0.0, 0.0).label)
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
 
     nofault_off = next(r for r in rows if r["layer"] == "off" and r["faults"] == nofault["faults"])
     base = load_scenario("square-to-line")

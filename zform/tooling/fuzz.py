@@ -964,7 +964,7 @@ def run_fuzz(
     collision).
     """
     from zform.runtime.launcher import Launcher
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
 
     sc = load_scenario(scenario_arg)
     work = Path(workdir or tempfile.mkdtemp(prefix="zform-fuzz-"))

@@ -28,7 +28,7 @@ from zform.runtime.settings import (
     Physics,
     WorldSettings,
 )
-from zform.scenario import load_scenario
+from zform.scenario_file import load_scenario
 from zform.tooling.bench import BenchOptions
 from zform.tooling.steal import stolen_ms_during
 

@@ -1,8 +1,9 @@
-"""Quadrotor parameters as data: :class:`VehicleParams` and its TOML loader.
+"""Quadrotor parameters as data: :class:`VehicleParams`.
 
 The shipped ``hummingbird.toml`` holds the AscTec Hummingbird values published in RotorPy's
-``hummingbird_params.py`` (see the comments in that file). Parameters are validated once, here,
-at the boundary; the physics code trusts them.
+``hummingbird_params.py`` (see the comments in that file). Vehicle files are validated once,
+at the boundary, by :func:`zform.vehicle.params_file.load_vehicle`; the physics code trusts
+the parameters.
 
 Rotor layout (fixed, "X" configuration): rotor ``i`` sits at
 ``arm_length_m * (cos(a_i), sin(a_i), 0)`` with ``a_i = 45°, -45°, -135°, 135°`` in the body frame
@@ -13,20 +14,13 @@ produces the body yaw reaction moment ``s * k_drag * omega**2``.
 from __future__ import annotations
 
 import math
-import tomllib
-from collections.abc import Mapping
-from dataclasses import MISSING, dataclass, fields
+from dataclasses import dataclass
 from functools import cached_property
-from importlib import resources
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from zform.errors import InvalidScenario
-
-__all__ = ["GRAVITY_M_S2", "ROTOR_SPIN_DIRECTIONS", "VehicleParams", "load_vehicle"]
+__all__ = ["GRAVITY_M_S2", "ROTOR_SPIN_DIRECTIONS", "VehicleParams"]
 
 GRAVITY_M_S2 = 9.81
 """Standard gravity used throughout the vehicle model, m/s^2 (acts along world -z)."""
@@ -152,189 +146,3 @@ class VehicleParams:
         array = np.asarray(self.inertia_kg_m2, dtype=np.float64)
         array.setflags(write=False)
         return array
-
-    # ------------------------------------------------------------------ construction
-    @classmethod
-    def from_mapping(
-        cls,
-        data: Mapping[str, Any],
-        path: str | None = None,
-        *,
-        field_prefix: str = "",
-        defaults: VehicleParams | None = None,
-    ) -> VehicleParams:
-        """Validate a mapping (e.g. a parsed TOML table) and build the parameters.
-
-        Parameters
-        ----------
-        data : mapping of field name to value (TOML types: float/int, list of 3 numbers).
-        path : file the mapping came from, reported in errors (``None`` for in-memory data).
-        field_prefix : dotted prefix for error field names, e.g. ``"vehicle"`` when the table
-            is embedded in a scenario file.
-        defaults : if given, fields missing from ``data`` are taken from it (scenario overrides);
-            otherwise every field without a dataclass default is required.
-
-        Raises
-        ------
-        InvalidScenario
-            Naming the file and the first offending field: unknown key, missing field, wrong type,
-            non-finite, out-of-range value, wrong array length, or inconsistent combination.
-        """
-        prefix = f"{field_prefix}." if field_prefix else ""
-
-        def fail(name: str, allowed: str, got: object = None) -> InvalidScenario:
-            return InvalidScenario(path, prefix + name, allowed, got)
-
-        if not isinstance(data, Mapping):
-            raise InvalidScenario(path, field_prefix or "<vehicle>", "a table of fields", data)
-        known = {f.name: f for f in fields(cls)}
-        for key in data:
-            if key not in known:
-                raise fail(str(key), "one of the known fields (" + ", ".join(sorted(known)) + ")")
-
-        values: dict[str, Any] = {}
-        for name, spec in _FIELD_SPECS.items():
-            if name in data:
-                raw = data[name]
-            elif defaults is not None:
-                values[name] = getattr(defaults, name)
-                continue
-            elif known[name].default is not MISSING:
-                values[name] = known[name].default
-                continue
-            else:
-                raise fail(name, f"a value (the field is required): {spec.describe()}")
-            values[name] = spec.parse(raw, lambda allowed, got, n=name: fail(n, allowed, got))
-
-        params = cls(**values)
-        _check_consistency(params, fail)
-        return params
-
-
-# ---------------------------------------------------------------------- validation helpers
-@dataclass(frozen=True)
-class _Spec:
-    """How one field is validated: scalar or length-3 vector, with an open/closed range."""
-
-    unit: str
-    lower: float
-    lower_inclusive: bool
-    upper: float = math.inf
-    vector: bool = False
-
-    def describe(self) -> str:
-        left = "[" if self.lower_inclusive else "("
-        right = ")" if math.isinf(self.upper) else "]"
-        upper = "inf" if math.isinf(self.upper) else f"{self.upper:g}"
-        interval = f"{left}{self.lower:g}, {upper}{right}"
-        kind = "a list of 3 finite numbers, each" if self.vector else "a finite number"
-        return f"{kind} in {interval} {self.unit}".rstrip()
-
-    def _number(self, raw: object, fail: Any) -> float:
-        if isinstance(raw, bool) or not isinstance(raw, int | float):
-            raise fail(self.describe(), raw)
-        value = float(raw)
-        in_range = (value >= self.lower if self.lower_inclusive else value > self.lower) and (
-            value <= self.upper
-        )
-        if not math.isfinite(value) or not in_range:
-            raise fail(self.describe(), raw)
-        return value
-
-    def parse(self, raw: object, fail: Any) -> Any:
-        if not self.vector:
-            return self._number(raw, fail)
-        if not isinstance(raw, list | tuple) or len(raw) != 3:
-            raise fail(self.describe(), raw)
-        x, y, z = (self._number(item, fail) for item in raw)
-        return (x, y, z)
-
-
-_FIELD_SPECS: dict[str, _Spec] = {
-    "mass_kg": _Spec("kg", 0.0, False, 1000.0),
-    "inertia_kg_m2": _Spec("kg m^2", 0.0, False, 1000.0, vector=True),
-    "arm_length_m": _Spec("m", 0.0, False, 10.0),
-    "rotor_radius_m": _Spec("m", 0.0, False, 10.0),
-    "k_thrust": _Spec("N/(rad/s)^2", 0.0, False, 1.0),
-    "k_drag": _Spec("N m/(rad/s)^2", 0.0, False, 1.0),
-    "motor_time_constant_s": _Spec("s", 0.0, False, 1.0),
-    "rotor_speed_min_rad_s": _Spec("rad/s", 0.0, True, 1.0e5),
-    "rotor_speed_max_rad_s": _Spec("rad/s", 0.0, False, 1.0e5),
-    "body_drag": _Spec("N/(m/s)", 0.0, True, 100.0, vector=True),
-    "attitude_kp": _Spec("1/s^2", 0.0, False, 1.0e6, vector=True),
-    "attitude_kd": _Spec("1/s", 0.0, False, 1.0e4, vector=True),
-    "effective_diameter_m": _Spec("m", 0.0, False, 100.0),
-    "downwash_radius_m": _Spec("m", 0.0, False, 100.0),
-    "downwash_half_height_m": _Spec("m", 0.0, False, 100.0),
-}
-
-
-def _check_consistency(params: VehicleParams, fail: Any) -> None:
-    """Cross-field checks: a rigid body, able to hover, an envelope around the airframe."""
-    ixx, iyy, izz = params.inertia_kg_m2
-    if not (ixx + iyy >= izz and iyy + izz >= ixx and izz + ixx >= iyy):
-        raise fail(
-            "inertia_kg_m2", "principal moments obeying the triangle inequality", [ixx, iyy, izz]
-        )
-    if 2.0 * params.rotor_radius_m > math.sqrt(2.0) * params.arm_length_m:
-        raise fail(
-            "rotor_radius_m",
-            f"at most sqrt(2)/2 arm_length_m = {params.arm_length_m / math.sqrt(2.0):g} m "
-            "(adjacent rotors must not overlap)",
-            params.rotor_radius_m,
-        )
-    if params.rotor_speed_max_rad_s <= params.rotor_speed_min_rad_s:
-        raise fail(
-            "rotor_speed_max_rad_s",
-            f"greater than rotor_speed_min_rad_s = {params.rotor_speed_min_rad_s:g} rad/s",
-            params.rotor_speed_max_rad_s,
-        )
-    hover = params.hover_rotor_speed_rad_s
-    if not params.rotor_speed_min_rad_s < hover < params.rotor_speed_max_rad_s:
-        raise fail(
-            "rotor_speed_max_rad_s",
-            f"a speed range containing the hover speed {hover:g} rad/s "
-            f"(min {params.rotor_speed_min_rad_s:g}, max {params.rotor_speed_max_rad_s:g})",
-            params.rotor_speed_max_rad_s,
-        )
-    if params.effective_diameter_m < params.physical_diameter_m:
-        raise fail(
-            "effective_diameter_m",
-            f"at least the physical diameter {params.physical_diameter_m:g} m",
-            params.effective_diameter_m,
-        )
-    if params.downwash_half_height_m < params.downwash_radius_m:
-        raise fail(
-            "downwash_half_height_m",
-            f"at least downwash_radius_m = {params.downwash_radius_m:g} m (taller than wide)",
-            params.downwash_half_height_m,
-        )
-
-
-def _default_path() -> Any:
-    return resources.files("zform.vehicle").joinpath("hummingbird.toml")
-
-
-def load_vehicle(path: str | Path | None = None) -> VehicleParams:
-    """Read and validate a vehicle TOML file (default: the shipped ``hummingbird.toml``).
-
-    Parameters
-    ----------
-    path : TOML file whose top-level keys are the fields of :class:`VehicleParams`.
-
-    Raises
-    ------
-    InvalidScenario
-        If the file cannot be read or parsed, or a field is missing, unknown or invalid.
-    """
-    source = _default_path() if path is None else Path(path)
-    name = str(source)
-    try:
-        text = source.read_text(encoding="utf-8")
-    except OSError as error:
-        raise InvalidScenario(name, "<file>", "a readable TOML file", str(error)) from error
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as error:
-        raise InvalidScenario(name, "<toml>", "valid TOML", str(error)) from error
-    return VehicleParams.from_mapping(data, name)
