@@ -634,19 +634,24 @@ def test_plot_title_counts_trials_in_the_right_number(
 
 
 def test_the_separation_plot_merges_every_agents_activity(tmp_path: Path) -> None:
+    import dataclasses
     import json
 
+    from testkit import example_record
+
     from zform.cli import plots
+    from zform.records import as_json
+    from zform.runtime.report import Activity, AgentReport
 
     for i, (t0, shift) in enumerate([(0.0, 0.2), (0.025, 0.0), (0.0, 0.0)], start=1):
-        times = [t0 + k * 0.05 for k in range(10)]
-        activity = {
-            "period_s": 0.05,
-            "t": times,
-            "layer_shift_m": [shift if k == 3 else 0.0 for k in range(10)],
-            "hold": [4 if (i == 2 and k >= 5) else 0 for k in range(10)],
-        }
-        (tmp_path / f"agent{i}.json").write_text(json.dumps({"activity": activity}))
+        activity = Activity(
+            period_s=0.05,
+            t=tuple(t0 + k * 0.05 for k in range(10)),
+            layer_shift_m=tuple(shift if k == 3 else 0.0 for k in range(10)),
+            hold=tuple(4 if (i == 2 and k >= 5) else 0 for k in range(10)),
+        )
+        agent = dataclasses.replace(example_record(AgentReport), robot_id=i, activity=activity)
+        (tmp_path / f"agent{i}.json").write_text(json.dumps(as_json(agent)))
     a = plots.agents_activity(tmp_path, 4)  # robot 4 wrote nothing
     assert a["layer_shift_m"].shape == (a["activity_time"].size, 1, 4)
     assert a["layer_shift_m"][3, 0].tolist() == [0.2, 0.0, 0.0, 0.0]

@@ -178,7 +178,7 @@ def test_delay_lies_within_delay_minus_and_plus_jitter() -> None:
     # The jitter is really drawn on both sides of the delay, as in the simulator's bus.
     assert np.any(waits < (delay_ms - 10.0) / 1000.0)
     assert np.any(waits > (delay_ms + 10.0) / 1000.0)
-    assert inj.stats()["delayed"] == n and inj.stats()["delivered_delayed"] == n
+    assert inj.stats().delayed == n and inj.stats().delivered_delayed == n
 
 
 def test_on_a_simulated_clock_a_delay_is_simulated_time() -> None:
@@ -197,7 +197,7 @@ def test_on_a_simulated_clock_a_delay_is_simulated_time() -> None:
         assert inj.release(1.41) == 1 and len(sink) == 2
     finally:
         inj.close()
-    assert inj.stats()["delivered_delayed"] == 2
+    assert inj.stats().delivered_delayed == 2
 
 
 def test_burst_losses_come_in_runs_of_the_asked_mean() -> None:
@@ -310,7 +310,7 @@ def test_transport_injects_on_receive_between_two_sessions(inbox: str) -> None:
         ids = [int.from_bytes(p, "big") for p in got if p != b"probe"]
         assert ids == sorted(ids)  # a fixed delay keeps the order
         assert sink.payloads() == [_payload(i) for i in range(n)]  # acks untouched
-        assert rx.fault_stats()["injected_loss"] == rx.drops.get(INJECTED_LOSS)
+        assert rx.fault_stats().injected_loss == rx.drops.get(INJECTED_LOSS)
         assert tx.drops.get(INJECTED_LOSS) == 0  # faults act in the configured process only
     finally:
         tx.close()

@@ -17,6 +17,7 @@ from testkit import RecordingTransport, offline_agent
 from zform.runtime import keys
 from zform.runtime.agent_process import AgentProcess
 from zform.runtime.messages import encode_mocap
+from zform.runtime.report import AgentMissed
 
 SWARM = "intake-test"
 NOW_S = 1.2  # the receiver's clock: just after the plans below (stamped 1.0 s on)
@@ -48,7 +49,7 @@ def test_gaps_in_a_neighbours_plan_sequence_are_counted_as_missed() -> None:
     # A replay is a drop, not a gap, and moves nothing.
     agent._on_plan(*plans[2], NOW_S)
     assert agent.stats.plans_missed == 2
-    assert agent.stats.to_json({})["missed"] == {"plan": 2, "mocap": 0}
+    assert agent.report().missed == AgentMissed(plan=2, mocap=0)
 
 
 def test_a_restarted_or_first_heard_robot_is_no_gap() -> None:
@@ -132,7 +133,7 @@ def test_gaps_in_the_pose_sequence_are_counted_as_missed() -> None:
     agent.run(max_wall_s=10.0)
     assert agent.stats.frames == 5
     assert agent.stats.poses_missed == 4
-    assert agent.stats.to_json({})["missed"]["mocap"] == 4
+    assert agent.report().missed.mocap == 4
     assert agent.mocap_filter.replayed == 1
 
 

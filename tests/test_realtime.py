@@ -30,6 +30,7 @@ from zform.runtime.worker import LatestRequestWorker
 
 CHILD = """
 import json, os, threading
+from zform.records import as_json
 from zform.runtime.realtime import (
     apply_realtime_priority, planning_priority, set_this_thread_priority,
 )
@@ -42,7 +43,7 @@ def worker(name, priority):
 for name, priority in (("below", planning_priority({prio})), ("equal", {prio})):
     th = threading.Thread(target=worker, args=(name, priority)); th.start(); th.join()
 print(json.dumps({{
-    "scheduling": got.to_json(),
+    "scheduling": as_json(got),
     "main_policy": os.sched_getscheduler(0),
     "main_priority": os.sched_getparam(0).sched_priority,
     "fifo": os.SCHED_FIFO,
@@ -301,8 +302,8 @@ def test_an_agent_checks_its_replan_priority_and_reports_the_one_it_got() -> Non
         AgentProcess(sc, 1, cfg, plan_priority=9)  # no realtime control to be below
     agent = AgentProcess(sc, 2, cfg)
     agent._set_replan_thread_priority()  # default scheduler: nothing to set, and it says so
-    doc = agent.stats.to_json({})
-    assert doc["scheduling"]["policy"] == "other" and doc["scheduling"]["replan_priority"] == 0
+    scheduling = agent.report().scheduling
+    assert scheduling.policy == "other" and scheduling.replan_priority == 0
 
 
 def test_replans_at_control_priority_yield_around_the_solve(

@@ -11,6 +11,8 @@ import numpy as np
 import pytest
 
 from zform.errors import InvalidParameter
+from zform.records import as_json
+from zform.runtime.report import Stall
 from zform.runtime.roundtrip import (
     FRAMES_KEPT,
     STALLS_KEPT,
@@ -32,10 +34,10 @@ def test_each_command_is_timed_from_its_own_robots_pose_of_its_frame() -> None:
     assert m.answered(2, 10, at=100.003) == pytest.approx(0.002)
     assert m.answered(1, 11, at=100.012) == pytest.approx(0.002)
     assert m.answered(1, 10, at=100.009) == pytest.approx(0.009)  # late: > 6.7 ms
-    doc = m.to_json()
-    assert doc["samples"] == 3 and doc["late"] == 1 and doc["unmatched"] == 0
-    assert doc["late_rate"] == pytest.approx(1 / 3)
-    assert doc["worst_per_robot_us"] == pytest.approx([9000.0, 2000.0, 0.0])
+    doc = m.report()
+    assert doc.samples == 3 and doc.late == 1 and doc.unmatched == 0
+    assert doc.late_rate == pytest.approx(1 / 3)
+    assert doc.worst_per_robot_us == pytest.approx((9000.0, 2000.0, 0.0))
 
 
 def test_percentiles_are_those_of_the_samples() -> None:
@@ -45,12 +47,12 @@ def test_percentiles_are_those_of_the_samples() -> None:
     for f, r in enumerate(rtt):
         m.published(1, f, at=float(f))
         m.answered(1, f, at=float(f) + float(r))
-    doc = m.to_json()
+    doc = m.report()
     us = rtt * 1e6
-    assert doc["p50"] == pytest.approx(np.percentile(us, 50), rel=1e-6)
-    assert doc["p99"] == pytest.approx(np.percentile(us, 99), rel=1e-6)
-    assert doc["max"] == pytest.approx(us.max(), rel=1e-6)
-    assert doc["late"] == int(np.sum(rtt > PERIOD))
+    assert doc.p50 == pytest.approx(np.percentile(us, 50), rel=1e-6)
+    assert doc.p99 == pytest.approx(np.percentile(us, 99), rel=1e-6)
+    assert doc.max == pytest.approx(us.max(), rel=1e-6)
+    assert doc.late == int(np.sum(rtt > PERIOD))
 
 
 def test_unknown_stale_and_repeated_answers_are_counted_not_timed() -> None:
@@ -64,14 +66,14 @@ def test_unknown_stale_and_repeated_answers_are_counted_not_timed() -> None:
     m.published(1, 7, at=2.0)
     m.published(1, 7 + FRAMES_KEPT, at=3.0)  # frame 7's slot now holds a newer frame
     assert m.answered(1, 7, at=3.001) is None
-    doc = m.to_json()
-    assert doc["samples"] == 1 and doc["unmatched"] == 5
+    doc = m.report()
+    assert doc.samples == 1 and doc.unmatched == 5
 
 
 def test_an_empty_meter_reports_nulls_as_strict_json() -> None:
-    doc = RoundTripMeter(2, PERIOD).to_json()
-    assert doc["samples"] == 0 and doc["p99"] is None and doc["late_rate"] is None
-    json.dumps(doc, allow_nan=False)
+    doc = RoundTripMeter(2, PERIOD).report()
+    assert doc.samples == 0 and doc.p99 is None and doc.late_rate is None
+    json.dumps(as_json(doc), allow_nan=False)
 
 
 @pytest.mark.parametrize(("robots", "period"), [(0, PERIOD), (2, 0.0), (2, float("nan"))])
@@ -125,15 +127,15 @@ def test_a_stall_is_one_run_of_late_frames() -> None:
     log.late(1.0067, 0.012)
     log.on_time()
     log.late(2.0, 0.008)  # a second stall
-    doc = log.to_json()
-    assert doc["count"] == 2
-    first, second = doc["listed"]
-    assert first == {"t": 1.0, "frames_late": 2, "behind_ms": 30.0}
-    assert second == {"t": 2.0, "frames_late": 1, "behind_ms": 8.0}
+    doc = log.report()
+    assert doc.count == 2
+    first, second = doc.listed
+    assert first == Stall(t=1.0, frames_late=2, behind_ms=30.0)
+    assert second == Stall(t=2.0, frames_late=1, behind_ms=8.0)
     # The report holds copies: a stall going on does not change a report being written.
     log.late(2.0067, 0.02)
-    assert doc["listed"][1]["frames_late"] == 1
-    json.dumps(doc)
+    assert doc.listed[1].frames_late == 1
+    json.dumps(as_json(doc))
 
 
 def test_stalls_listed_are_capped_and_counted() -> None:
@@ -141,8 +143,8 @@ def test_stalls_listed_are_capped_and_counted() -> None:
     for k in range(STALLS_KEPT + 5):
         log.late(float(k), 0.01)
         log.on_time()
-    doc = log.to_json()
-    assert doc["count"] == STALLS_KEPT + 5 and len(doc["listed"]) == STALLS_KEPT
+    doc = log.report()
+    assert doc.count == STALLS_KEPT + 5 and len(doc.listed) == STALLS_KEPT
 
 
 def test_cpu_by_role_names_threads_by_id_then_zenoh_by_name_else_other() -> None:

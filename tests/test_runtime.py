@@ -160,10 +160,10 @@ def test_lockstep_matches_the_in_process_simulator(tmp_path: Path) -> None:
     assert origin["seeds"] == [5] and "world" in origin["command"]
     recorded = np.load(tmp_path / "run" / "report.npz")["provenance"]
     assert json.loads(str(recorded)) == origin
-    # The whole report reads back through its schema, strictly (zform.records.parse_report).
-    from zform.records import parse_report
+    # The whole report reads back through its schema, strictly (zform.runtime.report).
+    from zform.runtime.report import parse_team_report
 
-    report = parse_report(doc)
+    report = parse_team_report(doc)
     assert report.summary.converged == 1 and report.trials[0].seed == 5
     assert report.partial is False and report.runtime is not None
     assert doc["runtime"]["world"]["lockstep_timeouts"] <= 5

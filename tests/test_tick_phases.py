@@ -74,4 +74,4 @@ def test_an_agent_staggers_its_replans_in_realtime_only(
     )
     expected = phase_frames / scenario.rates.mocap_hz
     assert agent.stats.replan_phase_s == pytest.approx(expected)
-    assert agent.stats.to_json({})["replan_phase_s"] == pytest.approx(expected)
+    assert agent.report().replan_phase_s == pytest.approx(expected)

@@ -113,6 +113,11 @@ class RecordingTransport:
     def release_faults(self, now: float) -> int:
         return 0  # nothing is injected offline
 
+    def fault_stats(self) -> Any:
+        from zform.runtime.transport import NO_FAULTS, FaultInjector
+
+        return FaultInjector(NO_FAULTS, self.drops).stats()  # nothing injected offline
+
     def declare_presence(self, key: str) -> Any:
         return None
 
@@ -140,3 +145,27 @@ def offline_agent(
     agent.mocap_filter = SequenceFilter(rec.drops)
     agent._plans = rec.plans
     return agent, rec
+
+
+def example_record(hint: Any) -> Any:
+    """A ``hint`` (a report dataclass, zform.runtime.report) with every field set, none of
+    them null or NaN, so that a round trip through JSON gives an equal object."""
+    import dataclasses
+    from types import UnionType
+    from typing import get_args, get_origin, get_type_hints
+
+    origin, args = get_origin(hint), get_args(hint)
+    if dataclasses.is_dataclass(hint):
+        hints = get_type_hints(hint)
+        return hint(**{f.name: example_record(hints[f.name]) for f in dataclasses.fields(hint)})
+    if origin is UnionType:
+        return example_record(next(a for a in args if a is not type(None)))
+    if origin is tuple:
+        return (
+            (example_record(args[0]),) if args[-1] is Ellipsis else tuple(map(example_record, args))
+        )
+    if origin is list:
+        return [example_record(args[0])]
+    if origin is dict:
+        return {"key": example_record(args[1])}
+    return {int: 3, float: 0.25, bool: True, str: "text"}[hint]

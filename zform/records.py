@@ -19,10 +19,20 @@ import subprocess
 import sys
 import tempfile
 from collections.abc import Callable
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, fields, is_dataclass, replace
 from pathlib import Path
 from types import UnionType
-from typing import Any, BinaryIO, Union, get_args, get_origin, get_type_hints
+from typing import (
+    Any,
+    BinaryIO,
+    Generic,
+    TypeVar,
+    Union,
+    get_args,
+    get_origin,
+    get_type_hints,
+    overload,
+)
 
 from zform.errors import InvalidReport
 from zform.scenario import Scenario
@@ -56,7 +66,7 @@ class Provenance:
     command: tuple[str, ...]
 
     def to_json(self) -> dict[str, Any]:
-        return {**asdict(self), "seeds": list(self.seeds), "command": list(self.command)}
+        return as_json(self)
 
 
 def scenario_hash(scenario: Scenario) -> str:
@@ -134,28 +144,37 @@ def report_document(
     return doc
 
 
+R = TypeVar("R")
+
+
 @dataclass(frozen=True)
-class Report:
+class Report(Generic[R]):
     """A run report as read back (:func:`parse_report`): the typed parts of the document
-    :func:`report_document` writes, and the runtime's own sections as they are."""
+    :func:`report_document` writes, and its ``runtime`` section as the schema it was read
+    with (zform.runtime.report), None when the report has none."""
 
     scenario: str
     trials: tuple[TrialResult, ...]
     summary: RunSummary
     provenance: Provenance | None = None
     partial: bool | None = None
-    runtime: dict[str, Any] | None = None
+    runtime: R | None = None
 
 
 _REPORT_KEYS = {"scenario", "trials", "summary", "provenance", "partial", "runtime"}
 
 
-def parse_report(doc: Any) -> Report:
+@overload
+def parse_report(doc: Any) -> Report[None]: ...
+@overload
+def parse_report(doc: Any, runtime: type[R]) -> Report[R]: ...
+def parse_report(doc: Any, runtime: type[Any] | None = None) -> Report[Any]:
     """Read a report document strictly: a missing or unknown field, or a value of the wrong
     type, raises :class:`~zform.errors.InvalidReport` naming it. Numbers that were not
     finite were written as ``null`` (strict JSON) and read back as NaN.
 
-    The ``runtime`` section (``zform up``) is taken as it is: its layout is not typed yet.
+    ``runtime`` is the dataclass of the ``runtime`` section (zform.runtime.report, a layer
+    above this one); a document with that section and no schema for it is refused.
     """
     if not isinstance(doc, dict):
         raise InvalidReport(f"report: expected an object, got {type(doc).__name__}")
@@ -167,36 +186,33 @@ def parse_report(doc: Any) -> Report:
             raise InvalidReport(f"report: missing field {key!r}")
     if not isinstance(doc["scenario"], str):
         raise InvalidReport("report.scenario: expected a string")
-    if not isinstance(doc["trials"], list):
-        raise InvalidReport("report.trials: expected a list")
-    trials = tuple(
-        _typed(TrialResult, t, f"report.trials[{i}]") for i, t in enumerate(doc["trials"])
-    )
+    trials = _value(tuple[TrialResult, ...], doc["trials"], "report.trials")
     origin = doc.get("provenance")
     partial = doc.get("partial")
     if partial is not None and not isinstance(partial, bool):
         raise InvalidReport("report.partial: expected true or false")
-    runtime = doc.get("runtime")
-    if runtime is not None and not isinstance(runtime, dict):
-        raise InvalidReport("report.runtime: expected an object")
+    section = doc.get("runtime")
+    if section is not None:
+        if runtime is None:
+            raise InvalidReport("report.runtime: no schema given to read it")
+        section = read_as(runtime, section, "report.runtime")
     return Report(
         scenario=doc["scenario"],
         trials=trials,
-        summary=_typed(RunSummary, doc["summary"], "report.summary"),
-        provenance=None if origin is None else _provenance(origin),
+        summary=read_as(RunSummary, doc["summary"], "report.summary"),
+        provenance=None if origin is None else read_as(Provenance, origin, "report.provenance"),
         partial=partial,
-        runtime=runtime,
+        runtime=section,
     )
 
 
-def _provenance(raw: Any) -> Provenance:
-    p = _typed(Provenance, raw, "report.provenance")
-    return replace(p, seeds=tuple(p.seeds), command=tuple(p.command))
+def read_as(cls: type[Any], raw: Any, where: str) -> Any:
+    """``cls(**raw)`` for a dataclass ``cls``, after checking that ``raw`` has exactly its
+    fields, each of the declared kind; ``where`` names ``raw`` in the error's message.
 
-
-def _typed(cls: Any, raw: Any, where: str) -> Any:
-    """``cls(**raw)`` after checking that ``raw`` has exactly ``cls``'s fields, each of the
-    declared kind (int, float, bool, str, list, optional)."""
+    Kinds read: int, float (null: NaN), bool, str, ``X | None``, nested dataclasses,
+    ``list[X]``, ``tuple[X, ...]`` and fixed tuples (JSON lists), ``dict[str, X]``.
+    """
     if not isinstance(raw, dict):
         raise InvalidReport(f"{where}: expected an object, got {type(raw).__name__}")
     hints = get_type_hints(cls)
@@ -235,14 +251,33 @@ def _value(hint: Any, value: Any, where: str) -> Any:
         if not isinstance(value, str):
             raise InvalidReport(f"{where}: expected a string, got {value!r}")
         return value
+    if isinstance(hint, type) and is_dataclass(hint):
+        return read_as(hint, value, where)
     if origin in (list, tuple):
         if not isinstance(value, list):
             raise InvalidReport(f"{where}: expected a list, got {value!r}")
-        item = args[0] if args else Any
-        return [_value(item, v, f"{where}[{i}]") for i, v in enumerate(value)]
-    if hint is Any:
-        return value
+        if origin is list or (len(args) == 2 and args[1] is Ellipsis):
+            items = [args[0]] * len(value)
+        elif len(args) != len(value):
+            raise InvalidReport(f"{where}: expected {len(args)} items, got {len(value)}")
+        else:
+            items = list(args)
+        out = [
+            _value(h, v, f"{where}[{i}]") for i, (h, v) in enumerate(zip(items, value, strict=True))
+        ]
+        return out if origin is list else tuple(out)
+    if origin is dict and args and args[0] is str:
+        if not isinstance(value, dict):
+            raise InvalidReport(f"{where}: expected an object, got {value!r}")
+        return {k: _value(args[1], v, f"{where}.{k}") for k, v in value.items()}
     raise InvalidReport(f"{where}: no reader for {hint!r}")  # a schema this code cannot read
+
+
+def as_json(record: Any) -> dict[str, Any]:
+    """A report's dataclass (and the dataclasses in it) as a JSON-ready dict: the one way
+    report sections are written, read back by :func:`read_as`."""
+    document: dict[str, Any] = json_ready(asdict(record))
+    return document
 
 
 def _write_atomic(path: str | Path, write: Callable[[BinaryIO], None]) -> None:

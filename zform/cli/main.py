@@ -1063,6 +1063,7 @@ def up(
     from zform.errors import InvalidParameter
     from zform.records import write_json_atomic
     from zform.runtime.launcher import Action, Launcher
+    from zform.runtime.report import parse_team_report
 
     sc = _load(scenario, safety=safety)
     n = agents or sc.robots
@@ -1134,7 +1135,8 @@ def up(
             plots, doc.get("scenario", scenario), launcher.workdir / "report.npz", sc
         ):
             console.print(f"plot written: {p}")
-    print_up_summary(doc, Console())
+    # A document without a summary is no report: the world died before writing one.
+    print_up_summary(parse_team_report(doc) if doc.get("summary") else None, Console())
     if interrupted is not None:
         if launcher.temporary_workdir:
             console.print(f"logs kept in {launcher.workdir}", soft_wrap=True)

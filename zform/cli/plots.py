@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -227,27 +226,30 @@ def agents_activity(workdir: Path, robots: int) -> dict[str, FloatArray]:
     (A, 1, N); robots without a file are zeros. Empty when no agent wrote one."""
     import json
 
-    series: dict[int, dict[str, Any]] = {}
+    from zform.errors import InvalidReport
+    from zform.runtime.report import Activity, read_agent_report
+
+    series: dict[int, Activity] = {}
     for i in range(1, robots + 1):
+        path = workdir / f"agent{i}.json"
         try:
-            doc = json.loads((workdir / f"agent{i}.json").read_text())
-        except (OSError, ValueError):
+            act = read_agent_report(json.loads(path.read_text()), str(path)).activity
+        except (OSError, ValueError, InvalidReport):
             continue
-        act = doc.get("activity") if isinstance(doc, dict) else None
-        if isinstance(act, dict) and act.get("t"):
+        if act.t:
             series[i] = act
     if not series:
         return {}
-    period = min(float(a["period_s"]) for a in series.values())
-    start = min(float(a["t"][0]) for a in series.values())
-    end = max(float(a["t"][-1]) for a in series.values())
+    period = min(a.period_s for a in series.values())
+    start = min(a.t[0] for a in series.values())
+    end = max(a.t[-1] for a in series.values())
     grid = start + period * np.arange(math.floor((end - start) / period + 1e-6) + 1.0)
     shift = np.zeros((grid.size, 1, robots))
     hold = np.zeros((grid.size, 1, robots))
     for i, act in series.items():
         # A sample is taken at the first replan at or after its tick: it belongs to that tick.
-        ticks = np.floor((np.asarray(act["t"]) - start) / period + 1e-6).astype(int)
+        ticks = np.floor((np.asarray(act.t) - start) / period + 1e-6).astype(int)
         at = np.clip(ticks, 0, grid.size - 1)
-        np.maximum.at(shift[:, 0, i - 1], at, np.asarray(act["layer_shift_m"], dtype=float))
-        np.maximum.at(hold[:, 0, i - 1], at, np.asarray(act["hold"], dtype=float))
+        np.maximum.at(shift[:, 0, i - 1], at, np.asarray(act.layer_shift_m, dtype=float))
+        np.maximum.at(hold[:, 0, i - 1], at, np.asarray(act.hold, dtype=float))
     return {"activity_time": grid, "layer_shift_m": shift, "hold": hold}

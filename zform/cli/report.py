@@ -7,11 +7,12 @@ from __future__ import annotations
 
 import json
 import math
-from typing import Any
 
 from rich.console import Console
 from rich.table import Table
 
+from zform.records import Report
+from zform.runtime.report import RuntimeReport
 from zform.team.outcome import RunSummary
 
 
@@ -49,44 +50,46 @@ def print_summary(scenario: str, summary: RunSummary, console: Console | None = 
     console.print(table)
 
 
-def print_up_summary(doc: dict[str, Any], console: Console | None = None) -> None:
-    """Summary of a multi-process run: the simulator's table plus the runtime figures."""
+def print_up_summary(report: Report[RuntimeReport] | None, console: Console | None = None) -> None:
+    """Summary of a multi-process run: the simulator's table plus the runtime figures
+    (``report`` None: the world wrote no report)."""
     console = console or Console()
-    s = doc.get("summary")
-    if not s:
+    if report is None:
         console.print("[bold red]no report: the world did not finish[/]")
         return
-    print_summary(doc.get("scenario", "?"), RunSummary(**s), console)
-    rt = doc.get("runtime", {})
+    print_summary(report.scenario, report.summary, console)
+    rt = report.runtime
+    if rt is None:
+        return
     table = Table(title="runtime", show_header=True, header_style="bold")
     table.add_column("item")
     table.add_column("value", justify="right")
-    table.add_row("clock", str(rt.get("clock")))
-    table.add_row("pids", ", ".join(f"{k}={v}" for k, v in rt.get("pids", {}).items()))
-    table.add_row("deadline misses", str(rt.get("deadline_misses")))
-    lat = rt.get("latency_us", {})
-    if lat:
+    table.add_row("clock", rt.clock)
+    table.add_row("pids", ", ".join(f"{k}={v}" for k, v in rt.pids.items()))
+    table.add_row("deadline misses", str(rt.deadline_misses))
+    lat = rt.latency_us
+    if lat is not None:
         table.add_row(
             "pose-to-command latency p50 / p99 (worst agent)",
-            f"{lat.get('p50_max', 0):.0f} / {lat.get('p99_max', 0):.0f} µs",
+            f"{lat.p50_max:.0f} / {lat.p99_max:.0f} µs",
         )
-    rtt = rt.get("world", {}).get("round_trip_us") or {}
-    if rtt.get("samples"):
+    rtt = rt.world.round_trip_us
+    if rtt.samples and rtt.p50 is not None and rtt.p99 is not None:
         table.add_row(
             "pose-to-command round trip at the world p50 / p99, late",
-            f"{rtt['p50']:.0f} / {rtt['p99']:.0f} µs, {rtt['late']} of {rtt['samples']}",
+            f"{rtt.p50:.0f} / {rtt.p99:.0f} µs, {rtt.late} of {rtt.samples}",
         )
-    msgs = rt.get("messages", {})
-    table.add_row("messages sent", json.dumps(msgs.get("sent", {})))
-    table.add_row("messages received", json.dumps(msgs.get("received", {})))
+    msgs = rt.messages
+    table.add_row("messages sent", json.dumps(msgs.sent))
+    table.add_row("messages received", json.dumps(msgs.received))
     # Gaps in the senders' sequence numbers: sent, never reached a receiver's planner.
-    table.add_row("messages missed", json.dumps(msgs.get("missed", {})))
-    table.add_row("messages dropped", json.dumps(msgs.get("dropped", {})))
-    for f in rt.get("failovers", []):
+    table.add_row("messages missed", json.dumps(msgs.missed))
+    table.add_row("messages dropped", json.dumps(msgs.dropped))
+    for f in rt.failovers:
         table.add_row(
-            f"failover of robot {f['dead_id']}",
-            f"new leader {f.get('new_leader_id')}, detected {_ms(f.get('detected_after_ms'))}, "
-            f"new plan {_ms(f.get('new_plan_after_ms'))}",
+            f"failover of robot {f.dead_id}",
+            f"new leader {f.new_leader_id}, detected {_ms(f.detected_after_ms)}, "
+            f"new plan {_ms(f.new_plan_after_ms)}",
         )
     console.print(table)
 

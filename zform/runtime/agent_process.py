@@ -63,6 +63,19 @@ from zform.runtime.realtime import (
     planning_priority,
     set_this_thread_priority,
 )
+from zform.runtime.report import (
+    Activity,
+    AgentFaults,
+    AgentMissed,
+    AgentReceived,
+    AgentReplayed,
+    AgentReport,
+    AgentScheduling,
+    AgentSent,
+    CpuTime,
+    Percentiles,
+    SeparationCounters,
+)
 from zform.runtime.roundtrip import (
     cpu_by_role,
     cpu_seconds,
@@ -121,7 +134,8 @@ class AgentStats:
     # Poses already queued when the loop came for them (it fell behind): their wait in
     # Zenoh's ring is not in latencies_us (transport.WaitInbox); the world's round trip has it.
     poses_found_waiting: int = 0
-    replayed_by_stream: dict[str, int] = field(default_factory=dict)  # key topic -> replays
+    # Replays dropped, by key topic.
+    replayed_by_stream: AgentReplayed = field(default_factory=lambda: AgentReplayed(0, 0))
     plan_us: list[float] = field(default_factory=list)  # pose arrival to replan published
     latencies_us: list[float] = field(default_factory=list)
     slow: list[tuple[float, float]] = field(default_factory=list)  # (t s, latency ms)
@@ -139,43 +153,53 @@ class AgentStats:
     scheduling: Scheduling = field(default_factory=lambda: Scheduling(0, "other", 0))
     replan_priority: int = 0  # SCHED_FIFO priority the replan thread ran at (0: default)
 
-    def to_json(self, drops: dict[str, int]) -> dict[str, Any]:
-        return {
-            "robot_id": self.robot_id,
-            "pid": self.pid,
-            "frames": self.frames,
-            "sent": {"plan": self.plans_sent, "command": self.commands_sent},
-            "received": {
-                "plan": self.plans_received,
-                "mocap": self.frames,
-                "plan_duplicates": self.plan_duplicates,
-            },
-            "missed": {"plan": self.plans_missed, "mocap": self.poses_missed},
-            "dropped": drops,
-            "replayed_by_stream": self.replayed_by_stream,
-            "deadline_misses": self.deadline_misses,
-            "plan_deadline_misses": self.plan_deadline_misses,
-            "plans_superseded": self.plans_superseded,
-            "plan_latency_us": _percentiles(self.plan_us),
-            "commands": self.commands_sent,
-            "latency_us": _percentiles(self.latencies_us),
-            "leader_since_wall": self.leader_since_wall,
-            "host_since_wall": self.host_since_wall,
-            "zone_subscribes": self.zone_subscribes,
-            "replan_phase_s": self.replan_phase_s,
-            "mocap_intake": self.mocap_intake,
-            "poses_found_waiting": self.poses_found_waiting,
-            "scheduling": self.scheduling.to_json() | {"replan_priority": self.replan_priority},
-            "slow_commands": self.slow,
-            "cpu_s": {k: v - self.cpu_at_run[k] for k, v in cpu_seconds().items()},
+    def report(
+        self,
+        drops: dict[str, int],
+        faults: AgentFaults,
+        separation: SeparationCounters,
+        activity: Activity,
+    ) -> AgentReport:
+        """The agent's section of the run report, with the CPU and memory used so far."""
+        return AgentReport(
+            robot_id=self.robot_id,
+            pid=self.pid,
+            frames=self.frames,
+            sent=AgentSent(plan=self.plans_sent, command=self.commands_sent),
+            received=AgentReceived(
+                plan=self.plans_received, mocap=self.frames, plan_duplicates=self.plan_duplicates
+            ),
+            missed=AgentMissed(plan=self.plans_missed, mocap=self.poses_missed),
+            dropped=drops,
+            replayed_by_stream=self.replayed_by_stream,
+            deadline_misses=self.deadline_misses,
+            plan_deadline_misses=self.plan_deadline_misses,
+            plans_superseded=self.plans_superseded,
+            plan_latency_us=_percentiles(self.plan_us),
+            commands=self.commands_sent,
+            latency_us=_percentiles(self.latencies_us),
+            leader_since_wall=self.leader_since_wall,
+            host_since_wall=self.host_since_wall,
+            zone_subscribes=self.zone_subscribes,
+            replan_phase_s=self.replan_phase_s,
+            mocap_intake=self.mocap_intake,
+            poses_found_waiting=self.poses_found_waiting,
+            scheduling=AgentScheduling(
+                **vars(self.scheduling), replan_priority=self.replan_priority
+            ),
+            slow_commands=tuple(self.slow),
+            cpu_s=CpuTime.between(self.cpu_at_run, cpu_seconds()),
             # The same flight's CPU by thread: the control loop, the replans, Zenoh's own.
-            "cpu_s_by_thread": cpu_by_role(
+            cpu_s_by_thread=cpu_by_role(
                 self.threads_at_run,
                 thread_cpu_seconds() if self.threads_at_end is None else self.threads_at_end,
                 self.thread_roles,
             ),
-            "peak_memory_mb": peak_memory_mb(),
-        }
+            peak_memory_mb=peak_memory_mb(),
+            faults=faults,
+            separation=separation,
+            activity=activity,
+        )
 
 
 def frame_phase_s(robot_id: int, rate_hz: float, mocap_hz: float) -> float:
@@ -192,14 +216,14 @@ def next_tick_s(t: float, rate_hz: float, phase_s: float) -> float:
     return ticks / rate_hz + phase_s
 
 
-def _percentiles(samples: list[float]) -> dict[str, float | int]:
+def _percentiles(samples: list[float]) -> Percentiles:
     lat = np.asarray(samples) if samples else np.zeros(1)
-    return {
-        "p50": float(np.percentile(lat, 50)),
-        "p99": float(np.percentile(lat, 99)),
-        "max": float(np.max(lat)),
-        "samples": len(samples),
-    }
+    return Percentiles(
+        p50=float(np.percentile(lat, 50)),
+        p99=float(np.percentile(lat, 99)),
+        max=float(np.max(lat)),
+        samples=len(samples),
+    )
 
 
 def _log_event(text: str) -> None:
@@ -407,26 +431,31 @@ class AgentProcess:
         # so the counters written next are the final ones.
         self.transport.close()
         if self.stats_path is not None:
-            from zform.records import write_json_atomic
+            from zform.records import as_json, write_json_atomic
 
-            self.stats.plan_duplicates = self.plan_filter.duplicates
-            self.stats.replayed_by_stream = {
-                "plan": self.plan_filter.replayed,
-                "mocap": self.mocap_filter.replayed,
-            }
-            doc = self.stats.to_json(self.drops.snapshot())
-            doc["faults"] = self.transport.fault_stats()
-            doc["separation"] = self.core.safety.row(0)
-            act = self.core.activity.arrays()
-            doc["activity"] = {  # what the layer and the holds did over time (plots)
-                "period_s": self.core.activity.period_s,
-                "t": [round(float(v), 4) for v in act["activity_time"]],
-                "layer_shift_m": [round(float(v), 4) for v in act["layer_shift_m"][:, 0]],
-                "hold": [int(v) for v in act["hold"][:, 0]],
-            }
             # Best effort at exit: a full disk must not turn a clean stop into a crash.
             with contextlib.suppress(OSError):
-                write_json_atomic(self.stats_path, doc)
+                write_json_atomic(self.stats_path, as_json(self.report()))
+
+    def report(self) -> AgentReport:
+        """What this agent counted so far: its section of the run report."""
+        self.stats.plan_duplicates = self.plan_filter.duplicates
+        self.stats.replayed_by_stream = AgentReplayed(
+            plan=self.plan_filter.replayed, mocap=self.mocap_filter.replayed
+        )
+        act = self.core.activity.arrays()
+        separation: dict[str, Any] = self.core.safety.row(0)
+        return self.stats.report(
+            self.drops.snapshot(),
+            self.transport.fault_stats(),
+            SeparationCounters(**separation),
+            Activity(  # what the layer and the holds did over time (plots)
+                period_s=self.core.activity.period_s,
+                t=tuple(round(float(v), 4) for v in act["activity_time"]),
+                layer_shift_m=tuple(round(float(v), 4) for v in act["layer_shift_m"][:, 0]),
+                hold=tuple(int(v) for v in act["hold"][:, 0]),
+            ),
+        )
 
     # ------------------------------------------------------------------ callbacks (zenoh threads)
     def _on_plan(self, key: str, payload: bytes, now: float) -> None:

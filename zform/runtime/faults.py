@@ -101,15 +101,15 @@ class FaultConfig:
         """True if any sample may be dropped or delayed."""
         return self.loss > 0.0 or self.delay_ms > 0.0 or self.jitter_ms > 0.0
 
-    def to_json(self) -> dict[str, Any]:
-        """The configuration as a JSON-able dict (for run reports)."""
+    def settings(self) -> dict[str, Any]:
+        """The fields of :class:`~zform.runtime.report.FaultSettings` (for run reports)."""
         return {
             "loss": self.loss,
             "delay_ms": self.delay_ms,
             "jitter_ms": self.jitter_ms,
             "burst_messages": self.burst_messages,
             "seed": self.seed,
-            "topics": list(self.topics),
+            "topics": tuple(self.topics),
         }
 
 

@@ -21,11 +21,12 @@ import threading
 import time
 import uuid
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, get_type_hints
 
 from zform.errors import InvalidParameter
+from zform.records import as_json
 from zform.runtime import keys
 from zform.runtime.faults import NO_FAULTS, FaultConfig
 from zform.runtime.messages import (
@@ -40,6 +41,25 @@ from zform.runtime.realtime import (
     WORLD_PRIORITY_OFFSET,
     check_priority,
     planning_priority,
+)
+from zform.runtime.report import (
+    ActionRecord,
+    AgentReport,
+    CpuTime,
+    Failover,
+    FailoverEvent,
+    FaultsReport,
+    LatencyMax,
+    LauncherReport,
+    MessageCounts,
+    RuntimeReport,
+    SeparationCounters,
+    TeamCounts,
+    TeamScheduling,
+    WorldReport,
+    WorldRuntime,
+    parse_world_report,
+    read_agent_report,
 )
 from zform.runtime.roundtrip import cpu_seconds
 from zform.runtime.security import MONITOR, load_credentials, load_team, transport_settings
@@ -184,13 +204,13 @@ class Launcher:
         )
         self.procs: dict[str, subprocess.Popen[bytes]] = {}
         self.live = LiveState()
-        self.kills: list[dict[str, Any]] = []
+        self.kills: list[ActionRecord] = []
         self._lock = threading.Lock()
         self.drops = DropCounter()
         self._plan_inboxes: list[PullInbox | Inbox] = []
         self.transport: Transport | None = None
         self.started_wall = time.time()
-        self._flight_cpu_s: dict[str, float] | None = None  # this process's, world start-exit
+        self._flight_cpu_s: CpuTime | None = None  # this process's, world start-exit
 
     # ------------------------------------------------------------------ processes
     def _spawn(self, name: str, spec: FlightSpec) -> None:
@@ -404,7 +424,7 @@ class Launcher:
                 if on_tick is not None:
                     on_tick(self)
                 time.sleep(0.005)
-            self._flight_cpu_s = {k: v - cpu_at_start[k] for k, v in cpu_seconds().items()}
+            self._flight_cpu_s = CpuTime.between(cpu_at_start, cpu_seconds())
             # Agents leave on the world's "done" and write their counters as they close.
             self._wait_agents(AGENT_EXIT_S)
         finally:
@@ -437,7 +457,15 @@ class Launcher:
         rid = action.robot_id if action.robot_id > 0 else self.leader_process()
         if rid is None:
             self.kills.append(
-                {"action": action.kind, "robot_id": None, "at_s": now, "error": "no leader found"}
+                ActionRecord(
+                    action=action.kind,
+                    robot_id=None,
+                    pid=None,
+                    at_s=now,
+                    wall=None,
+                    leader=True,
+                    error="no leader found",
+                )
             )
             return
         proc = self.procs.get(f"agent{rid}")
@@ -447,130 +475,128 @@ class Launcher:
         wall = time.time()
         os.kill(proc.pid, sig)
         self.kills.append(
-            {
-                "action": action.kind,
-                "robot_id": rid,
-                "pid": proc.pid,
-                "at_s": now,
-                "wall": wall,
-                "leader": action.robot_id == 0,
-            }
+            ActionRecord(
+                action=action.kind,
+                robot_id=rid,
+                pid=proc.pid,
+                at_s=now,
+                wall=wall,
+                leader=action.robot_id == 0,
+                error=None,
+            )
         )
 
     def report(self) -> dict[str, Any]:
         """The team's report: the world's ``report.json`` (as far as it got, marked partial by
-        the world if it was stopped) merged with what the launcher and the agents counted."""
+        the world if it was stopped) merged with what the launcher and the agents counted.
+
+        Without a report of the world (it died before writing one) the document holds the
+        launcher's counts alone (:class:`~zform.runtime.report.TeamCounts`): it is no run
+        report (no trial, no summary), only what is known of the processes."""
         path = self.workdir / "report.json"
         doc: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {}
-        runtime = doc.setdefault("runtime", {})
-        runtime["pids"] = self.pids()
-        runtime["topology"] = self.topology
-        messages: dict[str, Any] = {"sent": {}, "received": {}, "missed": {}, "dropped": {}}
-        misses = int(runtime.get("world", {}).get("deadline_misses", 0))
-        latencies: list[dict[str, float]] = []
+        world = parse_world_report(doc).runtime if doc else None
         agents = []
         for i in range(1, self.agents + 1):
             p = self.workdir / f"agent{i}.json"
             if not p.exists() or p.stat().st_mtime < self.started_wall:
                 continue  # absent (killed) or left by an earlier run in this folder
-            a = json.loads(p.read_text())
-            agents.append(a)
-            misses += int(a.get("deadline_misses", 0))
-            latencies.append(a.get("latency_us", {}))
-            for section in messages:
-                for k, v in a.get(section, {}).items():
-                    messages[section][k] = messages[section].get(k, 0) + int(v)
-        w = runtime.get("world", {})
-        for section in messages:
-            for k, v in w.get(section, {}).items():
-                messages[section][k] = messages[section].get(k, 0) + int(v)
-        runtime["messages"] = messages
-        runtime["deadline_misses"] = misses
-        runtime["plan_deadline_misses"] = sum(int(a.get("plan_deadline_misses", 0)) for a in agents)
-        runtime["commands"] = sum(int(a.get("commands", 0)) for a in agents)
-        runtime["agents"] = agents
-        runtime["separation"] = _separation_totals(agents)
-        if "summary" in doc:
-            doc["summary"]["safety_interventions"] = runtime["separation"].get("interventions", 0)
-        runtime["actions"] = self.kills
-        runtime["faults"] = self._faults_report(agents, messages["dropped"])
-        if latencies:
-            runtime["latency_us"] = {
-                "p50_max": max(x.get("p50", 0.0) for x in latencies),
-                "p99_max": max(x.get("p99", 0.0) for x in latencies),
-            }
-        runtime["scheduling"] = {
-            "requested": self.rt_priority,
-            "world": w.get("scheduling"),
-            "agents": [a.get("scheduling") for a in agents],
-        }
-        runtime["failovers"] = self._failovers(runtime.get("failover_events", []))
-        if self._flight_cpu_s is not None:
-            # This process's own share of the machine while the team flew (zform up, the
-            # benches): it hears every plan, so it is part of the team's CPU budget.
-            runtime["launcher"] = {"cpu_s": self._flight_cpu_s}
-        doc["runtime"] = runtime
+            agents.append(read_agent_report(json.loads(p.read_text()), str(p)))
+        team = self._team_counts(world, agents)
+        if world is None:
+            return {"runtime": as_json(team)}
+        doc["summary"]["safety_interventions"] = team.separation.interventions
+        doc["runtime"] = as_json(RuntimeReport.merge(world, team))
         return doc
 
-    def _faults_report(
-        self, agents: list[dict[str, Any]], dropped: dict[str, int]
-    ) -> dict[str, Any]:
+    def _team_counts(self, world: WorldRuntime | None, agents: list[AgentReport]) -> TeamCounts:
+        w = None if world is None else world.world
+        messages = _message_counts([] if w is None else [w], agents)
+        return TeamCounts(
+            pids=self.pids(),
+            topology=self.topology,
+            messages=messages,
+            deadline_misses=(0 if w is None else w.deadline_misses)
+            + sum(a.deadline_misses for a in agents),
+            plan_deadline_misses=sum(a.plan_deadline_misses for a in agents),
+            commands=sum(a.commands for a in agents),
+            agents=tuple(agents),
+            separation=_separation_totals([a.separation for a in agents]),
+            actions=tuple(self.kills),
+            faults=self._faults_report(agents, messages.dropped),
+            latency_us=LatencyMax(
+                p50_max=max(a.latency_us.p50 for a in agents),
+                p99_max=max(a.latency_us.p99 for a in agents),
+            )
+            if agents
+            else None,
+            scheduling=TeamScheduling(
+                requested=self.rt_priority,
+                world=None if w is None else w.scheduling,
+                agents=tuple(a.scheduling for a in agents),
+            ),
+            failovers=self._failovers(() if world is None else world.failover_events),
+            # This process's own share of the machine while the team flew (zform up, the
+            # benches): it hears every plan, so it is part of the team's CPU budget.
+            launcher=None if self._flight_cpu_s is None else LauncherReport(self._flight_cpu_s),
+        )
+
+    def _faults_report(self, agents: list[AgentReport], dropped: dict[str, int]) -> FaultsReport:
         """What was injected: the configuration and the agents' counts (killed agents wrote
         no counters, so their share is missing)."""
         from zform.runtime.transport import INJECTED_LOSS
 
-        out: dict[str, Any] = {
-            **self.faults.to_json(),
-            "active": self.faults.active,
-            "applied_to": "agents (receive side)",
-            "seed_per_agent": "seed + robot id",
-            "injected_loss": int(dropped.get(INJECTED_LOSS, 0)),
-            "agents_reporting": len(agents),
-        }
-        # Delayed-sample counts come from the agents' own fault stats when they report them.
-        per_agent = [a["faults"] for a in agents if isinstance(a.get("faults"), dict)]
-        if per_agent:
-            out["delayed"] = sum(int(f.get("delayed", 0)) for f in per_agent)
-        return out
+        return FaultsReport(
+            **self.faults.settings(),
+            active=self.faults.active,
+            applied_to="agents (receive side)",
+            seed_per_agent="seed + robot id",
+            injected_loss=dropped.get(INJECTED_LOSS, 0),
+            agents_reporting=len(agents),
+            delayed=sum(a.faults.delayed for a in agents),
+        )
 
-    def _failovers(self, events: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    def _failovers(self, events: tuple[FailoverEvent, ...]) -> tuple[Failover, ...]:
         out = []
         for k in self.kills:
-            if k.get("robot_id") is None:
+            if k.robot_id is None or k.wall is None:
                 continue
-            ev = next((e for e in events if e["dead_id"] == k["robot_id"]), None)
+            ev = next((e for e in events if e.dead_id == k.robot_id), None)
             if ev is None:
-                out.append(
-                    {
-                        "action": k["action"],
-                        "dead_id": k["robot_id"],
-                        "new_leader_id": None,
-                        "detected_after_ms": None,
-                        "new_plan_after_ms": None,
-                    }
-                )
+                out.append(Failover(k.action, k.robot_id, None, None, None, None))
                 continue
-            new_plan = ev.get("new_plan_wall")
+            new_plan = ev.new_plan_wall
             out.append(
-                {
-                    "action": k["action"],
-                    "dead_id": k["robot_id"],
-                    "was_leader": ev.get("was_leader", False),
-                    "new_leader_id": ev.get("new_leader_id"),
-                    "detected_after_ms": (ev["detected_wall"] - k["wall"]) * 1000.0,
-                    "new_plan_after_ms": (new_plan - k["wall"]) * 1000.0 if new_plan else None,
-                }
+                Failover(
+                    action=k.action,
+                    dead_id=k.robot_id,
+                    was_leader=ev.was_leader,
+                    new_leader_id=ev.new_leader_id,
+                    detected_after_ms=(ev.detected_wall - k.wall) * 1000.0,
+                    new_plan_after_ms=(new_plan - k.wall) * 1000.0 if new_plan else None,
+                )
             )
-        return out
+        return tuple(out)
 
 
-def _separation_totals(agents: list[dict[str, Any]]) -> dict[str, float | int]:
-    """The agents' separation-layer counters over the team: counts summed, maxima of max_*."""
-    out: dict[str, float | int] = {}
-    for a in agents:
-        for name, value in a.get("separation", {}).items():
-            if name.startswith("max_"):
-                out[name] = max(float(out.get(name, 0.0)), float(value))
-            else:
-                out[name] = out.get(name, 0) + value
-    return out
+def _message_counts(world: list[WorldReport], agents: list[AgentReport]) -> MessageCounts:
+    """The messages of the world and the agents, summed by topic (and drops by reason)."""
+    totals: dict[str, dict[str, int]] = {"sent": {}, "received": {}, "missed": {}, "dropped": {}}
+    for proc in [*agents, *world]:
+        for section, counts in totals.items():
+            part = getattr(proc, section)
+            for k, v in (part if isinstance(part, dict) else asdict(part)).items():
+                counts[k] = counts.get(k, 0) + v
+    return MessageCounts(**totals)
+
+
+def _separation_totals(agents: list[SeparationCounters]) -> SeparationCounters:
+    """The agents' separation-layer counters over the team: counts summed, maxima of max_*
+    (all zero when no agent reported)."""
+    kinds = get_type_hints(SeparationCounters)  # int or float, kept as such with no agent
+    out: dict[str, Any] = {}
+    for f in fields(SeparationCounters):
+        values = [getattr(a, f.name) for a in agents]
+        total = max([0.0, *values]) if f.name.startswith("max_") else sum(values)
+        out[f.name] = kinds[f.name](total)
+    return SeparationCounters(**out)

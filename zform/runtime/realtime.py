@@ -22,7 +22,7 @@ from __future__ import annotations
 import os
 import sys
 from dataclasses import dataclass
-from typing import Any, Final
+from typing import Final
 
 from zform.errors import InvalidParameter
 
@@ -64,14 +64,6 @@ class Scheduling:
     policy: str
     priority: int
     error: str | None = None
-
-    def to_json(self) -> dict[str, Any]:
-        return {
-            "requested": self.requested,
-            "policy": self.policy,
-            "priority": self.priority,
-            "error": self.error,
-        }
 
 
 def check_priority(priority: int) -> int:

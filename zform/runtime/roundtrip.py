@@ -22,6 +22,7 @@ from typing import Any, Final
 import numpy as np
 
 from zform.errors import InvalidParameter
+from zform.runtime.report import RoundTrips, Stall, Stalls
 
 FRAMES_KEPT: Final = 64
 """Publish times kept per robot: a command answering an older frame (more than 0.4 s at
@@ -78,20 +79,20 @@ class RoundTripMeter:
             self.late += 1
         return rtt
 
-    def to_json(self) -> dict[str, Any]:
+    def report(self) -> RoundTrips:
         """Percentiles of the round trips (µs), the late and unmatched counts."""
         s = np.frombuffer(self._samples_us, dtype=np.float64) if self._samples_us else None
         pct = (lambda q: float(np.percentile(s, q))) if s is not None else (lambda q: None)
-        return {
-            "samples": len(self._samples_us),
-            "p50": pct(50),
-            "p99": pct(99),
-            "max": float(s.max()) if s is not None else None,
-            "late": self.late,
-            "late_rate": self.late / len(self._samples_us) if self._samples_us else None,
-            "unmatched": self.unmatched,
-            "worst_per_robot_us": [float(v) for v in self._worst_us],
-        }
+        return RoundTrips(
+            samples=len(self._samples_us),
+            p50=pct(50),
+            p99=pct(99),
+            max=float(s.max()) if s is not None else None,
+            late=self.late,
+            late_rate=self.late / len(self._samples_us) if self._samples_us else None,
+            unmatched=self.unmatched,
+            worst_per_robot_us=tuple(float(v) for v in self._worst_us),
+        )
 
 
 def cpu_seconds() -> dict[str, float]:
@@ -180,9 +181,9 @@ class StallLog:
     def on_time(self) -> None:
         self._open = None
 
-    def to_json(self) -> dict[str, Any]:
+    def report(self) -> Stalls:
         # Copies: a partial report is serialised on another thread while stalls go on.
-        return {"count": self.count, "listed": [dict(stall) for stall in self.stalls]}
+        return Stalls(count=self.count, listed=tuple(Stall(**stall) for stall in self.stalls))
 
 
 def usable_cpus() -> int:

@@ -61,6 +61,7 @@ from zform.network import burst_loss_rates
 from zform.runtime import keys
 from zform.runtime.faults import NO_FAULTS, FaultConfig
 from zform.runtime.messages import DropCounter
+from zform.runtime.report import AgentFaults
 
 _log = logging.getLogger(__name__)
 
@@ -728,17 +729,17 @@ class FaultInjector:
         with self._cv:
             return len(self._heap)
 
-    def stats(self) -> dict[str, Any]:
+    def stats(self) -> AgentFaults:
         """The configuration and what was done, for run reports."""
         with self._cv:
-            return {
-                **self.faults.to_json(),
-                "injected_loss": self.lost,
-                "delayed": self.delayed,
-                "delivered_delayed": self.delivered_delayed,
-                "undelayed": self.passed,
-                "pending": len(self._heap),
-            }
+            return AgentFaults(
+                **self.faults.settings(),
+                injected_loss=self.lost,
+                delayed=self.delayed,
+                delivered_delayed=self.delivered_delayed,
+                undelayed=self.passed,
+                pending=len(self._heap),
+            )
 
     def close(self) -> None:
         """Stop the scheduler, discard (and count) what is still queued (idempotent).
@@ -1002,7 +1003,7 @@ class Transport:
         """Deliver the injected-delay samples due at simulated time ``now``."""
         return self.faults.release(now)
 
-    def fault_stats(self) -> dict[str, Any]:
+    def fault_stats(self) -> AgentFaults:
         """Injected faults of this transport: the configuration and the counts so far."""
         return self.faults.stats()
 

@@ -50,6 +50,18 @@ from zform.runtime.realtime import (
     apply_realtime_priority,
     check_priority,
 )
+from zform.runtime.report import (
+    CpuTime,
+    FailoverEvent,
+    Recovery,
+    WorldMissed,
+    WorldReceived,
+    WorldReplayed,
+    WorldReport,
+    WorldRuntime,
+    WorldSent,
+    WorldStart,
+)
 from zform.runtime.roundtrip import (
     RoundTripMeter,
     StallLog,
@@ -78,8 +90,9 @@ RECOVERED_M = 0.1  # shape error under which the team counts as back in formatio
 
 
 @dataclass
-class FailoverEvent:
-    """A robot (or leader host) that disappeared and who took the lead after it (wall times)."""
+class FailoverWatch:
+    """A robot (or leader host) that disappeared, filled in as the world hears who took the
+    lead after it (wall times); reported as a :class:`~zform.runtime.report.FailoverEvent`."""
 
     dead_id: int
     last_heard_wall: float
@@ -88,8 +101,8 @@ class FailoverEvent:
     new_leader_id: int | None = None
     new_plan_wall: float | None = None
 
-    def to_json(self) -> dict[str, Any]:
-        return self.__dict__.copy()
+    def report(self) -> FailoverEvent:
+        return FailoverEvent(**vars(self))
 
 
 @dataclass
@@ -103,9 +116,8 @@ class WorldStats:
     mocap_sent: int = 0
     slot_conflicts: int = 0
     partial_reports_skipped: int = 0  # a partial report still being written a second later
-    failovers: list[FailoverEvent] = field(default_factory=list)
-    # {"waited_s", "timed_out", "ready"}: how the clock started (wait_for_agents)
-    start: dict[str, Any] = field(default_factory=dict)
+    failovers: list[FailoverWatch] = field(default_factory=list)
+    start: WorldStart | None = None  # how the clock started (wait_for_agents)
 
 
 class WorldProcess:
@@ -292,7 +304,7 @@ class WorldProcess:
                     ev.new_leader_id = rid if rid != 0 else self._new_host(ev)
                     ev.new_plan_wall = now
 
-    def _is_new_leader_plan(self, rid: int, msg: PlanMessage, ev: FailoverEvent) -> bool:
+    def _is_new_leader_plan(self, rid: int, msg: PlanMessage, ev: FailoverWatch) -> bool:
         if self.scenario.leader == "robot":
             return msg.role == "leader" and rid != ev.dead_id
         # Virtual leader: the first group-reference plan after the dead host's presence went.
@@ -301,7 +313,7 @@ class WorldProcess:
         # counts on its own; the new host's id is filled in when its token arrives.
         return rid == 0 and ev.dead_id not in self._hosts
 
-    def _new_host(self, ev: FailoverEvent) -> int | None:
+    def _new_host(self, ev: FailoverWatch) -> int | None:
         hosts = [h for h in self._hosts if h != ev.dead_id]
         return min(hosts) if hosts else None
 
@@ -350,7 +362,7 @@ class WorldProcess:
             )
             self._alive.discard(rid)
             self.stats.failovers.append(
-                FailoverEvent(
+                FailoverWatch(
                     dead_id=rid,
                     last_heard_wall=self._plan_wall.get(rid, now),
                     detected_wall=now,
@@ -394,11 +406,9 @@ class WorldProcess:
 
     def _record_start(self, began: float, *, timed_out: bool) -> None:
         """How the clock started, for the report (call with the lock held)."""
-        self.stats.start = {
-            "waited_s": time.monotonic() - began,
-            "timed_out": timed_out,
-            "ready": sorted(self._ready),
-        }
+        self.stats.start = WorldStart(
+            waited_s=time.monotonic() - began, timed_out=timed_out, ready=tuple(sorted(self._ready))
+        )
 
     def run(self) -> dict[str, Any]:
         """Fly the scenario; returns the final report document."""
@@ -633,7 +643,7 @@ class WorldProcess:
         self._rec_ref.append(self.trajectory.evaluate(t).copy())
 
     # ------------------------------------------------------------------ report
-    def _recovery(self) -> list[dict[str, Any]]:
+    def _recovery(self) -> tuple[Recovery, ...]:
         """After each robot loss: how long until the live robots' shape error stays < 0.1 m."""
         out = []
         for ev in self.stats.failovers:
@@ -645,9 +655,9 @@ class WorldProcess:
                     break
             worst = max((e for _, e in after), default=float("nan"))
             out.append(
-                {"dead_id": ev.dead_id, "back_within_0_1m_after_s": back, "worst_error_m": worst}
+                Recovery(dead_id=ev.dead_id, back_within_0_1m_after_s=back, worst_error_m=worst)
             )
-        return out
+        return tuple(out)
 
     def _write_in_background(self, doc: dict[str, Any]) -> None:
         """Write a per-second partial report off the frame loop.
@@ -687,7 +697,13 @@ class WorldProcess:
         """Write the report (and, if ``recordings``, default: the final report, the ``.npz``
         recordings), each atomically. The per-second partial reports skip the recordings (they
         grow with the run); a world stopped by SIGTERM/SIGINT writes both, marked partial."""
-        from zform.records import json_text, report_document, write_json_atomic, write_npz_atomic
+        from zform.records import (
+            as_json,
+            json_text,
+            report_document,
+            write_json_atomic,
+            write_npz_atomic,
+        )
 
         summ = self.safety.summary()
         des, flying = self._desired(t)
@@ -746,54 +762,54 @@ class WorldProcess:
             median_time_to_shape_s=trial.time_to_shape_s,
             max_tracking_error_m=trial.max_tracking_error_m,
         )
-        runtime = {
-            "clock": self.clock,
-            "partial": partial,
-            "simulated_s": t,
-            "world_pid": os.getpid(),
-            "world": {
-                "frames": self.stats.frames,
-                "deadline_misses": self.stats.deadline_misses,
-                "lockstep_timeouts": self.stats.lockstep_timeouts,
-                "partial_reports_skipped": self.stats.partial_reports_skipped,
-                "scheduling": self.scheduling.to_json(),
+        runtime = WorldRuntime(
+            clock=self.clock,
+            partial=partial,
+            simulated_s=t,
+            world_pid=os.getpid(),
+            world=WorldReport(
+                frames=self.stats.frames,
+                deadline_misses=self.stats.deadline_misses,
+                lockstep_timeouts=self.stats.lockstep_timeouts,
+                partial_reports_skipped=self.stats.partial_reports_skipped,
+                scheduling=self.scheduling,
                 # Pose handed to Zenoh -> the command answering it in the world's inbox.
-                "round_trip_us": self.round_trips.to_json(),
+                round_trip_us=self.round_trips.report(),
                 # Runs of late frames (zform.runtime.roundtrip.StallLog).
-                "stalls": self._stalls.to_json(),
-                "cpu_s": {k: v - self._cpu_at_run[k] for k, v in cpu_seconds().items()},
-                "peak_memory_mb": peak_memory_mb(),
+                stalls=self._stalls.report(),
+                cpu_s=CpuTime.between(self._cpu_at_run, cpu_seconds()),
+                peak_memory_mb=peak_memory_mb(),
                 # The 1 kHz tick: compiled (zform.vehicle.compiled) or numpy (settings.physics).
-                "physics": "compiled" if self.world.compiled else "numpy",
+                physics="compiled" if self.world.compiled else "numpy",
                 # How the clock started: on every agent's ready token, or on the timeout.
-                "start": self.stats.start,
-                "sent": {"mocap": self.stats.mocap_sent},
-                "received": {
-                    "command": self.stats.commands_received,
-                    "plan": self.stats.plans_received,
-                    "plan_duplicates": self._plan_filter.duplicates,
-                },
-                "missed": {"plan": self.stats.plans_missed},
-                "dropped": self.drops.snapshot(),
+                start=self.stats.start,
+                sent=WorldSent(mocap=self.stats.mocap_sent),
+                received=WorldReceived(
+                    command=self.stats.commands_received,
+                    plan=self.stats.plans_received,
+                    plan_duplicates=self._plan_filter.duplicates,
+                ),
+                missed=WorldMissed(plan=self.stats.plans_missed),
+                dropped=self.drops.snapshot(),
                 # Which stream the "replayed" drops came on (key topics).
-                "replayed_by_stream": {
-                    "cmd": self._cmd_filter.replayed,
-                    "plan": self._plan_filter.replayed,
-                    "ack": self._ack_filter.replayed,
-                },
-            },
-            "failover_events": [e.to_json() for e in self.stats.failovers],
-            "slot_conflicts": self.stats.slot_conflicts,
-            "recovery": self._recovery(),
-            "landed": [int(i) + 1 for i in np.nonzero(self.world.landed)[0]],
-            "failsafe": [int(i) + 1 for i in np.nonzero(self.world.failsafe != 0)[0]],
-            "alive": sorted(alive),
-        }
+                replayed_by_stream=WorldReplayed(
+                    cmd=self._cmd_filter.replayed,
+                    plan=self._plan_filter.replayed,
+                    ack=self._ack_filter.replayed,
+                ),
+            ),
+            failover_events=tuple(e.report() for e in self.stats.failovers),
+            slot_conflicts=self.stats.slot_conflicts,
+            recovery=self._recovery(),
+            landed=tuple(int(i) + 1 for i in np.nonzero(self.world.landed)[0]),
+            failsafe=tuple(int(i) + 1 for i in np.nonzero(self.world.failsafe != 0)[0]),
+            alive=tuple(sorted(alive)),
+        )
         doc = report_document(
             self.scenario.name,
             [trial],
             summary,
-            {"partial": partial, "runtime": runtime},
+            {"partial": partial, "runtime": as_json(runtime)},
             origin=self._origin,
         )
         if self.report_path is not None and background:

@@ -51,7 +51,7 @@ import threading
 import time
 from collections import Counter, deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Final
 
@@ -61,6 +61,7 @@ import numpy as np
 from zform.errors import InvalidMessage
 from zform.runtime import keys
 from zform.runtime import messages as m
+from zform.runtime.report import RuntimeReport, parse_team_report
 
 KINDS: Final = ("plan", "mocap", "command", "ack", "world_status")
 """Message types the generators know."""
@@ -939,12 +940,17 @@ def _margin(report: Path, last_burst_wall: float | None) -> float | None:
     return report.stat().st_mtime - last_burst_wall
 
 
-def _per_process(doc: dict[str, Any], section: str) -> dict[str, dict[str, int]]:
-    """``section`` of each process's report (the world's and each agent's), by process name."""
-    rt = doc.get("runtime", {})
-    out = {"world": dict(rt.get("world", {}).get(section, {}))}
-    for a in rt.get("agents", []):
-        out[f"agent{a['robot_id']}"] = dict(a.get(section, {}))
+def _per_process(rt: RuntimeReport | None, section: str) -> dict[str, dict[str, int]]:
+    """``section`` (``dropped`` or ``replayed_by_stream``) of each process's report (the
+    world's and each agent's), by process name; none without a report."""
+    if rt is None:
+        return {}
+    procs: list[tuple[str, Any]] = [("world", rt.world)]
+    procs += [(f"agent{a.robot_id}", a) for a in rt.agents]
+    out = {}
+    for name, proc in procs:
+        counts = getattr(proc, section)
+        out[name] = dict(counts) if isinstance(counts, dict) else asdict(counts)
     return out
 
 
@@ -1010,8 +1016,11 @@ def run_fuzz(
         fuzzer.stop()
     wall = time.monotonic() - started
     acc = fuzzer.accounting
-    counted = _per_process(doc, "dropped")
-    replays = _per_process(doc, "replayed_by_stream")
+    # A document without a summary is no report: the world died before writing one.
+    report = parse_team_report(doc) if doc.get("summary") else None
+    rt = None if report is None else report.runtime
+    counted = _per_process(rt, "dropped")
+    replays = _per_process(rt, "replayed_by_stream")
     names = ["world", *(f"agent{i}" for i in range(1, sc.robots + 1))]
     rows = []
     exact = True
@@ -1039,7 +1048,6 @@ def run_fuzz(
         )
     codes = {name: p.returncode for name, p in launcher.procs.items()}
     summary = doc.get("summary", {})
-    world_rt = doc.get("runtime", {}).get("world", {})
     crashes = sum(1 for c in codes.values() if c != 0)
     ok = bool(
         fuzzer.error is None
@@ -1057,8 +1065,8 @@ def run_fuzz(
         "frames_fuzzed": fuzzer.frames_fuzzed,
         "first_fuzzed_frame": fuzzer.first_frame,
         "last_fuzzed_frame": fuzzer.last_fuzzed_frame,
-        "world_frames": world_rt.get("frames"),
-        "lockstep_timeouts": world_rt.get("lockstep_timeouts"),
+        "world_frames": None if rt is None else rt.world.frames,
+        "lockstep_timeouts": None if rt is None else rt.world.lockstep_timeouts,
         "wall_s": wall,
         # Margin between our last burst and the world's final report (which freezes its
         # counters): it must be positive, or the last messages arrived too late to be counted.

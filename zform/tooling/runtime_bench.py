@@ -17,15 +17,22 @@ import tempfile
 from pathlib import Path
 from typing import Any
 
+from zform.errors import InvalidReport
+from zform.records import Report
 from zform.runtime.launcher import Launcher
-from zform.runtime.realtime import PLANNING_PRIORITY_OFFSET
+from zform.runtime.realtime import Scheduling
+from zform.runtime.report import (
+    AgentReport,
+    CpuTime,
+    RuntimeReport,
+    TeamScheduling,
+    parse_team_report,
+)
 from zform.runtime.roundtrip import usable_cpus
 from zform.runtime.settings import (
     DEFAULT_AGENT_SETTINGS,
     DEFAULT_WORLD_SETTINGS,
     AgentSettings,
-    MocapIntake,
-    Physics,
     WorldSettings,
 )
 from zform.scenario_file import load_scenario
@@ -92,43 +99,39 @@ def _run(
         agent_settings=agent_settings,
         world_settings=world_settings,
     )
-    doc, steal_ms = stolen_ms_during(lambda: _run_and_discard(launcher))
-    rt = doc.get("runtime", {})
-    agents = rt.get("agents", [])
+    report, steal_ms = stolen_ms_during(lambda: _run_and_discard(launcher))
+    rt = _runtime(report)
+    agents = rt.agents
     # Control deadlines: each command sent within one mocap period of its pose's arrival
     # (agents), each mocap frame published on time (world).
-    frames = sum(int(a.get("commands", 0)) for a in agents) + int(
-        rt.get("world", {}).get("frames", 0)
-    )
-    misses = int(rt.get("deadline_misses", 0))
-    p50 = max((a["latency_us"]["p50"] for a in agents), default=float("nan"))
-    p99 = max((a["latency_us"]["p99"] for a in agents), default=float("nan"))
-    plan_p99 = max((a["plan_latency_us"]["p99"] for a in agents), default=float("nan"))
-    plans = sum(int(a.get("sent", {}).get("plan", 0)) for a in agents)
-    superseded = sum(int(a.get("plans_superseded", 0)) for a in agents)
-    late_plans = int(rt.get("plan_deadline_misses", 0))
-    world = rt.get("world", {})
+    frames = sum(a.commands for a in agents) + rt.world.frames
+    misses = rt.deadline_misses
+    p50 = max((a.latency_us.p50 for a in agents), default=float("nan"))
+    p99 = max((a.latency_us.p99 for a in agents), default=float("nan"))
+    plan_p99 = max((a.plan_latency_us.p99 for a in agents), default=float("nan"))
+    plans = sum(a.sent.plan for a in agents)
+    superseded = sum(a.plans_superseded for a in agents)
+    late_plans = rt.plan_deadline_misses
+    world = rt.world
     # The whole loop on the world's clock: pose handed to Zenoh -> its command in the world's
     # inbox (zform.runtime.roundtrip); late = more than one mocap period.
-    rtt = world.get("round_trip_us") or {}
-    sim_s = max(float(rt.get("simulated_s") or 0.0), 1e-9)
-    agent_cpu = [_cpu_s(a) for a in agents]
-    world_cpu = _cpu_s(world)
-    launcher_cpu = _cpu_s(rt.get("launcher", {}))
-    s = doc.get("summary", {})
+    rtt = world.round_trip_us
+    sim_s = max(rt.simulated_s, 1e-9)
+    agent_cpu = [_cpu_s(a.cpu_s) for a in agents]
+    world_cpu = _cpu_s(world.cpu_s)
+    launcher_cpu = 0.0 if rt.launcher is None else _cpu_s(rt.launcher.cpu_s)
+    s = report.summary
     return {
         "robots": n,
-        "scheduling": _scheduling_label(rt.get("scheduling", {})),
+        "scheduling": _scheduling_label(rt.scheduling),
         # What the agents' replan threads ran at, as they report it (0: default scheduler).
         "replan_priority": _replan_priority_label(agents),
-        "topology": rt.get("topology"),
-        "world_physics": world.get("physics"),
+        "topology": rt.topology,
+        "world_physics": world.physics,
         # Replans staggered by one mocap frame per robot, or all on the 40 Hz ticks.
-        "replans": (
-            "staggered" if any(a.get("replan_phase_s", 0.0) > 0.0 for a in agents) else "aligned"
-        ),
+        "replans": ("staggered" if any(a.replan_phase_s > 0.0 for a in agents) else "aligned"),
         # How the agents took their poses, as they report it (transport.WaitInbox or Inbox).
-        "mocap_intake": "/".join(sorted({str(a.get("mocap_intake") or "?") for a in agents})),
+        "mocap_intake": "/".join(sorted({a.mocap_intake or "?" for a in agents})),
         "frames": frames,
         "deadline_misses": misses,
         "miss_rate": misses / max(frames, 1),
@@ -140,10 +143,10 @@ def _run(
         # A superseded replan never went out: it missed its deadline too.
         "plan_miss_rate": (late_plans + superseded) / max(plans + superseded, 1),
         "plan_latency_p99_us": plan_p99,
-        "world_rtt_p50_us": rtt.get("p50"),
-        "world_rtt_p99_us": rtt.get("p99"),
-        "world_late_commands": rtt.get("late"),
-        "world_late_rate": rtt.get("late_rate"),
+        "world_rtt_p50_us": rtt.p50,
+        "world_rtt_p99_us": rtt.p99,
+        "world_late_commands": rtt.late,
+        "world_late_rate": rtt.late_rate,
         # CPU of the flight (user + system, all threads) per second of it, and the share of
         # the machine the team took: the budget the scale sweep runs into.
         "agent_cpu_ms_per_s": 1000.0 * sum(agent_cpu) / max(len(agent_cpu), 1) / sim_s,
@@ -151,24 +154,30 @@ def _run(
         "launcher_cpu_ms_per_s": 1000.0 * launcher_cpu / sim_s,
         "cpu_share": (sum(agent_cpu) + world_cpu + launcher_cpu) / (usable_cpus() * sim_s),
         # Peak resident memory: the largest agent's and the world's, MB.
-        "agent_peak_mb": max(
-            (float(a["peak_memory_mb"]) for a in agents if "peak_memory_mb" in a), default=None
-        ),
-        "world_peak_mb": world.get("peak_memory_mb"),
+        "agent_peak_mb": max((a.peak_memory_mb for a in agents), default=None),
+        "world_peak_mb": world.peak_memory_mb,
         # The machine's stolen time during the run (zform.tooling.steal): the host's share of
         # any stall the run had.
         "steal_ms": steal_ms,
-        "world_stalls": (world.get("stalls") or {}).get("count"),
-        "collisions": s.get("collisions"),
-        "converged": s.get("converged"),
+        "world_stalls": world.stalls.count,
+        "collisions": s.collisions,
+        "converged": s.converged,
     }
 
 
-def _run_and_discard(launcher: Launcher) -> dict[str, Any]:
-    """One run; its temporary folder is removed unless the world wrote no report."""
+def _runtime(report: Report[RuntimeReport]) -> RuntimeReport:
+    """The runtime section of a ``zform up`` report (the launcher always writes one)."""
+    if report.runtime is None:
+        raise InvalidReport("report.runtime: missing from a zform up report")
+    return report.runtime
+
+
+def _run_and_discard(launcher: Launcher) -> Report[RuntimeReport]:
+    """One run, read through its schema; its temporary folder is removed unless the world
+    wrote no report (which raises InvalidReport: a run without a report has no figures)."""
     doc = launcher.run()
     _discard_unless(launcher, bool(doc.get("summary")))
-    return doc
+    return parse_team_report(doc)
 
 
 def _discard_unless(launcher: Launcher, fine: bool) -> None:
@@ -194,9 +203,8 @@ def _meets_failover_targets(r: dict[str, Any]) -> bool:
     )
 
 
-def _cpu_s(process: dict[str, Any]) -> float:
-    cpu = process.get("cpu_s") or {}
-    return float(cpu.get("user", 0.0)) + float(cpu.get("system", 0.0))
+def _cpu_s(cpu: CpuTime) -> float:
+    return cpu.user + cpu.system
 
 
 def _realtime(row: dict[str, Any]) -> bool:
@@ -211,91 +219,21 @@ def _realtime(row: dict[str, Any]) -> bool:
     )
 
 
-def _scheduling_label(sched: dict[str, Any]) -> str:
+def _scheduling_label(sched: TeamScheduling) -> str:
     """What the processes really ran under, from their reports (not what was asked for)."""
-    procs = [sched.get("world") or {}, *(sched.get("agents") or [])]
-    fifo = [p for p in procs if p.get("policy") == "fifo"]
+    procs: list[Scheduling] = [*([] if sched.world is None else [sched.world]), *sched.agents]
+    fifo = [p for p in procs if p.policy == "fifo"]
     if not fifo:
-        asked = int(sched.get("requested") or 0)
+        asked = sched.requested
         return "default" if asked == 0 else f"default (SCHED_FIFO {asked} refused)"
     if len(fifo) < len(procs):
         return f"SCHED_FIFO in {len(fifo)} of {len(procs)} processes"
-    return f"SCHED_FIFO {min(int(p.get('priority', 0)) for p in fifo)}"
+    return f"SCHED_FIFO {min(p.priority for p in fifo)}"
 
 
-def _replan_priority_label(agents: list[dict[str, Any]]) -> str:
-    got = sorted({int((a.get("scheduling") or {}).get("replan_priority", 0)) for a in agents})
+def _replan_priority_label(agents: tuple[AgentReport, ...]) -> str:
+    got = sorted({a.scheduling.replan_priority for a in agents})
     return "/".join(str(p) for p in got) if got else "none"
-
-
-def bench_runtime(pairs: int = 2, sizes: tuple[int, ...] = SCALE_SIZES) -> dict[str, Any]:
-    """N = 4 (Study 1) on the default scheduler against SCHED_FIFO, ``pairs`` alternating runs
-    each (the baseline in the same run); then the scale sweep (ring scenario, SCHED_FIFO),
-    replans below and at control priority in turn, until neither keeps every size so far
-    under 1 % of control and planning deadline misses."""
-    rows = []
-    for _ in range(pairs):
-        for prio in (0, RT_PRIORITY):
-            rows.append(_run("square-to-line", 4, prio) | {"scenario": "square-to-line"})
-    # Replans aligned on the 40 Hz ticks (as `zform sim` and lockstep) against staggered by one
-    # mocap frame per robot (realtime's default), default scheduler, in turn.
-    for _ in range(pairs):
-        for aligned in (True, False):
-            settings = AgentSettings(aligned_replans=aligned)
-            row = _run("square-to-line", 4, 0, agent_settings=settings)
-            rows.append(row | {"scenario": "square-to-line (replan baseline)"})
-    # Poses through a Python callback and a condition variable (the earlier intake) against
-    # waited for in Zenoh's own ring (transport.WaitInbox), SCHED_FIFO, in turn.
-    for _ in range(pairs):
-        for callback in (True, False):
-            intake = MocapIntake.callback if callback else MocapIntake.ring
-            row = _run(
-                "square-to-line", 4, RT_PRIORITY, agent_settings=AgentSettings(mocap_intake=intake)
-            )
-            rows.append(row | {"scenario": "square-to-line (mocap baseline)"})
-    largest_ok = 0
-    with tempfile.TemporaryDirectory() as tmp:
-        # The world's physics, numpy (one call per 1 kHz tick) against the compiled frame
-        # kernel, in turn: what the kernel takes off the world's CPU (zform.vehicle.compiled).
-        path = Path(tmp) / f"ring-{PHYSICS_BASELINE_N}.toml"
-        path.write_text(ring_scenario(PHYSICS_BASELINE_N))
-        for numpy_world in (True, False):
-            physics = Physics.numpy if numpy_world else Physics.compiled
-            row = _run(
-                str(path),
-                PHYSICS_BASELINE_N,
-                RT_PRIORITY,
-                world_settings=WorldSettings(physics=physics),
-            )
-            rows.append(row | {"scenario": f"ring-{PHYSICS_BASELINE_N} (physics baseline)"})
-        # Replans one level below control (the default) and at control priority, in turn.
-        plan_priorities = (RT_PRIORITY + PLANNING_PRIORITY_OFFSET, RT_PRIORITY)
-        largest = dict.fromkeys(plan_priorities, 0)
-        passing = set(plan_priorities)  # every size so far in realtime
-        for n in sizes:
-            path = Path(tmp) / f"ring-{n}.toml"
-            path.write_text(ring_scenario(n))
-            for plan_priority in plan_priorities:
-                row = _run(str(path), n, RT_PRIORITY, plan_priority) | {"scenario": f"ring-{n}"}
-                rows.append(row)
-                if not _realtime(row):
-                    passing.discard(plan_priority)
-                elif plan_priority in passing:
-                    largest[plan_priority] = n
-            if not passing:
-                break
-        largest_ok = max(largest.values())
-    return {
-        "rows": rows,
-        "largest_realtime_n_under_1pct_misses": largest_ok,
-        "largest_n_replans_below_control": largest[plan_priorities[0]],
-        "largest_n_replans_at_control": largest[plan_priorities[1]],
-    }
-
-
-def bench_runtime_cli(opts: BenchOptions) -> dict[str, Any]:
-    """``zform bench runtime``."""
-    return bench_runtime()
 
 
 FAILOVER_KILL_TIMES_S = (6.0, 9.0)
@@ -314,7 +252,7 @@ def bench_failover(
     from zform.runtime.launcher import Action
 
     sc = load_scenario("leader-follow")
-    rows = []
+    rows: list[dict[str, Any]] = []
     for i in range(runs):
         kill_at_s = kill_times_s[i % len(kill_times_s)]
         for prio in (0, RT_PRIORITY):
@@ -328,22 +266,26 @@ def bench_failover(
                 rt_priority=prio,
             )
             doc = launcher.run()
-            rt = doc.get("runtime", {})
-            fo = (rt.get("failovers") or [{}])[0]
-            rec = (rt.get("recovery") or [{}])[0]
-            s = doc.get("summary", {})
+            if not doc.get("summary"):
+                _discard_unless(launcher, False)  # no report: the logs say why
+            report = parse_team_report(doc)
+            rt = _runtime(report)
+            fo = rt.failovers[0] if rt.failovers else None
+            rec = rt.recovery[0] if rt.recovery else None
             rows.append(
                 {
                     "run": i,
                     "kill_at_s": kill_at_s,
-                    "scheduling": _scheduling_label(rt.get("scheduling", {})),
-                    "new_leader_id": fo.get("new_leader_id"),
-                    "detected_after_ms": fo.get("detected_after_ms"),
-                    "new_plan_after_ms": fo.get("new_plan_after_ms"),
-                    "back_within_0_1m_after_s": rec.get("back_within_0_1m_after_s"),
-                    "worst_error_after_kill_m": rec.get("worst_error_m"),
-                    "collisions": s.get("collisions"),
-                    "slot_conflicts": rt.get("slot_conflicts"),
+                    "scheduling": _scheduling_label(rt.scheduling),
+                    "new_leader_id": None if fo is None else fo.new_leader_id,
+                    "detected_after_ms": None if fo is None else fo.detected_after_ms,
+                    "new_plan_after_ms": None if fo is None else fo.new_plan_after_ms,
+                    "back_within_0_1m_after_s": (
+                        None if rec is None else rec.back_within_0_1m_after_s
+                    ),
+                    "worst_error_after_kill_m": None if rec is None else rec.worst_error_m,
+                    "collisions": report.summary.collisions,
+                    "slot_conflicts": rt.slot_conflicts,
                 }
             )
             rows[-1]["meets_all_targets"] = _meets_failover_targets(rows[-1])
@@ -370,15 +312,15 @@ def _traffic(path: str, n: int, scoped: bool, duration_s: float) -> dict[str, An
     sc = load_scenario(path)
     # Lockstep with 33 processes on two cores runs well below real time: bound it generously.
     timeout = 120.0 + 20.0 * n * duration_s / 8.0
-    doc = _run_and_discard(
+    report = _run_and_discard(
         Launcher(path, sc, agents=n, clock="lockstep", actions=[], scoped=scoped, timeout_s=timeout)
     )
-    rt = doc.get("runtime", {})
-    agents = rt.get("agents", [])
-    sim_s = float(rt.get("simulated_s") or duration_s)
-    plans = [int(a["received"]["plan"]) for a in agents]
-    cpu = [float(a["cpu_s"]["user"]) + float(a["cpu_s"]["system"]) for a in agents]
-    s = doc.get("summary", {})
+    rt = _runtime(report)
+    agents = rt.agents
+    sim_s = rt.simulated_s or duration_s
+    plans = [a.received.plan for a in agents]
+    cpu = [_cpu_s(a.cpu_s) for a in agents]
+    s = report.summary
     return {
         "robots": n,
         "design": "scoped" if scoped else "flat",
@@ -386,8 +328,8 @@ def _traffic(path: str, n: int, scoped: bool, duration_s: float) -> dict[str, An
         "plans_received_per_agent_per_s": sum(plans) / max(len(plans), 1) / sim_s,
         "max_plans_received_per_agent_per_s": max(plans, default=0) / sim_s,
         "cpu_ms_per_agent_per_simulated_s": 1000.0 * sum(cpu) / max(len(cpu), 1) / sim_s,
-        "collisions": s.get("collisions"),
-        "converged": s.get("converged"),
+        "collisions": s.collisions,
+        "converged": s.converged,
     }
 
 
