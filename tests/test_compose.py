@@ -31,6 +31,8 @@ from typing import Any
 
 import pytest
 
+from zform.runtime.report import parse_world_report
+
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DOCKER_DIR = REPO_ROOT / "docker"
 COMPOSE_FILE = DOCKER_DIR / "compose.yaml"
@@ -366,41 +368,46 @@ def test_swarm_survives_kill_pause_disconnect(compose_project: ComposeProject) -
 
     verdict = project.wait_exit("world", timeout=WORLD_TIMEOUT_S)
     report_path = wait_for_file(project.out_dir / "report.json", timeout=REPORT_TIMEOUT_S)
-    report = json.loads(report_path.read_text())
+    doc = json.loads(report_path.read_text())
     logs = project.logs()
     (project.out_dir / "compose.log").write_text(logs)
-    runtime = report["runtime"]
-    events = {e["dead_id"]: e for e in runtime["failover_events"]}
+    report = parse_world_report(doc)  # strictly, through the world's schema
+    runtime = report.runtime
+    assert runtime is not None
+    events = {e.dead_id: e for e in runtime.failover_events}
     print(
         "compose report:",
         json.dumps(
-            {"summary": report["summary"], "events": events, "landed": runtime["landed"]}, indent=1
+            {"summary": doc["summary"], "events": doc["runtime"]["failover_events"],
+             "landed": runtime.landed},
+            indent=1,
         ),
-    )
-    assert report["summary"]["collisions"] == 0, logs
-    assert report["partial"] is False
+    )  # fmt: skip
+    assert report.summary.collisions == 0, logs
+    assert report.partial is False
     # docker kill of the leader (the host of the virtual leader): detected and re-hosted.
     lead = events[1]
-    assert lead["was_leader"] and lead["new_leader_id"] == 2, events
-    detected_ms = (lead["detected_wall"] - kill_wall) * 1000.0
-    new_plan_ms = (lead["new_plan_wall"] - kill_wall) * 1000.0
+    assert lead.was_leader and lead.new_leader_id == 2, events
+    assert lead.new_plan_wall is not None, events
+    detected_ms = (lead.detected_wall - kill_wall) * 1000.0
+    new_plan_ms = (lead.new_plan_wall - kill_wall) * 1000.0
     print(f"leader kill: detected after {detected_ms:.0f} ms, new plan after {new_plan_ms:.0f} ms")
     assert detected_ms <= FAILOVER_DETECT_MS and new_plan_ms <= FAILOVER_PLAN_MS, events
     # docker pause of a follower: declared dead within the lease.
     paused_ev = events[2]
-    assert (paused_ev["detected_wall"] - pause_wall) * 1000.0 <= LEASE_MS, events
+    assert (paused_ev.detected_wall - pause_wall) * 1000.0 <= LEASE_MS, events
     # docker network disconnect: the robot fails safe and lands; the others keep flying.
     assert 3 in events, events
     # Robots 2 (paused past its failsafe hover) and 3 (cut off) are in their failsafe
     # (hover, descent or landed); robot 4 was never touched and still flies on commands.
-    assert {2, 3} <= set(runtime["failsafe"]), runtime
-    assert 4 in runtime["alive"] and 4 not in runtime["failsafe"], runtime
+    assert {2, 3} <= set(runtime.failsafe), runtime
+    assert 4 in runtime.alive and 4 not in runtime.failsafe, runtime
     assert project.state(LEADER_SERVICE)["ExitCode"] == 137  # SIGKILL: the fault really happened
-    assert runtime["slot_conflicts"] == 0
+    assert runtime.slot_conflicts == 0
     # The exit status is the report's verdict. Robots near the failing ones hold until those
     # have landed, so the last shape may not be reached within this short mission.
-    s = report["summary"]
-    expected = WORLD_PASS_EXIT if s["converged"] == s["trials"] else 1
+    s = report.summary
+    expected = WORLD_PASS_EXIT if s.converged == s.trials else 1
     assert verdict == expected, logs
 
 
@@ -424,15 +431,15 @@ def test_secure_profile_flies_in_compose(compose_project: ComposeProject, tmp_pa
     project.up(SERVICES)
     verdict = project.wait_exit("world", timeout=WORLD_TIMEOUT_S)
     report_path = wait_for_file(project.out_dir / "report.json", timeout=REPORT_TIMEOUT_S)
-    report = json.loads(report_path.read_text())
+    report = parse_world_report(json.loads(report_path.read_text()))
     logs = project.logs()
-    assert report["partial"] is False, logs
-    assert report["summary"]["collisions"] == 0, logs
-    assert sorted(report["runtime"]["alive"]) == [1, 2, 3, 4], logs  # all four logged in
-    start = report["runtime"]["world"]["start"]  # on the ready tokens the ACL lets through
-    assert start["timed_out"] is False and start["ready"] == [1, 2, 3, 4], logs
-    s = report["summary"]
-    assert verdict == (WORLD_PASS_EXIT if s["converged"] == s["trials"] else 1), logs
+    assert report.partial is False and report.runtime is not None, logs
+    assert report.summary.collisions == 0, logs
+    assert sorted(report.runtime.alive) == [1, 2, 3, 4], logs  # all four logged in
+    start = report.runtime.world.start  # on the ready tokens the ACL lets through
+    assert start is not None and start.timed_out is False and start.ready == (1, 2, 3, 4), logs
+    s = report.summary
+    assert verdict == (WORLD_PASS_EXIT if s.converged == s.trials else 1), logs
 
 
 def _epoch(rfc3339: str) -> float:

@@ -33,6 +33,7 @@ from zform.errors import InvalidParameter
 from zform.runtime import keys
 from zform.runtime.launcher import Launcher, child_environment
 from zform.runtime.messages import DropCounter
+from zform.runtime.report import parse_team_report
 from zform.runtime.transport import (
     INJECTED_LOSS,
     INJECTED_PENDING_AT_CLOSE,
@@ -585,15 +586,16 @@ def test_zform_up_with_loss_and_delay_flies_without_collision(tmp_path: Path) ->
     result = CliRunner().invoke(app, args, env=env)  # the launcher bounds the run's time
     assert time.monotonic() - t0 < 180.0
     assert report.exists(), f"{result.output}; logs in {tmp_path / 'run'}"
-    doc = json.loads(report.read_text())
-    rt = doc["runtime"]
-    assert_all_gone(rt["pids"].values())  # nothing left behind
-    faults = rt["faults"]
-    assert faults["active"] and faults["loss"] == 0.1 and faults["delay_ms"] == 50.0
-    assert faults["agents_reporting"] == 4
-    assert faults["injected_loss"] > 0
-    assert rt["messages"]["dropped"].get("injected_loss", 0) == faults["injected_loss"]
+    doc = parse_team_report(json.loads(report.read_text()))
+    rt = doc.runtime
+    assert rt is not None
+    assert_all_gone(rt.pids.values())  # nothing left behind
+    faults = rt.faults
+    assert faults.active and faults.loss == 0.1 and faults.delay_ms == 50.0
+    assert faults.agents_reporting == 4
+    assert faults.injected_loss > 0
+    assert rt.messages.dropped.get("injected_loss", 0) == faults.injected_loss
     # The world is the referee: it saw every plan and injected nothing.
-    assert "injected_loss" not in rt["world"]["dropped"]
-    assert doc["summary"]["collisions"] == 0
-    assert rt["slot_conflicts"] == 0
+    assert "injected_loss" not in rt.world.dropped
+    assert doc.summary.collisions == 0
+    assert rt.slot_conflicts == 0

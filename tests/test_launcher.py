@@ -13,7 +13,7 @@ from typing import Any
 
 import pytest
 from short_scenarios import short_study1
-from testkit import assert_all_gone, cli_spec
+from testkit import assert_all_gone, cli_spec, team_runtime
 
 from zform.errors import InvalidParameter
 from zform.runtime.faults import FaultConfig
@@ -69,8 +69,7 @@ def test_a_passing_zform_up_leaves_no_folder_behind_and_writes_its_outputs(
         timeout=180,
     )
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    doc = json.loads(report.read_text())
-    assert_all_gone(doc["runtime"]["pids"].values())
+    assert_all_gone(team_runtime(json.loads(report.read_text())).pids.values())
     # The recording and the agents' activity were read before the folder went.
     assert {p.name for p in plots.glob("*.png")} == {
         "fig5-paths.png", "fig6-shape.png", "separation.png"

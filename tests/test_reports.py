@@ -333,7 +333,7 @@ def test_without_a_world_report_the_launcher_writes_its_own_counts_alone(tmp_pat
     from zform.records import read_as
     from zform.runtime.launcher import Launcher
     from zform.runtime.report import TeamCounts, parse_team_report
-    from zform.scenario import load_scenario
+    from zform.scenario_file import load_scenario
 
     sc = load_scenario("square-to-line")
     launcher = Launcher(

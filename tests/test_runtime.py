@@ -14,14 +14,15 @@ import signal
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
 from short_scenarios import short_study1
 from testkit import assert_all_gone, children_of, fifo_granted, run_launcher, wait_for
 
+from zform.records import Report, as_json
 from zform.runtime.launcher import Action, Launcher
+from zform.runtime.report import RuntimeReport, parse_team_report
 from zform.scenario_file import load_scenario
 from zform.sim.simulator import run_batch
 from zform.vehicle import compiled
@@ -65,7 +66,7 @@ def fly(
     rt_priority: int = 0,
     plan_priority: int | None = None,
     topology: str = "mesh",
-) -> dict[str, Any]:
+) -> Report[RuntimeReport]:
     path = tmp_path / "scenario.toml"
     path.write_text(text)
     sc = load_scenario(str(path))
@@ -85,97 +86,103 @@ def fly(
     doc, pids = run_launcher(launcher)
     assert doc.get("summary"), f"no report; logs in {tmp_path / 'run'}"
     assert len(set(pids)) == sc.robots + 1  # world + one process per robot, distinct PIDs
-    return doc
+    # The whole report reads back through its schema, strictly (zform.runtime.report).
+    report = parse_team_report(doc)
+    assert report.runtime is not None
+    return report
+
+
+def _runtime(report: Report[RuntimeReport]) -> RuntimeReport:
+    assert report.runtime is not None
+    return report.runtime
 
 
 # The star: the world routes, the agents are its clients (zform.runtime.transport.TOPOLOGIES).
 @pytest.mark.parametrize("topology", ["mesh", "star"])
 def test_sigkill_of_the_leader_fails_over(tmp_path: Path, topology: str) -> None:
-    doc = fly(tmp_path, LEADER_SCENARIO, [Action("kill", 0, 3.0)], topology=topology)
-    rt = doc["runtime"]
-    assert rt["topology"] == topology
-    assert rt["failovers"], f"no failover; the launcher's actions: {rt.get('actions')}"
-    (fo,) = rt["failovers"]
-    assert fo["dead_id"] == 1
-    assert fo["new_leader_id"] == 2  # lowest-id live robot
-    assert fo["detected_after_ms"] <= DETECT_LIMIT_MS
-    assert fo["new_plan_after_ms"] <= NEW_PLAN_LIMIT_MS
-    assert doc["summary"]["collisions"] == 0
-    (rec,) = rt["recovery"]
-    assert rec["back_within_0_1m_after_s"] is not None
-    assert rec["back_within_0_1m_after_s"] <= RECOVERY_LIMIT_S
-    assert rt["slot_conflicts"] == 0
+    report = fly(tmp_path, LEADER_SCENARIO, [Action("kill", 0, 3.0)], topology=topology)
+    rt = _runtime(report)
+    assert rt.topology == topology
+    assert rt.failovers, f"no failover; the launcher's actions: {rt.actions}"
+    (fo,) = rt.failovers
+    assert fo.dead_id == 1
+    assert fo.new_leader_id == 2  # lowest-id live robot
+    assert fo.detected_after_ms is not None and fo.detected_after_ms <= DETECT_LIMIT_MS
+    assert fo.new_plan_after_ms is not None and fo.new_plan_after_ms <= NEW_PLAN_LIMIT_MS
+    assert report.summary.collisions == 0
+    (rec,) = rt.recovery
+    assert rec.back_within_0_1m_after_s is not None
+    assert rec.back_within_0_1m_after_s <= RECOVERY_LIMIT_S
+    assert rt.slot_conflicts == 0
 
 
 def test_sigkill_of_the_virtual_leader_host_rehosts(tmp_path: Path) -> None:
-    doc = fly(tmp_path, STUDY1_SHORT, [Action("kill", 0, 0.8)])
+    report = fly(tmp_path, STUDY1_SHORT, [Action("kill", 0, 0.8)])
+    rt = _runtime(report)
     # On time: the launcher joins the world at once, not on Zenoh's reconnect backoff, which
     # let it see the clock (and act) up to seconds late.
-    (act,) = doc["runtime"]["actions"]
-    assert act["robot_id"] == 1 and act["at_s"] <= 0.8 + 0.15
-    (fo,) = doc["runtime"]["failovers"]
-    assert fo["dead_id"] == 1  # the lowest id hosts the group reference first
-    assert fo["new_leader_id"] == 2
-    assert fo["new_plan_after_ms"] is not None and fo["new_plan_after_ms"] <= NEW_PLAN_LIMIT_MS
-    assert doc["summary"]["collisions"] == 0
+    (act,) = rt.actions
+    assert act.robot_id == 1 and act.at_s <= 0.8 + 0.15
+    (fo,) = rt.failovers
+    assert fo.dead_id == 1  # the lowest id hosts the group reference first
+    assert fo.new_leader_id == 2
+    assert fo.new_plan_after_ms is not None and fo.new_plan_after_ms <= NEW_PLAN_LIMIT_MS
+    assert report.summary.collisions == 0
 
 
 def test_sigstop_peer_declared_dead_within_lease(tmp_path: Path) -> None:
     # Long enough for the failsafe: 0.25 s without commands, 1 s hover, descent at 0.5 m/s.
-    doc = fly(
+    report = fly(
         tmp_path,
         LEADER_SCENARIO.replace("duration_s = 9.0", "duration_s = 9.5"),
         [Action("stop", 3, 2.0)],
     )
-    (fo,) = doc["runtime"]["failovers"]
-    assert fo["action"] == "stop" and fo["dead_id"] == 3
-    assert fo["detected_after_ms"] is not None
-    assert fo["detected_after_ms"] <= LEASE_LIMIT_MS
+    rt = _runtime(report)
+    (fo,) = rt.failovers
+    assert fo.action == "stop" and fo.dead_id == 3
+    assert fo.detected_after_ms is not None
+    assert fo.detected_after_ms <= LEASE_LIMIT_MS
     # The stopped robot's vehicle fails safe and lands; the others keep flying.
-    assert 3 in doc["runtime"]["landed"]
-    assert doc["summary"]["collisions"] == 0
+    assert 3 in rt.landed
+    assert report.summary.collisions == 0
 
 
 def test_sigkill_of_a_follower_during_a_trade_keeps_a_permutation(tmp_path: Path) -> None:
     # Trades of Study 1 happen about 1-2.5 s into the transition; kill robot 3 in the middle.
-    doc = fly(tmp_path, STUDY1_SHORT, [Action("kill", 3, 2.2)], seed=3)
-    rt = doc["runtime"]
-    assert rt["slot_conflicts"] == 0  # never two live robots owning one slot
-    assert 3 not in rt["alive"]
+    rt = _runtime(fly(tmp_path, STUDY1_SHORT, [Action("kill", 3, 2.2)], seed=3))
+    assert rt.slot_conflicts == 0  # never two live robots owning one slot
+    assert 3 not in rt.alive
 
 
 def test_lockstep_matches_the_in_process_simulator(tmp_path: Path) -> None:
-    doc = fly(tmp_path, STUDY1_SHORT, [], clock="lockstep", seed=5)
+    report = fly(tmp_path, STUDY1_SHORT, [], clock="lockstep", seed=5)
+    rt = _runtime(report)
     path = tmp_path / "scenario.toml"
     (ref,), _ = run_batch(load_scenario(str(path)), [5])
-    s = doc["summary"]
-    assert s["collisions"] == 0 and ref.collisions == 0
-    assert s["converged"] == 1 and ref.converged
-    assert abs(s["max_final_shape_error_m"] - ref.final_shape_error_m) <= LOCKSTEP_VS_SIM_M
+    s = report.summary
+    assert s.collisions == 0 and ref.collisions == 0
+    assert s.converged == 1 and ref.converged
+    assert abs(s.max_final_shape_error_m - ref.final_shape_error_m) <= LOCKSTEP_VS_SIM_M
     # The report and the recording say what produced them: the same scenario, as flown here.
     from zform.records import scenario_hash
 
-    origin = doc["provenance"]
-    assert origin["scenario_sha256"] == scenario_hash(load_scenario(str(path)))
-    assert origin["seeds"] == [5] and "world" in origin["command"]
+    origin = report.provenance
+    assert origin is not None
+    assert origin.scenario_sha256 == scenario_hash(load_scenario(str(path)))
+    assert origin.seeds == (5,) and "world" in origin.command
     recorded = np.load(tmp_path / "run" / "report.npz")["provenance"]
-    assert json.loads(str(recorded)) == origin
-    # The whole report reads back through its schema, strictly (zform.runtime.report).
-    from zform.runtime.report import parse_team_report
-
-    report = parse_team_report(doc)
-    assert report.summary.converged == 1 and report.trials[0].seed == 5
-    assert report.partial is False and report.runtime is not None
-    assert doc["runtime"]["world"]["lockstep_timeouts"] <= 5
+    assert json.loads(str(recorded)) == as_json(origin)
+    assert report.trials[0].seed == 5 and report.partial is False
+    assert rt.world.lockstep_timeouts <= 5
     # What ran where, as the processes report it: the world's compiled physics (numba) when
     # available, and the launcher's own CPU while the team flew (part of the team's budget).
-    assert doc["runtime"]["world"]["physics"] == ("compiled" if compiled.AVAILABLE else "numpy")
-    launcher_cpu = doc["runtime"]["launcher"]["cpu_s"]
-    assert launcher_cpu["user"] + launcher_cpu["system"] > 0.0
+    assert rt.world.physics == ("compiled" if compiled.AVAILABLE else "numpy")
+    assert rt.launcher is not None
+    assert rt.launcher.cpu_s.user + rt.launcher.cpu_s.system > 0.0
     # Peak memory as each process measured its own (MB; tests/test_roundtrip.py).
-    agents_mb = [a["peak_memory_mb"] for a in doc["runtime"]["agents"]]
+    agents_mb = [a.peak_memory_mb for a in rt.agents]
     assert len(agents_mb) == 4 and all(mb > 20.0 for mb in agents_mb)
-    assert doc["runtime"]["world"]["peak_memory_mb"] > 20.0
+    assert rt.world.peak_memory_mb > 20.0
 
 
 def test_realtime_priority_runs_as_reported_and_replans_off_the_control_loop(
@@ -183,39 +190,40 @@ def test_realtime_priority_runs_as_reported_and_replans_off_the_control_loop(
 ) -> None:
     # Replans at control priority (--plan-priority 10; the default, one below, is set by the
     # same call: tests/test_realtime.py).
-    doc = fly(tmp_path, STUDY1_SHORT, [], rt_priority=10, plan_priority=10)
-    rt = doc["runtime"]
-    sched = rt["scheduling"]
-    assert sched["requested"] == 10
+    report = fly(tmp_path, STUDY1_SHORT, [], rt_priority=10, plan_priority=10)
+    rt = _runtime(report)
+    sched = rt.scheduling
+    assert sched.requested == 10
     granted = fifo_granted()
     # The world one level above the agents; each process says what the kernel gave it.
-    assert sched["world"]["policy"] == ("fifo" if granted else "other")
-    assert sched["world"]["priority"] == (11 if granted else 0)
-    assert len(sched["agents"]) == 4
-    for a in rt["agents"]:
-        assert a["scheduling"]["policy"] == ("fifo" if granted else "other")
-        assert a["scheduling"]["priority"] == (10 if granted else 0)
-        assert a["scheduling"]["replan_priority"] == (10 if granted else 0)
+    assert sched.world is not None
+    assert sched.world.policy == ("fifo" if granted else "other")
+    assert sched.world.priority == (11 if granted else 0)
+    assert len(sched.agents) == 4
+    for a in rt.agents:
+        assert a.scheduling.policy == ("fifo" if granted else "other")
+        assert a.scheduling.priority == (10 if granted else 0)
+        assert a.scheduling.replan_priority == (10 if granted else 0)
         # Every replan ran on the replan thread and was timed from its pose's arrival.
-        assert a["plan_latency_us"]["samples"] == a["sent"]["plan"] > 0
-        assert a["plan_latency_us"]["p50"] > 0
-        assert a["latency_us"]["samples"] == a["commands"] > 0
+        assert a.plan_latency_us.samples == a.sent.plan > 0
+        assert a.plan_latency_us.p50 > 0
+        assert a.latency_us.samples == a.commands > 0
         # The flight's CPU by thread: both loops ran, and the parts add up to no more than
         # the process's own total (read a little later, at close).
-        by_thread = a["cpu_s_by_thread"]
+        by_thread = a.cpu_s_by_thread
         assert by_thread["replan"] > 0 and by_thread["control"] > 0
-        assert sum(by_thread.values()) <= sum(a["cpu_s"].values()) + 0.05
-    assert doc["summary"]["collisions"] == 0
+        assert sum(by_thread.values()) <= a.cpu_s.user + a.cpu_s.system + 0.05
+    assert report.summary.collisions == 0
     # The world timed the same loop from outside (zform.runtime.roundtrip): every command it
     # received answered a frame it published, and each robot's worst round trip contains that
     # agent's own worst pose-to-command time (one clock: CLOCK_MONOTONIC across processes).
-    world = rt["world"]
-    rtt = world["round_trip_us"]
-    assert rtt["samples"] == world["received"]["command"] > 0 and rtt["unmatched"] == 0
-    assert rtt["samples"] >= sum(a["commands"] for a in rt["agents"]) - 4 * len(rt["agents"])
-    for a in rt["agents"]:
-        assert rtt["worst_per_robot_us"][a["robot_id"] - 1] >= a["latency_us"]["max"]
-    assert rtt["p50"] > 0
+    world = rt.world
+    rtt = world.round_trip_us
+    assert rtt.samples == world.received.command > 0 and rtt.unmatched == 0
+    assert rtt.samples >= sum(a.commands for a in rt.agents) - 4 * len(rt.agents)
+    for a in rt.agents:
+        assert rtt.worst_per_robot_us[a.robot_id - 1] >= a.latency_us.max
+    assert rtt.p50 is not None and rtt.p50 > 0
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from testkit import run_launcher
+from testkit import run_launcher, team_runtime
 
 from zform.runtime.launcher import Action, Launcher
 from zform.runtime.transport import NO_FAULTS, FaultConfig
@@ -48,16 +48,15 @@ def test_study1_at_300_ms_and_10_percent_loss_keeps_apart_and_converges(tmp_path
     faults = FaultConfig(loss=0.1, delay_ms=300.0, topics=("plan", "trade"), seed=3)
     doc = _fly(tmp_path, "square-to-line", faults, [], "faulty")
     clean = _fly(tmp_path, "square-to-line", NO_FAULTS, [], "clean")
-    s, rt = doc["summary"], doc["runtime"]
-    assert rt["faults"]["delayed"] > 1000 and rt["faults"]["injected_loss"] > 100
+    s, rt = doc["summary"], team_runtime(doc)
+    assert rt.faults.delayed > 1000 and rt.faults.injected_loss > 100
     assert s["collisions"] == 0
     assert s["min_separation_m"] > SEPARATION_AIM_M
     assert s["converged"] == 1  # every shape reached before the next change starts
     # The slot maps resolve the trades at each change's start: none waits for a message.
     assert s["max_swaps"] == 0
     assert s["rms_shape_error_m"] <= RMS_FACTOR_300MS * clean["summary"]["rms_shape_error_m"]
-    assert "interventions" in rt["separation"]  # the layer ran (its counts are reported)
-    assert rt["slot_conflicts"] == 0
+    assert rt.slot_conflicts == 0
     assert clean["summary"]["converged"] == 1 and clean["summary"]["collisions"] == 0
 
 
@@ -65,10 +64,10 @@ def test_a_lost_leader_is_replaced_while_plans_are_200_ms_late(tmp_path: Path) -
     faults = FaultConfig(delay_ms=200.0, seed=4)
     doc = _fly(tmp_path, "leader-follow", faults, [Action("kill", 0, 6.0)], "faulty")
     clean = _fly(tmp_path, "leader-follow", NO_FAULTS, [Action("kill", 0, 6.0)], "clean")
-    s, rt = doc["summary"], doc["runtime"]
-    (fo,) = rt["failovers"]
-    assert fo["was_leader"] and fo["dead_id"] == 1 and fo["new_leader_id"] == 2
+    s, rt = doc["summary"], team_runtime(doc)
+    (fo,) = rt.failovers
+    assert fo.was_leader and fo.dead_id == 1 and fo.new_leader_id == 2
     assert s["collisions"] == 0
     assert s["converged"] == 1
     assert s["rms_shape_error_m"] <= RMS_FACTOR_200MS_KILL * clean["summary"]["rms_shape_error_m"]
-    assert rt["slot_conflicts"] == 0
+    assert rt.slot_conflicts == 0

@@ -22,7 +22,7 @@ from typing import Any
 
 import pytest
 from short_scenarios import short_study1
-from testkit import run_launcher
+from testkit import run_launcher, team_runtime
 from typer.testing import CliRunner
 
 from zform.cli.main import app
@@ -437,11 +437,12 @@ def test_zform_up_flies_in_the_secure_profile(tmp_path: Path) -> None:
     assert launcher.swarm == "secure-up"
     s = doc["summary"]
     assert s["collisions"] == 0 and s["converged"] == 1, f"logs in {tmp_path / 'run'}"
-    world = doc["runtime"]["world"]
-    assert world["lockstep_timeouts"] <= 5  # every agent's acks got through the ACL
+    world = team_runtime(doc).world
+    assert world.lockstep_timeouts <= 5  # every agent's acks got through the ACL
     # ... and its ready token: the clock started on them, not on the startup timeout.
-    assert world["start"]["timed_out"] is False and world["start"]["ready"] == [1, 2, 3, 4]
-    assert world["received"]["command"] > 0 and world["received"]["plan"] > 0
+    assert world.start is not None
+    assert world.start.timed_out is False and world.start.ready == (1, 2, 3, 4)
+    assert world.received.command > 0 and world.received.plan > 0
 
 
 def test_health_probe_logs_in_with_the_containers_credentials(team: LoopbackTeam) -> None:

@@ -8,6 +8,7 @@ from pathlib import Path
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from testkit import team_runtime
 
 from zform.errors import InvalidMessage, InvalidParameter
 from zform.runtime import keys
@@ -141,8 +142,7 @@ def test_scoped_team_hears_fewer_plans_and_flies_the_same(tmp_path: Path) -> Non
         docs[scoped] = launcher.run()
         assert all(p.poll() is not None for p in launcher.procs.values())
     received = {
-        s: {a["robot_id"]: a["received"]["plan"] for a in d["runtime"]["agents"]}
-        for s, d in docs.items()
+        s: {a.robot_id: a.received.plan for a in team_runtime(d).agents} for s, d in docs.items()
     }
     for s, d in docs.items():
         assert d["summary"]["collisions"] == 0, s

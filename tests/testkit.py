@@ -169,3 +169,12 @@ def example_record(hint: Any) -> Any:
     if origin is dict:
         return {"key": example_record(args[1])}
     return {int: 3, float: 0.25, bool: True, str: "text"}[hint]
+
+
+def team_runtime(doc: dict[str, Any]) -> Any:
+    """The runtime section of a ``zform up`` report, read strictly (zform.runtime.report)."""
+    from zform.runtime.report import parse_team_report
+
+    rt = parse_team_report(doc).runtime
+    assert rt is not None, "a zform up report without its runtime section"
+    return rt
