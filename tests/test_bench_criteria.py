@@ -93,15 +93,25 @@ def test_scale_sweep_counts_each_replan_priority_up_to_its_first_failure(
 
 
 def test_replan_priority_label_is_what_the_agents_report() -> None:
+    from dataclasses import replace
+
+    from testkit import example_record
+
+    from zform.runtime.report import AgentReport, AgentScheduling
     from zform.tooling.runtime_bench import _replan_priority_label
 
-    def agent(p: int) -> dict[str, Any]:
-        return {"scheduling": {"policy": "fifo", "priority": 10, "replan_priority": p}}
+    template = example_record(AgentReport)
 
-    assert _replan_priority_label([agent(9), agent(9)]) == "9"
-    assert _replan_priority_label([agent(10), agent(9)]) == "9/10"
-    assert _replan_priority_label([{"scheduling": {}}]) == "0"
-    assert _replan_priority_label([]) == "none"
+    def agent(p: int | None) -> AgentReport:
+        fifo = AgentScheduling(requested=10, policy="fifo", priority=10, error=None)
+        default = AgentScheduling(requested=0, policy="other", priority=0, error=None)
+        sched = default if p is None else replace(fifo, replan_priority=p)
+        return replace(template, scheduling=sched)
+
+    assert _replan_priority_label((agent(9), agent(9))) == "9"
+    assert _replan_priority_label((agent(10), agent(9))) == "9/10"
+    assert _replan_priority_label((agent(None),)) == "0"
+    assert _replan_priority_label(()) == "none"
 
 
 def test_a_benchmark_table_has_every_column_any_row_has() -> None:

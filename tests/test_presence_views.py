@@ -65,9 +65,10 @@ def test_the_world_waits_for_every_agent_to_be_ready(port: int) -> None:
         assert not started.wait(QUIET_S)
         peer.declare_presence(keys.presence(SWARM, "ready", 4))
         assert started.wait(ARRIVE_S)
-        assert world.stats.start["timed_out"] is False
-        assert world.stats.start["ready"] == [1, 2, 3, 4]
-        assert world.stats.start["waited_s"] > 2 * QUIET_S
+        start = world.stats.start
+        assert start is not None and start.timed_out is False
+        assert start.ready == (1, 2, 3, 4)
+        assert start.waited_s > 2 * QUIET_S
     finally:
         peer.close()
         world._heartbeat.clear()

@@ -20,7 +20,7 @@ from typing import Any
 from zform.errors import InvalidReport
 from zform.records import Report
 from zform.runtime.launcher import Launcher
-from zform.runtime.realtime import Scheduling
+from zform.runtime.realtime import PLANNING_PRIORITY_OFFSET, Scheduling
 from zform.runtime.report import (
     AgentReport,
     CpuTime,
@@ -33,6 +33,8 @@ from zform.runtime.settings import (
     DEFAULT_AGENT_SETTINGS,
     DEFAULT_WORLD_SETTINGS,
     AgentSettings,
+    MocapIntake,
+    Physics,
     WorldSettings,
 )
 from zform.scenario_file import load_scenario
@@ -234,6 +236,76 @@ def _scheduling_label(sched: TeamScheduling) -> str:
 def _replan_priority_label(agents: tuple[AgentReport, ...]) -> str:
     got = sorted({a.scheduling.replan_priority for a in agents})
     return "/".join(str(p) for p in got) if got else "none"
+
+
+def bench_runtime(pairs: int = 2, sizes: tuple[int, ...] = SCALE_SIZES) -> dict[str, Any]:
+    """N = 4 (Study 1) on the default scheduler against SCHED_FIFO, ``pairs`` alternating runs
+    each (the baseline in the same run); then the scale sweep (ring scenario, SCHED_FIFO),
+    replans below and at control priority in turn, until neither keeps every size so far
+    under 1 % of control and planning deadline misses."""
+    rows = []
+    for _ in range(pairs):
+        for prio in (0, RT_PRIORITY):
+            rows.append(_run("square-to-line", 4, prio) | {"scenario": "square-to-line"})
+    # Replans aligned on the 40 Hz ticks (as `zform sim` and lockstep) against staggered by one
+    # mocap frame per robot (realtime's default), default scheduler, in turn.
+    for _ in range(pairs):
+        for aligned in (True, False):
+            settings = AgentSettings(aligned_replans=aligned)
+            row = _run("square-to-line", 4, 0, agent_settings=settings)
+            rows.append(row | {"scenario": "square-to-line (replan baseline)"})
+    # Poses through a Python callback and a condition variable (the earlier intake) against
+    # waited for in Zenoh's own ring (transport.WaitInbox), SCHED_FIFO, in turn.
+    for _ in range(pairs):
+        for callback in (True, False):
+            intake = MocapIntake.callback if callback else MocapIntake.ring
+            row = _run(
+                "square-to-line", 4, RT_PRIORITY, agent_settings=AgentSettings(mocap_intake=intake)
+            )
+            rows.append(row | {"scenario": "square-to-line (mocap baseline)"})
+    largest_ok = 0
+    with tempfile.TemporaryDirectory() as tmp:
+        # The world's physics, numpy (one call per 1 kHz tick) against the compiled frame
+        # kernel, in turn: what the kernel takes off the world's CPU (zform.vehicle.compiled).
+        path = Path(tmp) / f"ring-{PHYSICS_BASELINE_N}.toml"
+        path.write_text(ring_scenario(PHYSICS_BASELINE_N))
+        for numpy_world in (True, False):
+            physics = Physics.numpy if numpy_world else Physics.compiled
+            row = _run(
+                str(path),
+                PHYSICS_BASELINE_N,
+                RT_PRIORITY,
+                world_settings=WorldSettings(physics=physics),
+            )
+            rows.append(row | {"scenario": f"ring-{PHYSICS_BASELINE_N} (physics baseline)"})
+        # Replans one level below control (the default) and at control priority, in turn.
+        plan_priorities = (RT_PRIORITY + PLANNING_PRIORITY_OFFSET, RT_PRIORITY)
+        largest = dict.fromkeys(plan_priorities, 0)
+        passing = set(plan_priorities)  # every size so far in realtime
+        for n in sizes:
+            path = Path(tmp) / f"ring-{n}.toml"
+            path.write_text(ring_scenario(n))
+            for plan_priority in plan_priorities:
+                row = _run(str(path), n, RT_PRIORITY, plan_priority) | {"scenario": f"ring-{n}"}
+                rows.append(row)
+                if not _realtime(row):
+                    passing.discard(plan_priority)
+                elif plan_priority in passing:
+                    largest[plan_priority] = n
+            if not passing:
+                break
+        largest_ok = max(largest.values())
+    return {
+        "rows": rows,
+        "largest_realtime_n_under_1pct_misses": largest_ok,
+        "largest_n_replans_below_control": largest[plan_priorities[0]],
+        "largest_n_replans_at_control": largest[plan_priorities[1]],
+    }
+
+
+def bench_runtime_cli(opts: BenchOptions) -> dict[str, Any]:
+    """``zform bench runtime``."""
+    return bench_runtime()
 
 
 FAILOVER_KILL_TIMES_S = (6.0, 9.0)
