@@ -336,6 +336,8 @@ def _obstacles(
 ) -> Obstacles:
     """The robots' obstacles (zform.team.hazard) from the world's failsafe state, as the
     world process reports it: every receiver of a trial hears of every vehicle of it."""
+    if not np.any(world.failsafe):  # the usual case: every vehicle piloted, none landed
+        return unpiloted_obstacles(view, robot_ids)
     senders = np.zeros((trials, n + 1), dtype=bool)
     senders[:, 1:] = (world.failsafe != 0).reshape(trials, n) & ~world.landed.reshape(trials, n)
     unpiloted = np.repeat(senders, n, axis=0)
