@@ -121,9 +121,14 @@ def _assert_same(a: Any, b: Any) -> None:
             assert x.shape == y.shape
             assert np.array_equal(x, y), name  # float64 survives msgpack exactly
             assert not y.flags.writeable
-            # Owns its data, or views an array only the decoder holds, read-only too: no
-            # writeable view of it anywhere.
-            assert y.base is None or (y.base.base is None and not y.base.flags.writeable)
+            # Owns its data, or views an array only the decoder holds, read-only too, or the
+            # immutable bytes of the payload: no writeable view of it anywhere.
+            base = y.base
+            assert (
+                base is None
+                or isinstance(base, bytes)
+                or (base.base is None and not base.flags.writeable)
+            )
         else:
             assert type(x) is type(y), name
             assert x == y, name
@@ -243,6 +248,139 @@ def test_telemetry_rejections(body: dict[str, Any], reason: str) -> None:
     with pytest.raises(InvalidMessage) as e:
         m.decode_telemetry(msgpack.packb(doc), 2)  # another robot's key
     assert e.value.reason == "sender_mismatch"
+
+
+# --------------------------------------------------------------------- the mocap frame
+
+
+@st.composite
+def mocap_frames(draw: st.DrawFn) -> m.MocapFrameMessage:
+    robots = draw(st.lists(st.integers(1, m.MAX_ROBOT_ID), max_size=40, unique=True))
+    k = len(robots)
+    positions = np.array(draw(st.lists(finite, min_size=3 * k, max_size=3 * k))).reshape(k, 3)
+    attitudes = np.array([draw(unit_quaternions()) for _ in range(k)]).reshape(k, 4)
+    return m.MocapFrameMessage(
+        seq=draw(seqs),
+        time=draw(finite),
+        frame=draw(seqs),
+        robot_ids=tuple(sorted(robots)),
+        positions=positions,
+        attitudes=attitudes,
+    )
+
+
+@settings(max_examples=100, deadline=None)
+@given(mocap_frames())
+def test_mocap_frame_round_trip(msg: m.MocapFrameMessage) -> None:
+    payload = m.encode(msg)
+    _assert_same(msg, m.decode_mocap_frame(payload))
+    # The world's encoder writes the same bytes, and the arrays travel as little-endian
+    # float64, row-major: what a reader in another language unpacks.
+    ids = list(msg.robot_ids)
+    assert m.encode_mocap_frame(
+        msg.seq, msg.time, msg.frame, ids, msg.positions, msg.attitudes
+    ) == payload
+    doc = msgpack.unpackb(payload)
+    assert doc["positions"] == msg.positions.astype("<f8").tobytes()
+    assert doc["attitudes"] == msg.attitudes.astype("<f8").tobytes()
+
+
+def _frame_doc(k: int = 3) -> dict[str, Any]:
+    attitudes = np.tile([1.0, 0.0, 0.0, 0.0], (k, 1))
+    payload = m.encode_mocap_frame(7, 0.5, 7, list(range(1, k + 1)), np.ones((k, 3)), attitudes)
+    doc: dict[str, Any] = msgpack.unpackb(payload)
+    return doc
+
+
+def _f64(*values: float) -> bytes:
+    return np.array(values, dtype="<f8").tobytes()
+
+
+@pytest.mark.parametrize(
+    ("body", "reason"),
+    [
+        ({"robot_ids": [1, 3, 2]}, "bad_value"),  # not ascending
+        ({"robot_ids": [1, 1, 2]}, "bad_value"),  # twice
+        ({"robot_ids": [0, 1, 2]}, "bad_value"),  # the virtual leader is not measured
+        ({"robot_ids": [1, 2, 2.0]}, "bad_type"),
+        ({"robot_ids": 3}, "bad_type"),
+        ({"robot_ids": list(range(1, m.MAX_FRAME_ROBOTS + 2))}, "too_large"),
+        ({"positions": [1.0] * 9}, "bad_type"),  # a list where the bin belongs
+        ({"positions": _f64(*[1.0] * 8)}, "bad_shape"),  # 8 floats for 3 robots
+        ({"robot_ids": [1, 2]}, "bad_shape"),  # the arrays hold 3
+        ({"positions": _f64(*[1.0] * 8, math.nan)}, "not_finite"),
+        ({"attitudes": _f64(*[1.0, 0.0, 0.0, 0.0] * 2, math.inf, 0.0, 0.0, 0.0)}, "not_finite"),
+        ({"attitudes": _f64(*[1.0, 0.0, 0.0, 0.0] * 2, 0.9, 0.0, 0.0, 0.0)}, "bad_value"),
+        ({"attitudes": _f64(*[1.0, 0.0, 0.0, 0.0] * 2, 1e300, 1e300, 0.0, 0.0)}, "bad_value"),
+        ({"time": float("nan")}, "not_finite"),
+        ({"seq": -1}, "bad_value"),
+        ({"frame": True}, "bad_type"),
+    ],
+)
+def test_mocap_frame_rejections(body: dict[str, Any], reason: str) -> None:
+    doc = _frame_doc()
+    m.decode_mocap_frame(msgpack.packb(doc))  # the valid one passes
+    with pytest.raises(InvalidMessage) as e:
+        m.decode_mocap_frame(msgpack.packb({**doc, **body}))
+    assert e.value.reason == reason
+
+
+@pytest.mark.parametrize("name", ["seq", "time", "frame", "robot_ids", "positions", "attitudes"])
+def test_mocap_frame_missing_fields(name: str) -> None:
+    doc = _frame_doc()
+    del doc[name]
+    with pytest.raises(InvalidMessage) as e:
+        m.decode_mocap_frame(msgpack.packb(doc))
+    assert e.value.reason == "missing_field"
+
+
+def test_encode_mocap_frame_refuses_what_decode_would_reject() -> None:
+    q = np.tile([1.0, 0.0, 0.0, 0.0], (2, 1))
+    bad = [
+        ([2, 1], np.zeros((2, 3)), q, "bad_value"),
+        ([1, 2], np.array([[0.0, 0.0, math.nan], [0.0, 0.0, 0.0]]), q, "not_finite"),
+        ([1, 2], np.zeros((2, 3)), 2.0 * q, "bad_value"),
+        ([1, 2, 3], np.zeros((2, 3)), q, "bad_shape"),
+    ]
+    for ids_, positions, attitudes, reason in bad:
+        with pytest.raises(InvalidMessage) as e:
+            m.encode_mocap_frame(1, 0.5, 1, ids_, positions, attitudes)
+        assert e.value.reason == reason
+    payload = m.encode_mocap_frame(1, 0.5, 1, [], np.zeros((0, 3)), np.zeros((0, 4)))
+    assert m.decode_mocap_frame(payload).robot_ids == ()  # a team with nobody measured
+
+
+def test_a_mutated_mocap_frame_raises_only_invalid_message() -> None:
+    """Flipped, cut and spliced bytes of a valid frame: a decoded frame or a named reason,
+    never another exception (the unpacker and the packed arrays see hostile bytes)."""
+    rng = random.Random(FUZZ_SEED + 2)
+    base = bytearray(msgpack.packb(_frame_doc(5)))
+    counter = m.DropCounter()
+    accepted = 0
+    for _ in range(FUZZ_CASES):
+        payload = bytearray(base)
+        for _ in range(rng.randint(1, 4)):
+            action = rng.random()
+            i = rng.randrange(len(payload))
+            if action < 0.6:
+                payload[i] = rng.randrange(256)
+            elif action < 0.8:
+                del payload[i:]
+            else:
+                payload[i:i] = bytes(rng.randrange(256) for _ in range(rng.randint(1, 16)))
+            if not payload:
+                payload = bytearray(b"\x90")
+        try:
+            m.decode_mocap_frame(bytes(payload))
+            accepted += 1
+        except InvalidMessage as exc:
+            assert exc.reason in m.REASONS, exc.reason
+            counter.count(exc.reason)
+    assert counter.total + accepted == FUZZ_CASES
+    counts = counter.snapshot()
+    # Corrupt floats inside the packed arrays are the common survivors of the unpacker.
+    assert {"not_msgpack", "bad_value", "not_finite"} <= set(counts), counts
+    assert accepted > 0  # flips in the float bits that keep a valid frame
 
 
 # --------------------------------------------------------------------- crafted rejections

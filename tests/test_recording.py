@@ -238,10 +238,12 @@ def test_a_zform_up_recording_matches_its_report(tmp_path: Path) -> None:
     kinds["team"] //= 2  # /team/reference and /team/metrics are one write
     assert dict(kinds) == rec.written
     # Poses: every one the recorder heard is in the file, and it heard (almost) every one the
-    # world sent (mocap is dropped, not queued, when a link is congested).
-    world_sent = report.runtime.world.sent.mocap
-    assert rec.written["pose"] == rec.heard.mocap
-    assert rec.heard.mocap >= 0.95 * world_sent
+    # world sent (mocap is dropped, not queued, when a link is congested). They come as
+    # team-wide frames, one per mocap frame and every robot in each.
+    world_sent = report.runtime.world.sent
+    assert rec.written["pose"] == rec.heard.mocap == sc.robots * rec.heard.mocap_frames
+    assert world_sent.mocap == sc.robots * world_sent.mocap_frames
+    assert rec.heard.mocap_frames >= 0.95 * world_sent.mocap_frames
     # Neighbours as each agent reports them: telemetry, 10 Hz of the flight.
     for rid in range(1, sc.robots + 1):
         reports = messages[f"/robot_{rid}/neighbours"]

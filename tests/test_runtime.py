@@ -180,6 +180,8 @@ def test_lockstep_matches_the_in_process_simulator(tmp_path: Path) -> None:
     assert json.loads(str(recorded)) == as_json(origin)
     assert report.trials[0].seed == 5 and report.partial is False
     assert rt.world.lockstep_timeouts <= 5
+    # No recorder listens: the world sends its poses per robot only, no team-wide frame.
+    assert rt.world.sent.mocap > 0 and rt.world.sent.mocap_frames == 0
     # What ran where, as the processes report it: the world's compiled physics (numba) when
     # available, and the launcher's own CPU while the team flew (part of the team's budget).
     assert rt.world.physics == ("compiled" if compiled.AVAILABLE else "numpy")

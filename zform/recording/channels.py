@@ -8,6 +8,7 @@ safety hold, a robot lost, a shape change starting).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from enum import IntEnum
@@ -51,9 +52,17 @@ def plan_polyline(
     ``coefficients`` is the plan's ``(4, p+1)`` monomial matrix in local time, lowest power
     first (x, y, z, yaw); the polyline starts at the plan's own time origin t0.
     """
+    return _polyline_powers(float(horizon_s), coefficients.shape[1], points) @ coefficients[:3].T
+
+
+@functools.lru_cache(maxsize=16)
+def _polyline_powers(horizon_s: float, columns: int, points: int) -> FloatArray:
+    """``(points, columns)`` powers of the polyline's times: one per horizon and order, as a
+    recorder meets the same few for every plan of a flight."""
     tau = np.linspace(0.0, horizon_s, points)
-    powers = tau[:, None] ** np.arange(coefficients.shape[1])[None, :]  # (points, p+1)
-    return powers @ coefficients[:3].T
+    powers = tau[:, None] ** np.arange(columns)[None, :]
+    powers.setflags(write=False)
+    return powers
 
 
 def shape_error_m(actual: FloatArray, desired: FloatArray) -> float:

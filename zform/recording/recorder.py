@@ -112,7 +112,10 @@ class TeamRecorder:
         if frames:
             self._next_tf = max(self._next_tf + 1.0 / TF_HZ, t)
         self.sink.poses(t, robot_ids, positions, attitudes, transforms=frames)
-        self._position[[self._index[rid] for rid in robot_ids]] = positions
+        if tuple(robot_ids) == self.robot_ids:  # a whole team's frame, in the team's order
+            self._position[:] = positions
+        else:
+            self._position[[self._index[rid] for rid in robot_ids]] = positions
         self._emit(self.events.clock(t))
         if t >= self._next_safety:
             self._next_safety = t + SAFETY_PERIOD_S

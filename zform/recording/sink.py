@@ -262,7 +262,8 @@ class FoxgloveSink:
 
     def plan(self, t: float, robot_id: int, polyline: np.ndarray) -> None:
         """Robot ``robot_id``'s current plan at ``t`` as a ``(M, 3)`` polyline, m."""
-        points = [Point3(x=float(x), y=float(y), z=float(z)) for x, y, z in polyline]
+        xyz = np.asarray(polyline, dtype=float).tolist()
+        points = [Point3(x=x, y=y, z=z) for x, y, z in xyz]
         entity = SceneEntity(
             timestamp=_stamp(t),
             frame_id=WORLD_FRAME,

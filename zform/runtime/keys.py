@@ -10,6 +10,7 @@ non-negative decimal integer)::
     zform/<swarm>/trade/<id>              reserved (unused: the trade handshake rides in plans)
     zform/<swarm>/presence/<role>/<id>    liveliness token of a process
     zform/<swarm>/world/status            world -> all, simulation status
+    zform/<swarm>/world/mocap             world -> monitors, every robot's pose of a frame
     zform/<swarm>/ack/<id>                agent -> world, lockstep clock answer
     zform/<swarm>/telemetry/<id>          agent -> monitors, what it heard (10 Hz)
     zform/<swarm>/mission/<id>            agent -> agents, world: an operator's mission change
@@ -193,6 +194,11 @@ def telemetry_all(swarm: str) -> str:
 def world_status(swarm: str) -> str:
     """Key of the world's status message."""
     return f"{PREFIX}/{validate_swarm(swarm)}/world/status"
+
+
+def mocap_frame(swarm: str) -> str:
+    """Key of the world's team-wide mocap frame (every robot's pose at once, for monitors)."""
+    return f"{PREFIX}/{validate_swarm(swarm)}/world/mocap"
 
 
 def presence(swarm: str, role: str, robot_id: int) -> str:

@@ -4,11 +4,17 @@ Encoding
 --------
 Every message is a msgpack map with string keys. Two fields are always present:
 ``"v"`` (schema version, currently :data:`VERSION` = 1) and ``"t"`` (the message
-type: ``"plan"``, ``"mocap"``, ``"command"``, ``"world_status"``, ``"ack"``).
+type: ``"plan"``, ``"mocap"``, ``"command"``, ``"world_status"``, ``"ack"``,
+``"telemetry"``, ``"mocap_frame"``).
 Arrays are packed as (nested) msgpack arrays of float64: a ``(3,)`` vector is a
 list of 3 floats and the ``(4, p+1)`` coefficient matrix is a list of 4 lists of
 ``p+1`` floats. Lists are language-neutral and cost 9 bytes per float, which is
 small for these messages (a plan with p = 10 is under 1 kB).
+
+The mocap frame (``"mocap_frame"``, every robot's pose at once, for monitors) carries a
+team's arrays instead as packed binary: a msgpack bin of little-endian float64, row-major,
+whose length must match the robot count. One bin is read with ``np.frombuffer``, however
+many robots it holds, where a list costs a Python object per float.
 
 Validation rules (deliberate choices)
 -------------------------------------
@@ -41,7 +47,7 @@ import math
 import threading
 from collections.abc import Callable, Container, Mapping
 from dataclasses import dataclass, field
-from itertools import repeat
+from itertools import pairwise, repeat
 from operator import itemgetter
 from typing import Any, Final, TypeVar
 
@@ -117,6 +123,9 @@ MAX_ROBOT_ID: Final = 2**31 - 1
 MAX_LIST_LEN: Final = 16384
 """Longest list (e.g. robots alive) a world status may carry."""
 
+MAX_FRAME_ROBOTS: Final = 4096
+"""Most robots one mocap frame may carry."""
+
 MAX_PAYLOAD_BYTES: Final = {
     "plan": 4096,
     "mocap": 1024,
@@ -124,6 +133,7 @@ MAX_PAYLOAD_BYTES: Final = {
     "ack": 256,
     "world_status": 16 * MAX_LIST_LEN + 1024,
     "telemetry": 8 * MAX_LIST_LEN + 256,
+    "mocap_frame": 72 * MAX_FRAME_ROBOTS + 256,
 }
 """Largest accepted payload per message type, bytes (checked before unpacking)."""
 
@@ -296,6 +306,50 @@ def _unit_quaternion(d: Mapping[str, Any], name: str) -> Float64Array:
     q = _vector(d, name, 4)
     _check_unit(q.tolist(), name)
     return q
+
+
+_UNIT_SQUARED: Final = ((1.0 - QUATERNION_NORM_TOL) ** 2, (1.0 + QUATERNION_NORM_TOL) ** 2)
+"""Bounds of a unit quaternion's squared norm (its norm within QUATERNION_NORM_TOL of 1)."""
+
+
+def _check_units(rows: Float64Array, name: str) -> None:
+    """Raise InvalidMessage unless every row of the finite (k, 4) array is a unit quaternion
+    (the test of :func:`_check_unit`, on all rows at once, on the squared norms)."""
+    if not rows.size:
+        return
+    # On Python floats: for a team's few rows numpy's reductions cost more than the test.
+    entries = rows.ravel().tolist()
+    if max(entries) > 2.0 or min(entries) < -2.0:
+        # Checked first so the squares below cannot overflow on huge entries.
+        raise InvalidMessage("bad_value", f"{name}: entries of a unit quaternion exceed 1")
+    row_entries = [iter(entries)] * 4
+    squared = [w * w + x * x + y * y + z * z for w, x, y, z in zip(*row_entries, strict=True)]
+    lo, hi = _UNIT_SQUARED
+    if min(squared) < lo or max(squared) > hi:
+        row = max(range(len(squared)), key=lambda i: abs(squared[i] - 1.0))
+        raise InvalidMessage("bad_value", f"{name}[{row}]: norm is not 1")
+
+
+def _check_finite(array: Float64Array, name: str) -> None:
+    # One sum is cheaper than isfinite + all; a NaN or an infinity makes it non-finite, and
+    # so may huge finite values (then the element test decides).
+    if not math.isfinite(float(array.sum())) and not np.isfinite(array).all():
+        raise InvalidMessage("not_finite", name)
+
+
+def _packed(d: Mapping[str, Any], name: str, rows: int, cols: int) -> Float64Array:
+    """A packed (rows, cols) float64 array: a bin of little-endian float64, finite, read-only."""
+    value = _field(d, name)
+    if not isinstance(value, bytes):
+        raise InvalidMessage("bad_type", f"{name}: expected bin, got {type(value).__name__}")
+    if len(value) != 8 * rows * cols:
+        raise InvalidMessage(
+            "bad_shape", f"{name}: {len(value)} bytes, expected {8 * rows * cols} for {rows} rows"
+        )
+    array = np.frombuffer(value, dtype="<f8")  # a read-only view of the immutable bytes
+    array.shape = (rows, cols)
+    _check_finite(array, name)
+    return array.astype(np.float64, copy=False)
 
 
 def _check_unit(values: list[float], name: str) -> None:
@@ -582,8 +636,45 @@ class TelemetryMessage:
         object.__setattr__(self, "heard", tuple(int(k) for k in self.heard))
 
 
+@dataclass(frozen=True, eq=False)
+class MocapFrameMessage:
+    """Every robot's pose in one mocap frame (world -> monitors, 150 Hz).
+
+    The agents hear their own :class:`MocapMessage`; a monitor that records the whole team
+    hears this one message per frame instead of one per robot.
+
+    Attributes
+    ----------
+    seq : sequence number, >= 0
+    time : measurement time, s (synchronised clock)
+    frame : mocap frame number, >= 0
+    robot_ids : (k,) ids of the robots measured, ascending, each >= 1
+    positions : (k, 3) array, m
+    attitudes : (k, 4) array; unit quaternions [w, x, y, z]
+    """
+
+    seq: int
+    time: float
+    frame: int
+    robot_ids: tuple[int, ...]
+    positions: Float64Array
+    attitudes: Float64Array
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "robot_ids", tuple(int(k) for k in self.robot_ids))
+        k = len(self.robot_ids)
+        _freeze(self, "positions", (k, 3))
+        _freeze(self, "attitudes", (k, 4))
+
+
 Message = (
-    PlanMessage | MocapMessage | CommandMessage | WorldStatus | AckMessage | TelemetryMessage
+    PlanMessage
+    | MocapMessage
+    | CommandMessage
+    | WorldStatus
+    | AckMessage
+    | TelemetryMessage
+    | MocapFrameMessage
 )
 
 
@@ -643,6 +734,21 @@ def _status_dict(m: WorldStatus) -> dict[str, Any]:
 
 def _ack_dict(m: AckMessage) -> dict[str, Any]:
     return {"robot_id": m.robot_id, "frame": m.frame}
+
+
+def _mocap_frame_dict(m: MocapFrameMessage) -> dict[str, Any]:
+    return {
+        "seq": m.seq,
+        "time": float(m.time),
+        "frame": m.frame,
+        "robot_ids": list(m.robot_ids),
+        "positions": _packed_bytes(m.positions),
+        "attitudes": _packed_bytes(m.attitudes),
+    }
+
+
+def _packed_bytes(array: Float64Array) -> bytes:
+    return np.ascontiguousarray(array, dtype="<f8").tobytes()
 
 
 def _telemetry_dict(m: TelemetryMessage) -> dict[str, Any]:
@@ -748,6 +854,31 @@ def _telemetry_from(d: Mapping[str, Any], key_id: int | None) -> TelemetryMessag
     )
 
 
+def _frame_ids(d: Mapping[str, Any]) -> list[int]:
+    ids = _int_list(d, "robot_ids", 1, MAX_ROBOT_ID)
+    if len(ids) > MAX_FRAME_ROBOTS:
+        raise InvalidMessage("too_large", f"robot_ids: {len(ids)} > {MAX_FRAME_ROBOTS} robots")
+    if any(a >= b for a, b in pairwise(ids)):
+        raise InvalidMessage("bad_value", "robot_ids: ids must ascend, once each")
+    return ids
+
+
+def _mocap_frame_from(d: Mapping[str, Any], key_id: int | None) -> MocapFrameMessage:
+    ids = _frame_ids(d)
+    k = len(ids)
+    attitudes = _packed(d, "attitudes", k, 4)
+    _check_units(attitudes, "attitudes")
+    return _checked(
+        MocapFrameMessage,
+        seq=_int(d, "seq", 0),
+        time=_float(d, "time"),
+        frame=_int(d, "frame", 0),
+        robot_ids=tuple(ids),
+        positions=_packed(d, "positions", k, 3),
+        attitudes=attitudes,
+    )
+
+
 # ----------------------------------------------------------------------------- fast paths
 # The decoders above check field by field, one call each, to name the reason a message is
 # refused. A valid plan, pose or command (nearly every message a robot hears, hundreds a
@@ -833,9 +964,11 @@ def _plan_fast(d: dict[str, Any], key_id: int | None) -> PlanMessage | None:
         return None
     if not (math.isfinite(t0) and math.isfinite(yaw) and 0.0 < horizon < math.inf):
         return None
-    if type(rows) is not list or len(rows) != 4 or {*map(type, rows), *map(type, vectors)} != {
-        list
-    }:
+    if (
+        type(rows) is not list
+        or len(rows) != 4
+        or {*map(type, rows), *map(type, vectors)} != {list}
+    ):
         return None
     cols = len(rows[0])
     position, velocity, shape_point, goal_point = vectors
@@ -986,6 +1119,8 @@ def _type_name(msg: object) -> str:
         return "ack"
     if isinstance(msg, TelemetryMessage):
         return "telemetry"
+    if isinstance(msg, MocapFrameMessage):
+        return "mocap_frame"
     raise TypeError(f"not a zform message: {type(msg).__name__}")
 
 
@@ -1000,6 +1135,8 @@ def _to_dict(msg: Message) -> dict[str, Any]:
         return _status_dict(msg)
     if isinstance(msg, TelemetryMessage):
         return _telemetry_dict(msg)
+    if isinstance(msg, MocapFrameMessage):
+        return _mocap_frame_dict(msg)
     return _ack_dict(msg)
 
 
@@ -1010,6 +1147,7 @@ _FROM: Final[dict[str, Callable[[Mapping[str, Any], int | None], Any]]] = {
     "world_status": _status_from,
     "ack": _ack_from,
     "telemetry": _telemetry_from,
+    "mocap_frame": _mocap_frame_from,
 }
 
 
@@ -1073,6 +1211,44 @@ def encode_mocap(
     return payload
 
 
+def encode_mocap_frame(
+    seq: int,
+    time: float,
+    frame: int,
+    robot_ids: list[int],
+    positions: Float64Array,
+    attitudes: Float64Array,
+) -> bytes:
+    """``encode(MocapFrameMessage(...))`` without building the message: the same checks, the
+    same bytes. ``positions`` (k, 3) and ``attitudes`` (k, 4) are float64 arrays.
+
+    Why: the world sends one every mocap frame; the checks run on its arrays as they are
+    rather than on the bytes unpacked again.
+
+    Raises
+    ------
+    InvalidMessage
+        For the values :func:`decode_mocap_frame` would reject.
+    """
+    body: dict[str, Any] = {"seq": seq, "time": time, "frame": frame, "robot_ids": robot_ids}
+    _int(body, "seq", 0)
+    _float(body, "time")
+    _int(body, "frame", 0)
+    k = len(_frame_ids(body))
+    for name, array, cols in (("positions", positions, 3), ("attitudes", attitudes, 4)):
+        values = np.asarray(array, dtype="<f8")
+        if values.shape != (k, cols):
+            raise InvalidMessage("bad_shape", f"{name}: shape {values.shape}, expected {(k, cols)}")
+        _check_finite(values, name)
+        body[name] = values.tobytes()
+    _check_units(np.asarray(attitudes, dtype=np.float64), "attitudes")
+    payload: bytes = msgpack.packb({"v": VERSION, "t": "mocap_frame", **body}, use_bin_type=True)
+    limit = MAX_PAYLOAD_BYTES["mocap_frame"]
+    if len(payload) > limit:
+        raise InvalidMessage("too_large", f"{len(payload)} bytes > {limit}")
+    return payload
+
+
 def _decode(payload: bytes, kind: str, key_id: int | None) -> Any:
     body = _unpack(payload, kind)
     fast = _FAST.get(kind)
@@ -1116,6 +1292,12 @@ def decode_ack(payload: bytes, key_id: int | None) -> AckMessage:
 def decode_telemetry(payload: bytes, key_id: int | None) -> TelemetryMessage:
     """Decode an agent's telemetry; ``key_id`` is the robot id of the key (or None)."""
     result: TelemetryMessage = _decode(payload, "telemetry", key_id)
+    return result
+
+
+def decode_mocap_frame(payload: bytes, key_id: int | None = None) -> MocapFrameMessage:
+    """Decode a mocap frame (its key names no robot, so ``key_id`` is ignored)."""
+    result: MocapFrameMessage = _decode(payload, "mocap_frame", key_id)
     return result
 
 

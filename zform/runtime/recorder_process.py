@@ -1,7 +1,7 @@
 """The recorder process (``zform record``): a team's flight, heard over Zenoh, to MCAP/live.
 
-It joins the team as a monitor: it reads the world's mocap poses and status, every plan
-(flat and neighbour-scoped keys), every agent's telemetry and the presence tokens, and
+It joins the team as a monitor: it reads the world's team-wide mocap frames and status, every
+plan (flat and neighbour-scoped keys), every agent's telemetry and the presence tokens, and
 publishes nothing. Everything it records is what the team said: a robot's desired position
 is the group reference its plan names (the virtual leader's plan, or the scenario's g(t) in
 a robot-led team) plus the shape point it broadcast, and the neighbours it heard are the
@@ -29,11 +29,11 @@ from zform.recording.channels import Event, Level
 from zform.recording.recorder import TeamRecorder
 from zform.runtime import keys
 from zform.runtime.messages import (
+    UNKNOWN_ROBOT,
     DropCounter,
-    MocapMessage,
     PlanMessage,
     decode_counted,
-    decode_mocap,
+    decode_mocap_frame,
     decode_plan,
     decode_telemetry,
     decode_world_status,
@@ -67,6 +67,7 @@ REFERENCE_FRESH_S = 0.5
 @dataclass
 class _Counts:
     mocap: int = 0
+    frames: int = 0
     plans: int = 0
     plans_skipped: int = 0
     telemetry: int = 0
@@ -135,10 +136,12 @@ class RecorderProcess:
         t.start()
         rate = self.scenario.rates
         n = self.n
-        mocap_ring = max(64, int(2 * n * rate.mocap_hz * RING_S))
+        mocap_ring = max(64, int(2 * rate.mocap_hz * RING_S))
         plan_ring = max(64, int(2 * (n + 1) * rate.plan_hz * RING_S))
         self._inboxes = {
-            "mocap": t.subscribe_pull(keys.mocap_all(self.swarm), mocap_ring),
+            # One message per frame with every pose (the world sends it while a monitor
+            # listens): an eighth of the messages of the per-robot poses at N = 8.
+            "mocap": t.subscribe_pull(keys.mocap_frame(self.swarm), mocap_ring),
             "plan": t.subscribe_pull(keys.plans_all(self.swarm), plan_ring),
             "zone": t.subscribe_pull(keys.zone_plans_all(self.swarm), plan_ring),
             "telemetry": t.subscribe_pull(keys.telemetry_all(self.swarm), max(64, 4 * n * 10)),
@@ -203,28 +206,24 @@ class RecorderProcess:
         self._presence_events(now, presence)
 
     def _mocap(self, batch: list[tuple[str, bytes]]) -> None:
-        frames: dict[int, list[MocapMessage]] = defaultdict(list)
-        for key, payload in batch:
-            rid = _robot_id(key)
-            if rid is None or not 1 <= rid <= self.n:
-                self.drops.count("bad_key")
+        frames = []
+        for _, payload in batch:
+            m = decode_counted(decode_mocap_frame, payload, None, self.drops)
+            if m is None:
                 continue
-            m = decode_counted(decode_mocap, payload, rid, self.drops)
-            if m is not None:
-                frames[m.frame].append(m)
-        for frame in sorted(frames):
-            ms = frames[frame]
-            t = ms[0].time
-            self.recorder.poses(
-                t,
-                [m.robot_id for m in ms],
-                np.array([m.position for m in ms]),
-                np.array([m.attitude for m in ms]),
-            )
-            self.stats.mocap += len(ms)
-            self.stats.last_time_s = max(self.stats.last_time_s, t)
+            if m.robot_ids and not 1 <= m.robot_ids[-1] <= self.n:  # ids ascend from 1
+                self.drops.count(UNKNOWN_ROBOT)
+                continue
+            frames.append(m)
+        frames.sort(key=lambda m: m.frame)
+        for m in frames:
+            self.recorder.poses(m.time, m.robot_ids, m.positions, m.attitudes)
+            self.stats.mocap += len(m.robot_ids)
+            self.stats.frames += 1
+            self.stats.last_time_s = max(self.stats.last_time_s, m.time)
+        if frames:
             with self._lock:
-                self._time = max(self._time, t)
+                self._time = max(self._time, frames[-1].time)
 
     def _plans(self, batch: list[tuple[str, bytes]]) -> None:
         decoded = []
@@ -331,6 +330,7 @@ class RecorderProcess:
             live_port=self.live_port,
             heard=RecordingHeard(
                 mocap=c.mocap,
+                mocap_frames=c.frames,
                 plans=c.plans,
                 plans_skipped=c.plans_skipped,
                 telemetry=c.telemetry,

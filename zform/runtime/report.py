@@ -97,7 +97,8 @@ class WorldStart:
 
 @dataclass(frozen=True)
 class WorldSent:
-    mocap: int
+    mocap: int  # poses, one per robot per frame
+    mocap_frames: int = 0  # team-wide frames, sent while a monitor listens (a recorder)
 
 
 @dataclass(frozen=True)
@@ -398,14 +399,16 @@ class LauncherReport:
 
 @dataclass(frozen=True)
 class RecordingHeard:
-    """Messages the recorder heard and recorded, by topic (``plans_skipped``: plans it left
-    undecoded, every other one of each robot; docs/recording.md)."""
+    """Messages the recorder heard and recorded, by topic (``mocap``: poses, which arrive as
+    team-wide frames, ``mocap_frames`` of them; ``plans_skipped``: plans it left undecoded,
+    every other one of each robot; docs/recording.md)."""
 
     mocap: int
     plans: int
     plans_skipped: int
     telemetry: int
     statuses: int
+    mocap_frames: int = 0
 
 
 @dataclass(frozen=True)

@@ -257,9 +257,9 @@ def team_acl(swarm: str, agents: int) -> dict[str, Any]:
     keys (and ``plan/0``, the virtual leader's plan, which whichever robot hosts the virtual
     leader publishes), may hold only its own presence tokens (``agent/i``,
     ``leader-host/i``, ``ready/i``), and reads its own mocap, every plan and trade, and the
-    world status, and publishes its telemetry. The world publishes mocap and the status and
-    reads commands, acks and plans; the monitor (the launcher, a recorder) only reads plans,
-    mocap, telemetry, the status and presence.
+    world status, and publishes its telemetry. The world publishes mocap, the team-wide mocap
+    frame and the status and reads commands, acks and plans; the monitor (the launcher, a
+    recorder) only reads plans, mocap, the mocap frame, telemetry, the status and presence.
     """
     keys.validate_swarm(swarm)
     if isinstance(agents, bool) or not isinstance(agents, int) or not 1 <= agents <= MAX_AGENTS:
@@ -268,7 +268,7 @@ def team_acl(swarm: str, agents: int) -> dict[str, Any]:
     grants: dict[str, list[Any]] = {
         WORLD: _access(
             prefix,
-            writes=[keys.mocap_all(swarm), keys.world_status(swarm)],
+            writes=[keys.mocap_all(swarm), keys.mocap_frame(swarm), keys.world_status(swarm)],
             reads=[keys.commands_all(swarm), keys.acks_all(swarm), keys.plans_all(swarm)],
             tokens=[keys.presence(swarm, "world", 0)],
         ),
@@ -279,6 +279,7 @@ def team_acl(swarm: str, agents: int) -> dict[str, Any]:
                 keys.plans_all(swarm),
                 keys.world_status(swarm),
                 keys.mocap_all(swarm),
+                keys.mocap_frame(swarm),
                 keys.telemetry_all(swarm),
             ],
             tokens=[],

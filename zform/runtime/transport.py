@@ -948,6 +948,22 @@ class Transport:
             raise TransportError(f"put {key!r}: {exc}") from exc
         return True
 
+    def matched(self, key: str) -> bool:
+        """Whether any subscriber (in this session or a peer's) matches ``key`` now.
+
+        For a stream only monitors read: its sender skips the encoding while nobody listens.
+        False once the transport is closed.
+        """
+        publisher = self._publisher(key)
+        if publisher is None:
+            return False
+        try:
+            return bool(publisher.matching_status.matching)
+        except zenoh.ZError as exc:
+            if self._closed:
+                return False
+            raise TransportError(f"matching status {key!r}: {exc}") from exc
+
     def prepare_publisher(self, key: str) -> None:
         """Declare (and cache) the publisher of ``key`` now rather than on its first put.
 

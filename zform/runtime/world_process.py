@@ -43,6 +43,7 @@ from zform.runtime.messages import (
     decode_plan,
     encode,
     encode_mocap,
+    encode_mocap_frame,
 )
 from zform.runtime.mission_link import MissionLink
 from zform.runtime.realtime import (
@@ -116,6 +117,7 @@ class WorldStats:
     plans_received: int = 0
     plans_missed: int = 0  # gaps in the robots' plan sequences: sent, never reached us
     mocap_sent: int = 0
+    mocap_frames_sent: int = 0
     slot_conflicts: int = 0
     partial_reports_skipped: int = 0  # a partial report still being written a second later
     failovers: list[FailoverWatch] = field(default_factory=list)
@@ -203,6 +205,8 @@ class WorldProcess:
         self._rec_des: list[np.ndarray] = []
         self._rec_ref: list[np.ndarray] = []
         self._frame_seq = 0
+        self._frame_key = keys.mocap_frame(self.swarm)
+        self._robot_ids = list(range(1, self.n + 1))
         # The whole pose-to-command loop on the world's clock (zform.runtime.roundtrip).
         self.round_trips = RoundTripMeter(self.n, 1.0 / scenario.rates.mocap_hz)
         self._stalls = StallLog()  # started again with the flight (run)
@@ -554,6 +558,14 @@ class WorldProcess:
             self.round_trips.published(i + 1, frame, time.perf_counter())
             self.transport.put(keys.mocap(self.swarm, i + 1), payload)
             self.stats.mocap_sent += 1
+        # A recorder hears the whole team in one message per frame instead of one per robot
+        # (docs/recording.md), sent only while one listens.
+        if self.transport.matched(self._frame_key):
+            frame_payload = encode_mocap_frame(
+                self._frame_seq, t, frame, self._robot_ids, st.position, st.attitude
+            )
+            self.transport.put(self._frame_key, frame_payload)
+            self.stats.mocap_frames_sent += 1
 
     def _publish_status(self, t: float, *, done: bool) -> None:
         with self._lock:
@@ -812,7 +824,9 @@ class WorldProcess:
                 physics="compiled" if self.world.compiled else "numpy",
                 # How the clock started: on every agent's ready token, or on the timeout.
                 start=self.stats.start,
-                sent=WorldSent(mocap=self.stats.mocap_sent),
+                sent=WorldSent(
+                    mocap=self.stats.mocap_sent, mocap_frames=self.stats.mocap_frames_sent
+                ),
                 received=WorldReceived(
                     command=self.stats.commands_received,
                     plan=self.stats.plans_received,

@@ -510,8 +510,9 @@ DESCRIPTIONS = {
     "same layer setting's no-fault `local` cell). " + _FAULT_COLUMNS,
     "recording": "What recording a flight costs (zform.tooling.recording_bench). CPU: `zform "
     "up` of an 8-robot ring (150 Hz mocap, 12 s) in lockstep with the recorder off and on, in "
-    "turn (`--runs` pairs, at most 3); every process of the run counted (world, agents, "
-    "launcher, recorder), per simulated second; the figure compares the medians. Size: the "
+    "turn (`--runs` pairs, at most 5); every process of the run counted (world, agents, "
+    "launcher, recorder), per simulated second; the figure compares the medians, and each "
+    "pair's own difference is listed to show the spread. Size: the "
     "in-process simulator records a 16-robot ring flown for 2 minutes (the channels of "
     "docs/recording.md); MB per robot-minute. Targets: <= 10 % more CPU, <= 1.5 MB per "
     "robot-minute.",

@@ -28,6 +28,8 @@ CPU_ROBOTS = 8
 CPU_DURATION_S = 12.0
 SIZE_ROBOTS = 16
 SIZE_DURATION_S = 120.0
+MAX_PAIRS = 5
+"""Most off/on pairs one bench runs (each pair is two 12 s flights in lockstep)."""
 CPU_TARGET = 0.10  # at most 10 % more CPU with the recorder
 SIZE_TARGET_MB = 1.5  # per robot-minute
 
@@ -66,9 +68,9 @@ def _up(scenario: str, n: int, mcap: Path | None) -> dict[str, Any]:
 
 
 def bench_recording(opts: BenchOptions) -> dict[str, Any]:
-    """CPU with and without the recorder (``opts.runs`` pairs, at most 3 by default) and the
-    size of a 16-robot, 2-minute recording."""
-    pairs = max(1, min(opts.runs, 3))
+    """CPU with and without the recorder (``opts.runs`` pairs, at most :data:`MAX_PAIRS`) and
+    the size of a 16-robot, 2-minute recording."""
+    pairs = max(1, min(opts.runs, MAX_PAIRS))
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -87,9 +89,12 @@ def bench_recording(opts: BenchOptions) -> dict[str, Any]:
     on = statistics.median(r["cpu_ms_per_s_total"] for r in rows if r["recording"] == "on")
     per_robot_minute = size / 1e6 / (SIZE_ROBOTS * SIZE_DURATION_S / 60.0)
     extra = on / off - 1.0
+    totals = [r["cpu_ms_per_s_total"] for r in rows]
+    per_pair = [100.0 * (b / a - 1.0) for a, b in zip(totals[0::2], totals[1::2], strict=True)]
     return {
         "rows": rows,
         "cpu_extra_with_recording_pct": 100.0 * extra,
+        "cpu_extra_per_pair_pct": [round(x, 1) for x in per_pair],
         "cpu_target_pct": 100.0 * CPU_TARGET,
         "cpu_within_target": extra <= CPU_TARGET,
         "size_16_robots_2_min_mb": size / 1e6,
