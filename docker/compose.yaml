@@ -8,6 +8,8 @@
 #   ZFORM_SCENARIO (square-to-line)  ZFORM_SWARM (zform)  ZFORM_CLOCK (realtime|lockstep)
 #   ZFORM_H  ZFORM_ENDPOINT (world listen, tcp/0.0.0.0:7447)  ZFORM_CONNECT (tcp/world:7447)
 #   ZFORM_WORLD_CONNECT (extra endpoints for the world)  ZFORM_OUT (report dir or volume name)
+#   ZFORM_SCENARIOS (a host folder, read-only at /scenarios: ZFORM_SCENARIO=/scenarios/x.toml)
+#   ZFORM_SCOPED (1: neighbour-scoped plans)
 #   ZFORM_IMAGE (zform:latest)  ZFORM_BASE_IMAGE (for `build`, python:3.11-slim)
 # Optional seed router: ZFORM_CONNECT=tcp/router:7447 ZFORM_WORLD_CONNECT=tcp/router:7447 \
 #   docker-compose -f docker/compose.yaml --profile router up --exit-code-from world
@@ -32,6 +34,7 @@ services:
       - zform
     volumes:
       - ${ZFORM_OUT:-zform-out}:/out
+      - ${ZFORM_SCENARIOS:-zform-scenarios}:/scenarios:ro
     build:
       context: ..
       dockerfile: docker/Dockerfile
@@ -44,7 +47,7 @@ services:
     init: true
     restart: "no"
     stop_grace_period: 5s
-    command: ["agent", "${ZFORM_SCENARIO:-square-to-line}", "--id", "1"]
+    command: ["agent", "${ZFORM_SCENARIO:-square-to-line}", "--id", "1", "--stats", "/out/agent1.json"]
     environment:
       ZFORM_ROLE: "agent"
       ZFORM_ID: "1"
@@ -54,10 +57,15 @@ services:
       ZFORM_CONNECT: "${ZFORM_CONNECT:-tcp/world:7447}"
       ZFORM_MODE: "${ZFORM_AGENT_MODE:-client}"
       ZFORM_HEALTH_CONNECT: "tcp/world:7447"
+      ZFORM_SCOPED: "${ZFORM_SCOPED:-}"
+      ZFORM_CLOCK: "${ZFORM_CLOCK:-realtime}"
     networks:
       - zform
     depends_on:
       - world
+    volumes:
+      - ${ZFORM_OUT:-zform-out}:/out
+      - ${ZFORM_SCENARIOS:-zform-scenarios}:/scenarios:ro
 
   agent2:
     image: ${ZFORM_IMAGE:-zform:latest}
@@ -65,7 +73,7 @@ services:
     init: true
     restart: "no"
     stop_grace_period: 5s
-    command: ["agent", "${ZFORM_SCENARIO:-square-to-line}", "--id", "2"]
+    command: ["agent", "${ZFORM_SCENARIO:-square-to-line}", "--id", "2", "--stats", "/out/agent2.json"]
     environment:
       ZFORM_ROLE: "agent"
       ZFORM_ID: "2"
@@ -75,10 +83,15 @@ services:
       ZFORM_CONNECT: "${ZFORM_CONNECT:-tcp/world:7447}"
       ZFORM_MODE: "${ZFORM_AGENT_MODE:-client}"
       ZFORM_HEALTH_CONNECT: "tcp/world:7447"
+      ZFORM_SCOPED: "${ZFORM_SCOPED:-}"
+      ZFORM_CLOCK: "${ZFORM_CLOCK:-realtime}"
     networks:
       - zform
     depends_on:
       - world
+    volumes:
+      - ${ZFORM_OUT:-zform-out}:/out
+      - ${ZFORM_SCENARIOS:-zform-scenarios}:/scenarios:ro
 
   agent3:
     image: ${ZFORM_IMAGE:-zform:latest}
@@ -86,7 +99,7 @@ services:
     init: true
     restart: "no"
     stop_grace_period: 5s
-    command: ["agent", "${ZFORM_SCENARIO:-square-to-line}", "--id", "3"]
+    command: ["agent", "${ZFORM_SCENARIO:-square-to-line}", "--id", "3", "--stats", "/out/agent3.json"]
     environment:
       ZFORM_ROLE: "agent"
       ZFORM_ID: "3"
@@ -96,10 +109,15 @@ services:
       ZFORM_CONNECT: "${ZFORM_CONNECT:-tcp/world:7447}"
       ZFORM_MODE: "${ZFORM_AGENT_MODE:-client}"
       ZFORM_HEALTH_CONNECT: "tcp/world:7447"
+      ZFORM_SCOPED: "${ZFORM_SCOPED:-}"
+      ZFORM_CLOCK: "${ZFORM_CLOCK:-realtime}"
     networks:
       - zform
     depends_on:
       - world
+    volumes:
+      - ${ZFORM_OUT:-zform-out}:/out
+      - ${ZFORM_SCENARIOS:-zform-scenarios}:/scenarios:ro
 
   agent4:
     image: ${ZFORM_IMAGE:-zform:latest}
@@ -107,7 +125,7 @@ services:
     init: true
     restart: "no"
     stop_grace_period: 5s
-    command: ["agent", "${ZFORM_SCENARIO:-square-to-line}", "--id", "4"]
+    command: ["agent", "${ZFORM_SCENARIO:-square-to-line}", "--id", "4", "--stats", "/out/agent4.json"]
     environment:
       ZFORM_ROLE: "agent"
       ZFORM_ID: "4"
@@ -117,10 +135,15 @@ services:
       ZFORM_CONNECT: "${ZFORM_CONNECT:-tcp/world:7447}"
       ZFORM_MODE: "${ZFORM_AGENT_MODE:-client}"
       ZFORM_HEALTH_CONNECT: "tcp/world:7447"
+      ZFORM_SCOPED: "${ZFORM_SCOPED:-}"
+      ZFORM_CLOCK: "${ZFORM_CLOCK:-realtime}"
     networks:
       - zform
     depends_on:
       - world
+    volumes:
+      - ${ZFORM_OUT:-zform-out}:/out
+      - ${ZFORM_SCENARIOS:-zform-scenarios}:/scenarios:ro
 
   router:
     image: ${ZFORM_IMAGE:-zform:latest}
@@ -147,3 +170,4 @@ networks:
 
 volumes:
   zform-out: {}
+  zform-scenarios: {}

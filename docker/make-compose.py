@@ -38,6 +38,12 @@ MAX_ROBOTS = 1000
 # Secure profile: where each container sees its own credentials (read-only bind mounts).
 SECRETS_DIR = "/run/zform"
 TEAM_FORMAT = "zform-team/1"  # team.json written by `zform secure init`
+# Every service mounts the output (the world's report, each agent's counters) and, read-only,
+# the user's scenario folder (empty unless ZFORM_SCENARIOS names one).
+SHARED_MOUNTS = [
+    "      - ${ZFORM_OUT:-zform-out}:/out",
+    "      - ${ZFORM_SCENARIOS:-zform-scenarios}:/scenarios:ro",
+]
 # The image's user (docker/Dockerfile); the 0600 credential files must be readable by it.
 IMAGE_USER = "10001:10001"
 
@@ -52,6 +58,8 @@ HEADER = """\
 #   ZFORM_SCENARIO (square-to-line)  ZFORM_SWARM (zform)  ZFORM_CLOCK (realtime|lockstep)
 #   ZFORM_H  ZFORM_ENDPOINT (world listen, tcp/0.0.0.0:{port})  ZFORM_CONNECT (tcp/world:{port})
 #   ZFORM_WORLD_CONNECT (extra endpoints for the world)  ZFORM_OUT (report dir or volume name)
+#   ZFORM_SCENARIOS (a host folder, read-only at /scenarios: ZFORM_SCENARIO=/scenarios/x.toml)
+#   ZFORM_SCOPED (1: neighbour-scoped plans)
 #   ZFORM_IMAGE (zform:latest)  ZFORM_BASE_IMAGE (for `build`, python:3.11-slim)
 # Optional seed router: ZFORM_CONNECT=tcp/router:{port} ZFORM_WORLD_CONNECT=tcp/router:{port} \\
 #   docker-compose -f docker/compose.yaml --profile router up --exit-code-from world
@@ -179,7 +187,7 @@ def render(n_robots: int, first_id: int = 1, credentials: Path | None = None) ->
     # robot's alone. ZFORM_WORLD_ROUTER=0 ZFORM_AGENT_MODE=peer
     # ZFORM_AGENT_LISTEN=tcp/0.0.0.0:7447 restore the peer-to-peer mesh.
     world_env["ZFORM_WORLD_ROUTER"] = "${ZFORM_WORLD_ROUTER:-1}"
-    world_extra = ["    volumes:", "      - ${ZFORM_OUT:-zform-out}:/out"]
+    world_extra = ["    volumes:", *SHARED_MOUNTS]
     if credentials is not None and team_swarm is not None:
         # Secure profile: the world is the router that verifies users and enforces the ACL.
         _secure_env(world_env, team_swarm, "world.json")
@@ -216,13 +224,22 @@ def render(n_robots: int, first_id: int = 1, credentials: Path | None = None) ->
         env["ZFORM_MODE"] = "${ZFORM_AGENT_MODE:-client}"
         env["ZFORM_LISTEN"] = "${ZFORM_AGENT_LISTEN:-}"
         env["ZFORM_HEALTH_CONNECT"] = f"tcp/world:{ZENOH_PORT}"
+        env["ZFORM_SCOPED"] = "${ZFORM_SCOPED:-}"
+        # The world's clock (its --clock below): a realtime agent never answers a lockstep
+        # world's frames.
+        env["ZFORM_CLOCK"] = "${ZFORM_CLOCK:-realtime}"
         extra = ["    depends_on:", "      - world"]
+        mounts = ["    volumes:", *SHARED_MOUNTS]
         if credentials is not None and team_swarm is not None:
             _secure_env(env, team_swarm, f"robot-{robot_id}.json")
-            extra += [_run_as(), "    volumes:"]
-            extra += _secret_mounts(credentials, [f"robot-{robot_id}.json"])
+            extra.append(_run_as())
+            mounts += _secret_mounts(credentials, [f"robot-{robot_id}.json"])
+        extra += mounts
         out.append("")
-        agent = AgentSpec(scenario=scenario, robot_id=robot_id)
+        # Its counters beside the world's report: plans heard, drops, CPU (report.AgentReport).
+        agent = AgentSpec(
+            scenario=scenario, robot_id=robot_id, stats=Path(f"/out/agent{robot_id}.json")
+        )
         out += _service(f"agent{k}", agent.argv(), env, extra)
 
     # The seed router authenticates nobody: left out of the secure profile.
@@ -256,6 +273,7 @@ def render(n_robots: int, first_id: int = 1, credentials: Path | None = None) ->
         "",
         "volumes:",
         "  zform-out: {}",
+        "  zform-scenarios: {}",
     ]
     return "\n".join(out) + "\n"
 

@@ -32,6 +32,7 @@ from typing import Any
 import pytest
 
 from zform.runtime.report import parse_world_report
+from zform.tooling.compose_bench import ComposeUnavailable, compose_command
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 DOCKER_DIR = REPO_ROOT / "docker"
@@ -98,25 +99,6 @@ def run(
             f"stderr:\n{proc.stderr}"
         )
     return proc
-
-
-def compose_command() -> list[str]:
-    """Return the Compose invocation: ``docker compose`` (v2) if present, else ``docker-compose``.
-
-    Raises
-    ------
-    FileNotFoundError
-        If neither is installed.
-    """
-    try:
-        probe = run(["docker", "compose", "version"], timeout=DOCKER_TIMEOUT_S, check=False)
-        if probe.returncode == 0:
-            return ["docker", "compose"]
-    except (FileNotFoundError, subprocess.TimeoutExpired):
-        pass
-    if shutil.which("docker-compose"):
-        return ["docker-compose"]
-    raise FileNotFoundError("neither `docker compose` (v2) nor `docker-compose` (v1) is installed")
 
 
 def wait_until(predicate: Callable[[], bool], *, timeout: float, what: str) -> None:
@@ -310,7 +292,7 @@ def compose_project(zform_image: str, tmp_path: Path) -> Iterator[ComposeProject
     """A fresh project; always torn down, then checked to leave nothing behind."""
     try:
         compose = compose_command()
-    except FileNotFoundError as exc:
+    except ComposeUnavailable as exc:
         pytest.fail(str(exc))
     token = uuid.uuid4().hex[:10]
     out_dir = tmp_path / "out"
@@ -512,8 +494,23 @@ def test_each_command_parses_back_into_its_services_process_spec(
             endpoint="tcp/0.0.0.0:7447",
             report=Path("/out/report.json"),
         ),
-        **{f"agent{k}": AgentSpec(scenario=SCENARIO, robot_id=4 + k) for k in range(1, 4)},
+        **{
+            f"agent{k}": AgentSpec(
+                scenario=SCENARIO, robot_id=4 + k, stats=Path(f"/out/agent{4 + k}.json")
+            )
+            for k in range(1, 4)
+        },
     }
+
+
+def test_every_agent_runs_the_worlds_clock() -> None:
+    """A lockstep world waits for every agent's answer: the agents must read the same
+    ZFORM_CLOCK setting the world's --clock does."""
+    text = _make_compose("3")
+    assert "${ZFORM_CLOCK:-realtime}" in _commands(text)["world"]
+    services = text.split("\n  agent")[1:]
+    assert len(services) == 3
+    assert all('ZFORM_CLOCK: "${ZFORM_CLOCK:-realtime}"' in s for s in services)
 
 
 def test_the_commands_are_the_process_specs_argv(monkeypatch: pytest.MonkeyPatch) -> None:
@@ -533,7 +530,7 @@ def test_generated_compose_is_valid(n_robots: int, tmp_path: Path) -> None:
     path.write_text(_make_compose(str(n_robots)))
     try:
         compose = compose_command()
-    except FileNotFoundError:
+    except ComposeUnavailable:
         pytest.skip("NO COMPOSE BINARY -- generated file not validated by Compose")
     env = {k: v for k, v in os.environ.items() if not k.startswith(("ZFORM_", "COMPOSE_"))}
     cmd = [*compose, "-p", "zform-config-check", "-f", str(path), "--profile", "router", "config"]

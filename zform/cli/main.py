@@ -153,6 +153,7 @@ class Benchmark(StrEnum):
     fuzz = "fuzz"
     recording = "recording"
     command = "command"
+    compose = "compose"
 
 
 class FileFormat(StrEnum):

@@ -349,6 +349,7 @@ class AgentProcess:
         self._mocap: WaitInbox | Inbox
         self._zone_inbox: Inbox
         self._heartbeat = Heartbeat(settings.health_file)
+        self._clock_mismatch_said = False
         self._world_seen = False  # the world's presence token reaches us: the router routes
         self._known = range(0, self.senders)  # plan senders of this team (0: virtual leader)
         # Operator commands (docs/runtime.md §10): the changes held, the mission in force.
@@ -508,6 +509,15 @@ class AgentProcess:
         with self._lock:
             self._landed = set(st.landed)
             self._unpiloted = dict(zip(st.unpiloted, st.unpiloted_positions, strict=True))
+        mine = "lockstep" if self.lockstep else "realtime"
+        if st.clock != mine and not self._clock_mismatch_said:
+            # A lockstep world waits for answers a realtime agent never sends: every frame
+            # then ends at the world's timeout. Said once, where the operator looks.
+            self._clock_mismatch_said = True
+            _log_event(
+                f"agent {self.robot_id}: the world runs the {st.clock} clock and this agent "
+                f"the {mine} one; give every process the same --clock (ZFORM_CLOCK)"
+            )
         if st.done:
             self._done.set()
 

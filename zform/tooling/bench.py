@@ -351,6 +351,7 @@ RUNNERS: dict[str, Callable[[BenchOptions], dict[str, Any]]] = {
     "fuzz": _lazy("zform.tooling.fuzz", "bench_fuzz_cli"),
     "recording": _lazy("zform.tooling.recording_bench", "bench_recording"),
     "command": _lazy("zform.tooling.command_bench", "bench_command_cli"),
+    "compose": _lazy("zform.tooling.compose_bench", "bench_compose"),
 }
 """Every ``zform bench NAME``: one entry per benchmark (add yours here and to
 zform.cli.main.Benchmark, the command's choices)."""
@@ -516,6 +517,13 @@ DESCRIPTIONS = {
     "in-process simulator records a 16-robot ring flown for 2 minutes (the channels of "
     "docs/recording.md); MB per robot-minute. Targets: <= 10 % more CPU, <= 1.5 MB per "
     "robot-minute.",
+    "compose": "The team across Docker containers (zform.tooling.compose_bench): a world and "
+    "N = 8, 16, 32 agents, one process per container on a private Docker network "
+    "(`docker/make-compose.py N`: the world is the Zenoh router, the agents its clients), "
+    "flying `zform bench scoped`'s ring scenario for 8 s with neighbour-scoped plans in "
+    "lockstep. Collisions and convergence from the world's report; plans received and CPU "
+    "per simulated second from each agent's counters (`--stats`). Target (the lean-agent "
+    "issue): N = 32 with zero collisions, converged, plans received per agent flat in N.",
     "faults-scenarios": "The other scenarios in the in-process simulator at 0 / 100 / 300 ms "
     "with loss 0.1 (none at 0 ms), as `zform bench faults` does Study 1. " + _FAULT_COLUMNS,
 }
