@@ -128,3 +128,38 @@ def test_relabel_follows_the_slot_maps_of_every_change_in_between() -> None:
     # Per element: each slot from its own shape.
     mixed = sched.relabel(np.array([3, 3]), np.array([0, 1]), np.array([2, 2]))
     assert mixed.tolist() == [int(m2[m1[3]]), int(m2[3])]
+
+
+@pytest.mark.parametrize("name", ["study2", "square-to-line", "leader-follow"])
+def test_a_horizon_inside_one_piece_projects_to_that_piece_exactly(name: str) -> None:
+    """Where g is one polynomial over the whole horizon, project_trajectory gives g itself
+    (values and the derivatives the cost weighs, at every quadrature node), without sampling;
+    a horizon that meets a knot falls back to the sampled projection."""
+    from zform.team import schedule as sched_mod
+
+    sc = load_scenario(name)
+    traj = sched_mod.build_group_trajectory(sc)
+    solver = follower_solver(order=10, horizon=sc.planner.horizon_s)
+    powers = np.arange(solver.order + 1)
+    exact_windows = sampled = 0
+    for t in np.linspace(-1.0, sc.duration_s + 1.0, 157):
+        exact = sched_mod._window_polynomial(traj, float(t), solver.horizon, solver.order)
+        nodes = float(t) + solver.nodes
+        if exact is None:
+            sampled += 1
+            inner = getattr(traj, "inner", traj)
+            local = float(t) - getattr(traj, "delay_s", 0.0)
+            knots = np.asarray(inner.knots)
+            assert np.any((knots > local) & (knots < local + solver.horizon)), t
+            continue
+        exact_windows += 1
+        assert np.array_equal(sched_mod.project_trajectory(traj, float(t), solver), exact)
+        for d in range(len(solver.kappa)):
+            # d-th derivative of sum_n c_n u^n at the nodes' local times u
+            scale = np.array([float(np.prod(np.arange(n - d + 1, n + 1))) for n in powers])
+            u_pow = solver.nodes[:, None] ** np.clip(powers - d, 0, None)
+            values = (u_pow * np.where(powers >= d, scale, 0.0)) @ exact.T
+            np.testing.assert_allclose(values, traj.evaluate(nodes, d), rtol=0, atol=1e-9)
+    assert exact_windows > 0
+    if name != "square-to-line":  # a hover has no knot
+        assert sampled > 0

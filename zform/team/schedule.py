@@ -409,8 +409,60 @@ def project_trajectory(traj: Trajectory, t: float, solver: FollowerSolver) -> Fl
     """H-weighted projection of g over [t, t + t_h] onto one order-p polynomial (docs/model.md §6).
 
     Returns (4, p+1) monomial coefficients in local time (x, y, z, yaw).
+
+    Where g is one polynomial of degree <= p over the whole horizon (a hover, a window inside
+    one piece of a piecewise polynomial, or past either end where g holds still), its
+    projection is g itself: that piece re-expanded about t, exactly, without sampling it.
     """
+    exact = _window_polynomial(traj, float(t), float(solver.horizon), solver.order)
+    if exact is not None:
+        return exact
     nodes = t + solver.nodes
     k = len(solver.kappa)
     samples = np.stack([traj.evaluate(nodes, d) for d in range(k)], axis=0)  # (k, Q, 4)
     return solver.project(np.moveaxis(samples, -1, 0))  # (4, k, Q) -> (4, p+1)
+
+
+def _window_polynomial(traj: Trajectory, t: float, horizon: float, order: int) -> FloatArray | None:
+    """g over [t, t + horizon] as (4, order+1) coefficients in u = time - t, when it is one
+    polynomial of degree <= order there; else None."""
+    if isinstance(traj, _Delayed):
+        return _window_polynomial(traj.inner, t - traj.delay_s, horizon, order)
+    out = np.zeros((4, order + 1))
+    if isinstance(traj, ConstantTrajectory):
+        out[:, 0] = traj.point
+        return out
+    if not isinstance(traj, MinSnapTrajectory | PiecewisePolynomialTrajectory):
+        return None
+    knots, coefficients = traj.knots, traj.coefficients
+    size = coefficients.shape[-1]
+    if size > order + 1:
+        return None
+    if t + horizon <= knots[0] or t >= knots[-1]:
+        # Before the start or after the end g holds its end point (derivatives zero).
+        out[:, 0] = traj.evaluate(knots[0] if t < knots[0] else knots[-1])
+        return out
+    k = int(np.searchsorted(knots, t, side="right")) - 1
+    if k < 0 or t + horizon > knots[k + 1]:
+        return None  # the horizon meets a knot: g is not one polynomial over it
+    out[:, :size] = coefficients[k] @ _taylor_shift(t - float(knots[k]), size)
+    return out
+
+
+def _taylor_shift(a: float, size: int) -> FloatArray:
+    """S with ``sum_n c_n (a + u)^n = sum_m (c @ S)_m u^m``: S[n, m] = C(n, m) a^(n - m)."""
+    binomial, exponent = _shift_tables(size)
+    return binomial * a**exponent
+
+
+def _shift_tables(size: int) -> tuple[FloatArray, FloatArray]:
+    cached = _SHIFT_TABLES.get(size)
+    if cached is None:
+        n = np.arange(size)
+        binomial = np.array([[math.comb(i, j) for j in n] for i in n], dtype=np.float64)
+        exponent = np.clip(n[:, None] - n[None, :], 0, None).astype(np.float64)
+        cached = _SHIFT_TABLES[size] = (binomial, exponent)
+    return cached
+
+
+_SHIFT_TABLES: dict[int, tuple[FloatArray, FloatArray]] = {}
