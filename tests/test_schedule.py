@@ -143,7 +143,7 @@ def test_a_horizon_inside_one_piece_projects_to_that_piece_exactly(name: str) ->
     powers = np.arange(solver.order + 1)
     exact_windows = sampled = 0
     for t in np.linspace(-1.0, sc.duration_s + 1.0, 157):
-        exact = sched_mod._window_polynomial(traj, float(t), solver.horizon, solver.order)
+        exact = sched_mod.window_polynomial(traj, float(t), solver.horizon, solver.order)
         nodes = float(t) + solver.nodes
         if exact is None:
             sampled += 1

@@ -345,6 +345,8 @@ def _evaluate_pieces(
     """A piecewise polynomial in local monomials (``MinSnapTrajectory.evaluate``)."""
     d = _check_derivative(derivative)
     tt = np.asarray(t, dtype=np.float64)
+    if tt.ndim == 0:
+        return _evaluate_piece_at(knots, coefficients, float(tt), d)
     seg = np.clip(np.searchsorted(knots, tt, side="right") - 1, 0, knots.size - 2)
     local = np.clip(tt, knots[0], knots[-1]) - knots[seg]
     coef = coefficients[seg]  # (..., 4, p+1)
@@ -357,6 +359,23 @@ def _evaluate_pieces(
     if d > 0:
         outside = (tt < knots[0]) | (tt > knots[-1])
         out[outside] = 0.0
+    return out
+
+
+def _evaluate_piece_at(
+    knots: NDArray[np.float64], coefficients: NDArray[np.float64], t: float, d: int
+) -> NDArray[np.float64]:
+    """:func:`_evaluate_pieces` at one time: one row of weights and one product, where the
+    array path's Horner loop costs a dozen numpy calls (a replan and the group reference's
+    broadcast evaluate g at single times)."""
+    lo, hi = float(knots[0]), float(knots[-1])
+    k = min(max(int(np.searchsorted(knots, t, side="right")) - 1, 0), knots.size - 2)
+    size = coefficients.shape[-1]
+    if d >= size or (d > 0 and not lo <= t <= hi):
+        return np.zeros(_AXES)
+    local = min(max(t, lo), hi) - float(knots[k])
+    weights = [0.0] * d + [math.perm(n, d) * local ** (n - d) for n in range(d, size)]
+    out: NDArray[np.float64] = coefficients[k] @ np.array(weights)
     return out
 
 

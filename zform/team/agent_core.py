@@ -55,7 +55,7 @@ from zform.team.broadcast import (
     NeighbourView,
     PlanBroadcast,
 )
-from zform.team.schedule import ShapeSchedule, project_trajectory
+from zform.team.schedule import ShapeSchedule, project_trajectory, window_polynomial
 from zform.team.separation import (
     ActivityLog,
     AssumptionMonitor,
@@ -690,12 +690,16 @@ def virtual_leader_broadcast(
     """The virtual leader's plan message: the projection of g over the horizon
     (docs/model.md §6)."""
     out = PlanBroadcast.empty(shape, solver.order)
-    coeffs = project_trajectory(trajectory, t, solver)
-    out.coefficients[...] = coeffs
-    pos = trajectory.evaluate(t)
-    vel = trajectory.evaluate(t, 1)
-    out.position[...] = pos[:3]
-    out.velocity[...] = vel[:3]
+    exact = window_polynomial(trajectory, float(t), float(solver.horizon), solver.order)
+    if exact is not None:
+        # g is this polynomial over the horizon: its first two coefficients are g(t), g'(t).
+        out.coefficients[...] = exact
+        out.position[...] = exact[:3, 0]
+        out.velocity[...] = exact[:3, 1]
+    else:
+        out.coefficients[...] = project_trajectory(trajectory, t, solver)
+        out.position[...] = trajectory.evaluate(t)[:3]
+        out.velocity[...] = trajectory.evaluate(t, 1)[:3]
     out.t0[...] = t
     out.seq[...] = seq
     out.role[...] = ROLE_VIRTUAL

@@ -414,7 +414,7 @@ def project_trajectory(traj: Trajectory, t: float, solver: FollowerSolver) -> Fl
     one piece of a piecewise polynomial, or past either end where g holds still), its
     projection is g itself: that piece re-expanded about t, exactly, without sampling it.
     """
-    exact = _window_polynomial(traj, float(t), float(solver.horizon), solver.order)
+    exact = window_polynomial(traj, float(t), float(solver.horizon), solver.order)
     if exact is not None:
         return exact
     nodes = t + solver.nodes
@@ -423,11 +423,11 @@ def project_trajectory(traj: Trajectory, t: float, solver: FollowerSolver) -> Fl
     return solver.project(np.moveaxis(samples, -1, 0))  # (4, k, Q) -> (4, p+1)
 
 
-def _window_polynomial(traj: Trajectory, t: float, horizon: float, order: int) -> FloatArray | None:
+def window_polynomial(traj: Trajectory, t: float, horizon: float, order: int) -> FloatArray | None:
     """g over [t, t + horizon] as (4, order+1) coefficients in u = time - t, when it is one
     polynomial of degree <= order there; else None."""
     if isinstance(traj, _Delayed):
-        return _window_polynomial(traj.inner, t - traj.delay_s, horizon, order)
+        return window_polynomial(traj.inner, t - traj.delay_s, horizon, order)
     out = np.zeros((4, order + 1))
     if isinstance(traj, ConstantTrajectory):
         out[:, 0] = traj.point
