@@ -143,6 +143,7 @@ WORLD = WorldSpec(
     mode="router",
     report=Path("/tmp/run/report.json"),
     startup_timeout_s=12.5,
+    await_recorder=True,
     credentials=Path("/tmp/team/world.json"),
     faults=FaultConfig(
         loss=0.1, delay_ms=20.0, jitter_ms=5.0, burst_messages=3.0, topics=("plan", "cmd")

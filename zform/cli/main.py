@@ -807,6 +807,14 @@ def world(
     startup_timeout: Annotated[
         float, typer.Option(metavar="SECONDS", help="wait this long for all agents, s")
     ] = 30.0,
+    await_recorder: Annotated[
+        bool,
+        typer.Option(
+            "--await-recorder",
+            help="also wait (within --startup-timeout) for a recorder to subscribe, so the "
+            "recording starts with the flight",
+        ),
+    ] = False,
     credentials: CredentialsOpt = None,
     loss: LossOpt = 0.0,
     delay: DelayOpt = 0.0,
@@ -835,6 +843,7 @@ def world(
             seed=seed,
             range_m=h,
             startup_timeout_s=startup_timeout,
+            await_recorder=await_recorder,
             credentials=credentials,
             faults=_faults(loss, delay, jitter, burst, fault_topics),
             rt_priority=rt_priority,
@@ -864,6 +873,7 @@ def _run_world(spec: WorldSpec) -> None:
             seed=spec.seed,
             report_path=spec.report,
             startup_timeout_s=spec.startup_timeout_s,
+            await_recorder=spec.await_recorder,
             rt_priority=spec.rt_priority,
             settings=spec.settings,
         )

@@ -249,6 +249,8 @@ class Launcher:
             mode="router" if self.topology == "star" and not self.team else "peer",
             rt_priority=self._priority(WORLD_PRIORITY_OFFSET),
             settings=self.world_settings,
+            # A recording starts with the flight: the clock waits for the recorder too.
+            await_recorder=self.recorder_spec() is not None,
         )
 
     def agent_spec(self, robot_id: int) -> AgentSpec:

@@ -206,6 +206,8 @@ class WorldSpec(FlightSpec):
     mode : ``"peer"``, or ``"router"`` when it routes for its agents (a star)
     report : where it writes the report JSON (and the recording beside it), or None
     startup_timeout_s : how long it waits for every agent, s
+    await_recorder : also wait, within the same timeout, for a recorder's subscription to
+        the team-wide mocap frame, so a recording starts with the flight
     settings : its behaviour switches (:class:`~zform.runtime.settings.WorldSettings`)
     """
 
@@ -213,10 +215,12 @@ class WorldSpec(FlightSpec):
     _TAIL: ClassVar[tuple[tuple[str, str], ...]] = (
         ("report", "--report"),
         ("startup_timeout_s", "--startup-timeout"),
+        ("await_recorder", "--await-recorder"),
     )
 
     report: Path | None = None
     startup_timeout_s: float = 30.0
+    await_recorder: bool = False
     settings: WorldSettings = DEFAULT_WORLD_SETTINGS
 
     def __post_init__(self) -> None:

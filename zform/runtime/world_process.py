@@ -136,6 +136,7 @@ class WorldProcess:
         seed: int = 0,
         report_path: Path | None = None,
         startup_timeout_s: float = 30.0,
+        await_recorder: bool = False,
         lockstep_timeout_s: float = 0.25,
         rt_priority: int = 0,
         settings: WorldSettings = DEFAULT_WORLD_SETTINGS,
@@ -153,6 +154,7 @@ class WorldProcess:
         self.seed = seed
         self.report_path = report_path
         self.startup_timeout_s = startup_timeout_s
+        self.await_recorder = await_recorder
         self.lockstep_timeout_s = lockstep_timeout_s
         self.n = scenario.robots
         self.vehicle = load_vehicle(scenario.vehicle_file)
@@ -416,21 +418,31 @@ class WorldProcess:
                 # Every agent must have seen every other one, not only the world them all:
                 # an agent that had not yet heard robot 1 at t = 0 would host the virtual
                 # leader alongside it (two group references with the same sequence numbers).
-                if len(self._ready & self._alive) >= self.n:
+                team_ready = len(self._ready & self._alive) >= self.n
+            # A recorder of this run hears the first frame too: its subscription has reached
+            # us (the frame is sent only while one matches).
+            if team_ready and (not self.await_recorder or self._recorder_listens()):
+                with self._lock:
                     self._record_start(began, timed_out=False)
-                    return
+                return
             self._publish_status(0.0, done=False)
             time.sleep(0.05)
         with self._lock:
             absent = sorted(set(range(1, self.n + 1)) - self._alive)
             unready = sorted(self._alive - self._ready)
             self._record_start(began, timed_out=True)
+        recorder = self.await_recorder and not self._recorder_listens()
         print(
-            f"world: starting after {self.startup_timeout_s:g} s without all agents "
-            f"(absent: {absent or 'none'}; not yet seeing the whole team: {unready or 'none'})",
+            f"world: starting after {self.startup_timeout_s:g} s without all agents"
+            f"{' and the recorder' if recorder else ''} (absent: {absent or 'none'}; not yet "
+            f"seeing the whole team: {unready or 'none'}"
+            f"{'; the recorder has not subscribed' if recorder else ''})",
             file=sys.stderr,
             flush=True,
         )
+
+    def _recorder_listens(self) -> bool:
+        return self.transport.matched(self._frame_key)
 
     def _record_start(self, began: float, *, timed_out: bool) -> None:
         """How the clock started, for the report (call with the lock held)."""
