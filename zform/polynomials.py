@@ -21,7 +21,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from fractions import Fraction
 from functools import lru_cache
-from math import comb, factorial
+from math import comb, factorial, isfinite
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -264,14 +264,18 @@ def shift(coeffs: ArrayLike, delta: ArrayLike) -> FloatArray:
     if c.ndim < 1:
         raise InvalidParameter(f"coeffs: expected shape (..., p+1), got {c.shape}")
     d = np.asarray(delta, dtype=np.float64)
+    n = c.shape[-1]
+    binom, exponent = _shift_tables(n)
+    if d.ndim == 0:
+        # shift_matrix's Y from the cached tables: one array power, no Python double loop.
+        scalar = float(d)
+        if not isfinite(scalar):
+            raise InvalidParameter("delta: expected finite values (s)")
+        return c @ (binom * scalar**exponent).T
     if not np.all(np.isfinite(d)):
         raise InvalidParameter("delta: expected finite values (s)")
-    n = c.shape[-1]
-    if d.ndim == 0:
-        return c @ shift_matrix(n - 1, float(d)).T
     # Batched delta: Y[..., j, i] = C(i, j) delta^(i-j), built from a power table.
     powers = d[..., np.newaxis] ** np.arange(n, dtype=np.float64)  # (..., n)
-    binom, exponent = _shift_tables(n)
     y = binom * powers[..., exponent]  # (..., n, n), zero below the diagonal via binom
     return np.einsum("...ji,...i->...j", y, c)
 

@@ -55,7 +55,12 @@ from zform.team.broadcast import (
     NeighbourView,
     PlanBroadcast,
 )
-from zform.team.schedule import ShapeSchedule, project_trajectory, window_polynomial
+from zform.team.schedule import (
+    ShapeSchedule,
+    project_trajectory,
+    sampled_projection,
+    window_polynomial,
+)
 from zform.team.separation import (
     ActivityLog,
     AssumptionMonitor,
@@ -697,7 +702,7 @@ def virtual_leader_broadcast(
         out.position[...] = exact[:3, 0]
         out.velocity[...] = exact[:3, 1]
     else:
-        out.coefficients[...] = project_trajectory(trajectory, t, solver)
+        out.coefficients[...] = sampled_projection(trajectory, t, solver)
         out.position[...] = trajectory.evaluate(t)[:3]
         out.velocity[...] = trajectory.evaluate(t, 1)[:3]
     out.t0[...] = t

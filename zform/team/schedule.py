@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from zform import polynomials as poly
 from zform.assignment import optimal_assignment, resolved_slot_map
 from zform.planner import FollowerSolver
 from zform.scenario import Scenario, TrajectorySpec
@@ -415,8 +416,12 @@ def project_trajectory(traj: Trajectory, t: float, solver: FollowerSolver) -> Fl
     projection is g itself: that piece re-expanded about t, exactly, without sampling it.
     """
     exact = window_polynomial(traj, float(t), float(solver.horizon), solver.order)
-    if exact is not None:
-        return exact
+    return exact if exact is not None else sampled_projection(traj, t, solver)
+
+
+def sampled_projection(traj: Trajectory, t: float, solver: FollowerSolver) -> FloatArray:
+    """:func:`project_trajectory` by sampling g and its derivatives at the solver's nodes
+    (whatever g is over the horizon)."""
     nodes = t + solver.nodes
     k = len(solver.kappa)
     samples = np.stack([traj.evaluate(nodes, d) for d in range(k)], axis=0)  # (k, Q, 4)
@@ -445,24 +450,6 @@ def window_polynomial(traj: Trajectory, t: float, horizon: float, order: int) ->
     k = int(np.searchsorted(knots, t, side="right")) - 1
     if k < 0 or t + horizon > knots[k + 1]:
         return None  # the horizon meets a knot: g is not one polynomial over it
-    out[:, :size] = coefficients[k] @ _taylor_shift(t - float(knots[k]), size)
+    out[:, :size] = poly.shift(coefficients[k], t - float(knots[k]))
     return out
 
-
-def _taylor_shift(a: float, size: int) -> FloatArray:
-    """S with ``sum_n c_n (a + u)^n = sum_m (c @ S)_m u^m``: S[n, m] = C(n, m) a^(n - m)."""
-    binomial, exponent = _shift_tables(size)
-    return binomial * a**exponent
-
-
-def _shift_tables(size: int) -> tuple[FloatArray, FloatArray]:
-    cached = _SHIFT_TABLES.get(size)
-    if cached is None:
-        n = np.arange(size)
-        binomial = np.array([[math.comb(i, j) for j in n] for i in n], dtype=np.float64)
-        exponent = np.clip(n[:, None] - n[None, :], 0, None).astype(np.float64)
-        cached = _SHIFT_TABLES[size] = (binomial, exponent)
-    return cached
-
-
-_SHIFT_TABLES: dict[int, tuple[FloatArray, FloatArray]] = {}
