@@ -213,7 +213,9 @@ def test_accounting_counts_a_plan_once_per_receiver() -> None:
 # ----------------------------------------------------------------------------- live
 
 
-SHORT_SCENARIO = short_study1("fuzz-short", duration_s=5.0, change_for_s=3.0, assignment="ordered")
+# 6 s: the fuzzer spreads its messages over the frames it sees, and on a loaded machine it
+# sees them late (one CI run sent 2 846 of 3 000 within a 5 s flight).
+SHORT_SCENARIO = short_study1("fuzz-short", duration_s=6.0, change_for_s=3.0, assignment="ordered")
 
 LIVE_MESSAGES = 3000
 
