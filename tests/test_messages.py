@@ -121,14 +121,13 @@ def _assert_same(a: Any, b: Any) -> None:
             assert x.shape == y.shape
             assert np.array_equal(x, y), name  # float64 survives msgpack exactly
             assert not y.flags.writeable
-            # Owns its data, or views an array only the decoder holds, read-only too, or the
-            # immutable bytes of the payload: no writeable view of it anywhere.
+            # Owns its data, or views arrays only the decoder holds, read-only too, down to
+            # one that owns its data or to immutable bytes: no writeable view of it anywhere.
             base = y.base
-            assert (
-                base is None
-                or isinstance(base, bytes)
-                or (base.base is None and not base.flags.writeable)
-            )
+            while isinstance(base, np.ndarray):
+                assert not base.flags.writeable
+                base = base.base
+            assert base is None or isinstance(base, bytes)
         else:
             assert type(x) is type(y), name
             assert x == y, name
@@ -184,7 +183,7 @@ def test_encode_mocap_refuses_what_decode_would_reject() -> None:
         ({"time": math.inf}, "not_finite"),
         ({"position": [0.0, math.nan, 1.0]}, "not_finite"),
         ({"position": [0.0, 1.0]}, "bad_shape"),
-        ({"attitude": [1.0, 0.0, 0.0, 1]}, "bad_type"),
+        ({"attitude": [1.0, 0.0, 0.0, True]}, "bad_type"),
         ({"attitude": [0.9, 0.0, 0.0, 0.0]}, "bad_value"),
         ({"frame": -3}, "bad_value"),
     ]
@@ -277,9 +276,10 @@ def test_mocap_frame_round_trip(msg: m.MocapFrameMessage) -> None:
     # The world's encoder writes the same bytes, and the arrays travel as little-endian
     # float64, row-major: what a reader in another language unpacks.
     ids = list(msg.robot_ids)
-    assert m.encode_mocap_frame(
-        msg.seq, msg.time, msg.frame, ids, msg.positions, msg.attitudes
-    ) == payload
+    assert (
+        m.encode_mocap_frame(msg.seq, msg.time, msg.frame, ids, msg.positions, msg.attitudes)
+        == payload
+    )
     doc = msgpack.unpackb(payload)
     assert doc["positions"] == msg.positions.astype("<f8").tobytes()
     assert doc["attitudes"] == msg.attitudes.astype("<f8").tobytes()
@@ -458,9 +458,9 @@ CRAFTED: list[tuple[str, str, bytes, int | None]] = [
     ("missing_field", "mocap", _with(_mocap_dict(), frame=_DELETE), 5),
     ("bad_type", "plan", _with(_plan_dict(), seq=True), 5),
     ("bad_type", "plan", _with(_plan_dict(), seq=3.0), 5),
-    ("bad_type", "plan", _with(_plan_dict(), t0=12), 5),
+    ("bad_type", "plan", _with(_plan_dict(), t0=False), 5),
     ("bad_type", "plan", _with(_plan_dict(), position=1.0), 5),
-    ("bad_type", "plan", _with(_plan_dict(), position=[1.0, 2, 3.0]), 5),
+    ("bad_type", "plan", _with(_plan_dict(), position=[1.0, True, 3.0]), 5),
     ("bad_type", "plan", _with(_plan_dict(), role=3), 5),
     ("bad_type", "plan", _with(_plan_dict(), coefficients=[[1.0, 2.0]] * 3 + [3.0]), 5),
     ("bad_type", "ack", _pack({"v": 1, "t": "ack", "robot_id": [5], "frame": 1}), 5),
@@ -530,6 +530,34 @@ def test_crafted_payload_is_rejected_with_reason(
 
 def test_every_reason_has_a_crafted_case() -> None:
     assert {reason for reason, *_ in CRAFTED} == set(m.REASONS)
+
+
+def test_integers_are_accepted_where_reals_are_expected() -> None:
+    """Many msgpack encoders write a whole-number real as an int: such a plan, pose or
+    command decodes to the same message as its all-float form (a bool never does)."""
+    plan = _plan_dict()
+    as_ints = {
+        **plan,
+        "t0": 12,
+        "yaw": 0,
+        "position": [1, 2, 3],
+        "coefficients": [[int(c) for c in row] for row in plan["coefficients"]],
+    }
+    as_floats = {
+        **as_ints,
+        "t0": 12.0,
+        "yaw": 0.0,
+        "position": [1.0, 2.0, 3.0],
+        "coefficients": [[float(c) for c in row] for row in as_ints["coefficients"]],
+    }
+    _assert_same(m.decode_plan(_pack(as_floats), 5), m.decode_plan(_pack(as_ints), 5))
+    assert type(m.decode_plan(_pack(as_ints), 5).t0) is float
+    pose = {**_mocap_dict(), "time": 3, "attitude": [1, 0, 0, 0]}
+    decoded = m.decode_mocap(_pack(pose), 5)
+    assert decoded.time == 3.0 and type(decoded.time) is float
+    assert decoded.attitude.tolist() == [1.0, 0.0, 0.0, 0.0]
+    command = {**_command_dict(), "thrust_n": 5}
+    assert m.decode_command(_pack(command), 5).thrust_n == 5.0
 
 
 def test_unknown_fields_are_ignored() -> None:
@@ -652,11 +680,19 @@ def test_fuzz_only_invalid_message_escapes() -> None:
     assert expected <= set(counts), expected - set(counts)
 
 
+def _fast(kind: str, body: dict[str, Any], key_id: int | None) -> Any:
+    """The fast path's answer for a body: the plan's typed decoder reads its bytes."""
+    if kind in m._TYPED:
+        return m._TYPED[kind](_pack(body), key_id)
+    return m._FAST[kind](body, key_id)
+
+
 def test_the_fast_paths_accept_only_what_the_checked_decoders_accept() -> None:
-    """A plan, pose or command body is checked in a few passes (messages._FAST) and only
-    otherwise field by field: on the fuzz corpus above (mutated values, missing and swapped
-    fields), whatever the fast path returns is what the checked decoder returns, and it never
-    accepts a body that the checked decoder refuses."""
+    """A plan is decoded by msgspec against its field table's types (messages._TYPED), a pose
+    or command checked in a few passes (messages._FAST), and only otherwise field by field:
+    on the fuzz corpus above (mutated values, missing and swapped fields), whatever the fast
+    path returns is what the checked decoder returns, and it never accepts a body that the
+    checked decoder refuses."""
     rng = random.Random(FUZZ_SEED + 1)
     bases = {"plan": _plan_dict(), "mocap": _mocap_dict(), "command": _command_dict()}
     taken = refused = 0
@@ -669,7 +705,7 @@ def test_the_fast_paths_accept_only_what_the_checked_decoders_accept() -> None:
         if not isinstance(body, dict):
             continue
         for key_id in (None, 5, 6):
-            fast = m._FAST[kind](body, key_id)
+            fast = _fast(kind, body, key_id)
             try:
                 checked = m._FROM[kind](body, key_id)
             except InvalidMessage:
@@ -682,6 +718,36 @@ def test_the_fast_paths_accept_only_what_the_checked_decoders_accept() -> None:
     assert taken > 100 and refused > 100  # both outcomes were exercised
 
 
+def test_the_typed_plan_decoder_refuses_what_the_unpacker_would() -> None:
+    """msgspec reads only the fields its type knows: a payload with any other field, too many
+    map entries (repeated keys), extension types or trailing bytes goes to the checked
+    decoder, which unpacks it under msgpack's limits and decides."""
+    body = _plan_dict()
+    assert m._typed_plan(_pack(body), 5) is not None
+    assert m._typed_plan(_pack({**body, "future": 1}), 5) is None
+    assert m.decode_plan(_pack({**body, "future": 1}), 5).robot_id == 5
+    assert m._typed_plan(_pack(body) + b"\x00", 5) is None
+    entries = list(body.items()) + [("seq", body["seq"])] * 60  # 81 entries, seq repeated
+    raw = b"\xde" + len(entries).to_bytes(2, "big")
+    raw += b"".join(_pack(k) + _pack(v) for k, v in entries)
+    assert m._typed_plan(raw, 5) is None
+    with pytest.raises(InvalidMessage) as info:
+        m.decode_plan(raw, 5)
+    assert info.value.reason == "not_msgpack"
+    ext = {**body, "future": msgpack.ExtType(1, b"ab")}
+    with pytest.raises(InvalidMessage) as info:
+        m.decode_plan(_pack(ext), 5)
+    assert info.value.reason == "not_msgpack"
+
+
+def test_the_plan_encoder_writes_what_msgpack_writes() -> None:
+    """The plan is packed by msgspec: the same bytes as msgpack's packer gives the same map."""
+    msg = m.decode_plan(_pack(_plan_dict()), 5)
+    assert list(m._plan_dict(msg)) == list(m.PLAN_FIELDS)  # the wire order of the table
+    envelope = {"v": m.VERSION, "t": "plan", **m._plan_dict(msg)}
+    assert m.encode(msg) == msgpack.packb(envelope, use_bin_type=True)
+
+
 @settings(max_examples=100, deadline=None)
 @given(plans(), mocaps(), commands())
 def test_every_valid_plan_pose_and_command_takes_the_fast_path(
@@ -689,7 +755,7 @@ def test_every_valid_plan_pose_and_command_takes_the_fast_path(
 ) -> None:
     for kind, msg in (("plan", plan), ("mocap", pose), ("command", command)):
         body = msgpack.unpackb(m.encode(msg), raw=False)
-        fast = m._FAST[kind](body, msg.robot_id)
+        fast = _fast(kind, body, msg.robot_id)
         assert fast is not None, kind
         _assert_same(msg, fast)
 
@@ -970,9 +1036,8 @@ def test_a_plan_without_a_mission_version_holds_none() -> None:
 
 
 def test_the_plan_fast_path_takes_its_bounds_from_the_field_table() -> None:
-    """Every range of PLAN_FIELDS, at and just past each end, is decided alike by the fast
-    path (its bounds are written out there for speed) and the checked decoder: a table
-    changed without the fast path fails here."""
+    """Every range of PLAN_FIELDS, at and just past each end, is decided alike by the typed
+    decoder (its msgspec type is built from the table) and the checked decoder."""
     base = _plan_dict()
     cases = 0
     for name, (check, arguments) in m.PLAN_FIELDS.items():
@@ -993,7 +1058,7 @@ def test_the_plan_fast_path_takes_its_bounds_from_the_field_table() -> None:
                 want = m._FROM["plan"](body, key_id)
             except InvalidMessage:
                 want = None
-            fast = m._FAST["plan"](body, key_id)
+            fast = m._typed_plan(_pack(body), key_id)
             assert (fast is None) == (want is None), (name, value)
             cases += 1
     assert cases > 40

@@ -18,8 +18,9 @@ many robots it holds, where a list costs a Python object per float.
 
 Validation rules (deliberate choices)
 -------------------------------------
-- A float field or array element must be a msgpack float (our encoder always
-  writes float64); an int where a float is expected is ``"bad_type"``, and so is
+- A float field or array element is a msgpack float or int (our encoder always
+  writes float64, but many msgpack encoders write a whole-number real as an int);
+  it decodes as a Python float. A bool is never a number (``"bad_type"``), nor is
   a scalar where an array is expected or an array where a scalar is expected.
 - An int field must be a msgpack int; ``bool`` is rejected (``"bad_type"``)
   although Python treats it as an int. A bool field must be a msgpack bool.
@@ -45,13 +46,15 @@ from __future__ import annotations
 import logging
 import math
 import threading
+from array import array as pyarray
 from collections.abc import Callable, Container, Mapping
 from dataclasses import dataclass, field
 from itertools import pairwise, repeat
 from operator import itemgetter
-from typing import Any, Final, TypeVar
+from typing import Annotated, Any, Final, Literal, TypeVar
 
 import msgpack
+import msgspec
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -193,10 +196,16 @@ def _int(d: Mapping[str, Any], name: str, lo: int = -MAX_INT, hi: int = MAX_INT)
     return value
 
 
+def _real(value: Any) -> bool:
+    """True for a number a float field accepts: a float or an int, never a bool."""
+    return isinstance(value, float) or (isinstance(value, int) and not isinstance(value, bool))
+
+
 def _float(d: Mapping[str, Any], name: str, lo: float = -math.inf, hi: float = math.inf) -> float:
     value = _field(d, name)
-    if not isinstance(value, float):
+    if not _real(value):
         raise InvalidMessage("bad_type", f"{name}: expected float, got {type(value).__name__}")
+    value = float(value)
     if not math.isfinite(value):
         raise InvalidMessage("not_finite", f"{name}: {value}")
     if not lo <= value <= hi:
@@ -228,10 +237,11 @@ def _float_list(value: Any, name: str, length: int | None) -> list[float]:
     # The check runs in C (map, all); the loop below only finds the culprit for the message.
     if not all(map(isinstance, value, repeat(float))):
         for element in value:
-            if not isinstance(element, float):
+            if not _real(element):
                 raise InvalidMessage(
                     "bad_type", f"{name}: expected float elements, got {type(element).__name__}"
                 )
+        return [float(element) for element in value]
     return value
 
 
@@ -258,13 +268,14 @@ def _matrix(
     if len(value) != rows:
         raise InvalidMessage("bad_shape", f"{name}: expected {rows} rows, got {len(value)}")
     cols: int | None = None
+    checked = []
     for index, row in enumerate(value):
-        row_values = _float_list(row, f"{name}[{index}]", cols)
-        cols = len(row_values)
+        checked.append(_float_list(row, f"{name}[{index}]", cols))
+        cols = len(checked[-1])
     assert cols is not None  # rows >= 1
     if not min_cols <= cols <= max_cols:
         raise InvalidMessage("bad_shape", f"{name}: {cols} columns not in [{min_cols}, {max_cols}]")
-    array = np.array(value, dtype=np.float64)
+    array = np.array(checked, dtype=np.float64)
     if not np.isfinite(array).all():
         raise InvalidMessage("not_finite", name)
     array.setflags(write=False)
@@ -500,9 +511,6 @@ check's arguments (``check(body, name, *arguments)``).
 :class:`PlanMessage` declares exactly these fields (a test holds them equal), its wire form
 and its decoder follow from this table, and ``zform.runtime.wire`` maps every field that
 :class:`~zform.team.broadcast.PlanBroadcast` shares with it by name."""
-_PLAN_ARRAYS: Final = ("coefficients", "position", "velocity", "shape_point", "goal_point")
-_PLAN_FLOATS: Final = ("t0", "horizon", "yaw")
-"""How :data:`PLAN_FIELDS` goes on the wire: arrays as nested lists, floats as Python's."""
 _PLAN_OPTIONAL: Final = {"hold": 0, "mission": 0}
 """Plan fields a sender may leave out, and the value they then take (older senders broadcast
 no hold level, nor a mission version)."""
@@ -686,12 +694,29 @@ def _freeze(obj: object, name: str, shape: tuple[int | None, ...]) -> None:
 
 
 def _plan_dict(m: PlanMessage) -> dict[str, Any]:
-    body = {name: getattr(m, name) for name in PLAN_FIELDS}
-    for name in _PLAN_ARRAYS:
-        body[name] = body[name].tolist()
-    for name in _PLAN_FLOATS:
-        body[name] = float(body[name])
-    return body
+    # Written out, in PLAN_FIELDS' order (a test holds them equal): arrays as nested lists,
+    # floats as Python's.
+    return {
+        "robot_id": m.robot_id,
+        "seq": m.seq,
+        "t0": float(m.t0),
+        "horizon": float(m.horizon),
+        "coefficients": m.coefficients.tolist(),
+        "position": m.position.tolist(),
+        "velocity": m.velocity.tolist(),
+        "yaw": float(m.yaw),
+        "slot": m.slot,
+        "shape_point": m.shape_point.tolist(),
+        "goal_point": m.goal_point.tolist(),
+        "role": m.role,
+        "trade_phase": m.trade_phase,
+        "trade_partner": m.trade_partner,
+        "trade_epoch": m.trade_epoch,
+        "trade_give": m.trade_give,
+        "trade_take": m.trade_take,
+        "hold": m.hold,
+        "mission": m.mission,
+    }
 
 
 def _mocap_dict(m: MocapMessage) -> dict[str, Any]:
@@ -886,15 +911,146 @@ def _mocap_frame_from(d: Mapping[str, Any], key_id: int | None) -> MocapFrameMes
 # same conditions, never more lenient. Anything these do not accept as plainly valid (None)
 # goes through the field-by-field decoder, which then accepts it or names its reason.
 
-_PLAN_INTS: Final = (
-    "robot_id", "seq", "slot", "trade_phase", "trade_partner", "trade_epoch",
-    "trade_give", "trade_take",
-)  # fmt: skip
-_plan_ints = itemgetter(*_PLAN_INTS)
-_plan_floats = itemgetter("t0", "horizon", "yaw")
-_plan_vectors = itemgetter("position", "velocity", "shape_point", "goal_point")
-_MAX_COLS: Final = MAX_ORDER + 1
-_MIN_COLS: Final = MIN_ORDER + 1
+# The plan, the message every process hears most, is decoded by msgspec against a type
+# built from PLAN_FIELDS (:func:`_typed_plan`): one pass in C over the bytes that checks
+# every field's type, range and shape as the checked decoder does, without building a dict.
+
+_DOUBLE_MAX: Final = float(np.finfo(np.float64).max)
+_FiniteFloat = Annotated[float, msgspec.Meta(ge=-_DOUBLE_MAX, le=_DOUBLE_MAX)]
+"""A finite number (msgspec's float also takes a msgpack int, as :func:`_real` does; the
+bounds refuse NaN and the infinities)."""
+
+
+def _wire_type(check: Callable[..., Any], arguments: tuple[Any, ...]) -> Any:
+    """The msgspec type that accepts what ``check(body, name, *arguments)`` accepts."""
+    if check is _int:
+        lo = arguments[0] if arguments else -MAX_INT
+        hi = arguments[1] if len(arguments) > 1 else MAX_INT
+        return Annotated[int, msgspec.Meta(ge=lo, le=hi)]
+    if check is _float:
+        lo = max(arguments[0], -_DOUBLE_MAX) if arguments else -_DOUBLE_MAX
+        return Annotated[float, msgspec.Meta(ge=lo, le=_DOUBLE_MAX)]
+    if check is _vector:
+        (length,) = arguments
+        return Annotated[list[_FiniteFloat], msgspec.Meta(min_length=length, max_length=length)]
+    if check is _matrix:
+        rows, min_cols, max_cols = arguments
+        row = Annotated[list[_FiniteFloat], msgspec.Meta(min_length=min_cols, max_length=max_cols)]
+        return Annotated[list[row], msgspec.Meta(min_length=rows, max_length=rows)]
+    if check is _choice:
+        (allowed,) = arguments
+        return Literal[allowed]
+    raise TypeError(f"no wire type for {check.__name__}")
+
+
+_PlanWire = msgspec.defstruct(
+    "_PlanWire",
+    [
+        ("v", Literal[VERSION]),
+        ("t", Literal["plan"]),
+        *(
+            (name, _wire_type(check, arguments), _PLAN_OPTIONAL[name])
+            if name in _PLAN_OPTIONAL
+            else (name, _wire_type(check, arguments))
+            for name, (check, arguments) in PLAN_FIELDS.items()
+        ),
+    ],
+    # A field the type does not know goes to the checked decoder, which unpacks it under the
+    # unpacker's limits (msgspec would skip it unread).
+    forbid_unknown_fields=True,
+)
+_PLAN_DECODER: Final = msgspec.msgpack.Decoder(_PlanWire)
+_ENCODER: Final = msgspec.msgpack.Encoder()
+_MAX_MAP_LEN: Final = 64
+"""Most entries of a message's map (the unpacker's ``max_map_len``)."""
+
+
+def _map_len(payload: bytes | bytearray | memoryview) -> int | None:
+    """The entry count of the msgpack map the payload starts with, or None if it does not
+    start with a fixmap or a map16 header."""
+    head = payload[0] if len(payload) else 0
+    if 0x80 <= head <= 0x8F:
+        return head & 0x0F
+    if head == 0xDE and len(payload) >= 3:
+        return (payload[1] << 8) | payload[2]
+    return None
+
+
+def _typed_plan_fields(payload: bytes | bytearray | memoryview, key_id: int | None) -> Any:
+    """The typed decoder's reading of a plainly valid plan payload (every check of
+    :data:`PLAN_FIELDS`, :func:`_unpack` and :func:`_check_horizon`), else None."""
+    entries = _map_len(payload)
+    if entries is None or entries > _MAX_MAP_LEN:
+        return None  # a map with repeated keys can be longer than the unpacker allows
+    try:
+        w: Any = _PLAN_DECODER.decode(payload)
+    except (msgspec.DecodeError, msgspec.ValidationError):
+        return None
+    rows = w.coefficients
+    cols = len(rows[0])
+    if (
+        (key_id is not None and w.robot_id != key_id)
+        or not w.horizon > 0.0
+        or len(rows[1]) != cols
+        or len(rows[2]) != cols
+        or len(rows[3]) != cols
+    ):
+        return None
+    return w
+
+
+def _typed_plan(payload: bytes | bytearray | memoryview, key_id: int | None) -> PlanMessage | None:
+    """A plainly valid plan payload as a message (:func:`_typed_plan_fields`), else None: the
+    checked decoder then accepts it or names its reason."""
+    w = _typed_plan_fields(payload, key_id)
+    if w is None:
+        return None
+    rows = w.coefficients
+    cols = len(rows[0])
+    # One buffer for every array, the immutable bytes of the floats (array.array packs them
+    # in C, faster than np.array): the message's arrays are read-only views of it.
+    flat = np.frombuffer(
+        pyarray(
+            "d",
+            [*rows[0], *rows[1], *rows[2], *rows[3], *w.position, *w.velocity, *w.shape_point,
+             *w.goal_point],
+        ).tobytes(),
+        dtype=np.float64,
+    )  # fmt: skip
+    n = 4 * cols
+    message = object.__new__(PlanMessage)
+    # What _checked does, with the fields written out (a dict display costs less than keywords).
+    message.__dict__.update(
+        {
+            "robot_id": w.robot_id,
+            "seq": w.seq,
+            "t0": w.t0,
+            "horizon": w.horizon,
+            "coefficients": flat[:n].reshape(4, cols),
+            "position": flat[n : n + 3],
+            "velocity": flat[n + 3 : n + 6],
+            "yaw": w.yaw,
+            "slot": w.slot,
+            "shape_point": flat[n + 6 : n + 10],
+            "goal_point": flat[n + 10 : n + 14],
+            "role": w.role,
+            "trade_phase": w.trade_phase,
+            "trade_partner": w.trade_partner,
+            "trade_epoch": w.trade_epoch,
+            "trade_give": w.trade_give,
+            "trade_take": w.trade_take,
+            "hold": w.hold,
+            "mission": w.mission,
+        }
+    )
+    return message
+
+
+# The decoders above check field by field, one call each, to name the reason a message is
+# refused. A valid pose or command (hundreds a second) is checked here instead in a few
+# C-level passes over all its fields at once: the same conditions, never more lenient.
+# Anything these do not accept as plainly valid (None) goes through the field-by-field
+# decoder, which then accepts it or names its reason.
 
 
 def _all_floats(values: list[Any]) -> bool:
@@ -928,92 +1084,6 @@ def _with_unit_quaternion(values: list[Any], quaternion: list[Any]) -> Float64Ar
     except InvalidMessage:
         return None
     return array
-
-
-def _plan_fast(d: dict[str, Any], key_id: int | None) -> PlanMessage | None:
-    """A plainly valid plan body as a message (the checks of :data:`PLAN_FIELDS` and
-    :func:`_check_horizon`), else None."""
-    try:
-        ints = _plan_ints(d)
-        t0, horizon, yaw = _plan_floats(d)
-        vectors = _plan_vectors(d)
-        rows = d["coefficients"]
-        role = d["role"]
-    except KeyError:
-        return None
-    hold = d.get("hold", 0)
-    mission = d.get("mission", 0)
-    if {*map(type, ints), type(hold), type(mission)} != {int}:
-        return None
-    robot_id, seq, slot, phase, partner, epoch, give, take = ints
-    if not (
-        0 <= robot_id <= MAX_ROBOT_ID
-        and (key_id is None or robot_id == key_id)
-        and 0 <= seq <= MAX_INT
-        and -1 <= slot < MAX_SLOT
-        and 0 <= phase < TRADE_PHASES
-        and -1 <= partner <= MAX_ROBOT_ID
-        and 0 <= epoch <= MAX_INT
-        and -1 <= give < MAX_SLOT
-        and -1 <= take < MAX_SLOT
-        and 0 <= hold <= MAX_HOLD_LEVEL
-        and 0 <= mission <= MAX_INT
-    ):
-        return None
-    if {type(t0), type(horizon), type(yaw)} != {float} or role not in ROLES:
-        return None
-    if not (math.isfinite(t0) and math.isfinite(yaw) and 0.0 < horizon < math.inf):
-        return None
-    if (
-        type(rows) is not list
-        or len(rows) != 4
-        or {*map(type, rows), *map(type, vectors)} != {list}
-    ):
-        return None
-    cols = len(rows[0])
-    position, velocity, shape_point, goal_point = vectors
-    if not (
-        _MIN_COLS <= cols <= _MAX_COLS
-        and len(rows[1]) == cols
-        and len(rows[2]) == cols
-        and len(rows[3]) == cols
-        and len(position) == 3
-        and len(velocity) == 3
-        and len(shape_point) == 4
-        and len(goal_point) == 4
-    ):
-        return None
-    values = [*rows[0], *rows[1], *rows[2], *rows[3], *position, *velocity]
-    values += shape_point
-    values += goal_point
-    if not _all_floats(values):
-        return None
-    flat = _finite_array(values)
-    if flat is None:
-        return None
-    n = 4 * cols
-    return _checked(
-        PlanMessage,
-        robot_id=robot_id,
-        seq=seq,
-        t0=t0,
-        horizon=horizon,
-        coefficients=flat[:n].reshape(4, cols),
-        position=flat[n : n + 3],
-        velocity=flat[n + 3 : n + 6],
-        yaw=yaw,
-        slot=slot,
-        shape_point=flat[n + 6 : n + 10],
-        goal_point=flat[n + 10 : n + 14],
-        role=role,
-        trade_phase=phase,
-        trade_partner=partner,
-        trade_epoch=epoch,
-        trade_give=give,
-        trade_take=take,
-        hold=hold,
-        mission=mission,
-    )
 
 
 _mocap_fields = itemgetter("robot_id", "seq", "time", "position", "attitude", "frame")
@@ -1096,11 +1166,14 @@ def _command_fast(d: dict[str, Any], key_id: int | None) -> CommandMessage | Non
 
 
 _FAST: Final[dict[str, Callable[[dict[str, Any], int | None], Any]]] = {
-    "plan": _plan_fast,
     "mocap": _mocap_fast,
     "command": _command_fast,
 }
 """The fast path of each message type that has one (see above)."""
+_TYPED: Final[dict[str, Callable[[bytes, int | None], Any]]] = {"plan": _typed_plan}
+"""The message types decoded by msgspec from their bytes (see above)."""
+_TYPED_CHECK: Final[dict[str, Callable[[bytes, int | None], Any]]] = {"plan": _typed_plan_fields}
+"""Their checks alone, without building the message (what :func:`encode` needs)."""
 
 
 _M = TypeVar("_M")
@@ -1164,12 +1237,29 @@ def encode(msg: Message) -> bytes:
     """
     kind = _type_name(msg)
     body = _to_dict(msg)
-    # Round through the decoder's checks: a message we would drop is never sent.
-    fast = _FAST.get(kind)
-    if fast is None or fast(body, None) is None:
-        _FROM[kind](body, None)
     envelope = {"v": VERSION, "t": kind, **body}
-    payload: bytes = msgpack.packb(envelope, use_bin_type=True)
+    typed = _TYPED_CHECK.get(kind)
+    if typed is not None:
+        # Packed first, then read back by the typed decoder: a message we would drop is
+        # never sent, and the field-by-field decoder names the reason of one we would.
+        try:
+            payload: bytes = _ENCODER.encode(envelope)
+        except TypeError:
+            payload = b""  # a value msgpack has no form for: the checks below name it
+        if typed(payload, None) is not None:
+            if len(payload) > MAX_PAYLOAD_BYTES[kind]:
+                raise InvalidMessage(
+                    "too_large", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES[kind]}"
+                )
+            return payload
+        _FROM[kind](body, None)
+        payload = msgpack.packb(envelope, use_bin_type=True)
+    else:
+        # Round through the decoder's checks: a message we would drop is never sent.
+        fast = _FAST.get(kind)
+        if fast is None or fast(body, None) is None:
+            _FROM[kind](body, None)
+        payload = msgpack.packb(envelope, use_bin_type=True)
     if len(payload) > MAX_PAYLOAD_BYTES[kind]:
         raise InvalidMessage("too_large", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES[kind]}")
     return payload
@@ -1250,6 +1340,15 @@ def encode_mocap_frame(
 
 
 def _decode(payload: bytes, kind: str, key_id: int | None) -> Any:
+    typed = _TYPED.get(kind)
+    if (
+        typed is not None
+        and isinstance(payload, bytes | bytearray | memoryview)
+        and len(payload) <= MAX_PAYLOAD_BYTES[kind]
+    ):
+        message = typed(payload, key_id)
+        if message is not None:
+            return message
     body = _unpack(payload, kind)
     fast = _FAST.get(kind)
     if fast is not None:

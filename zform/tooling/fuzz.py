@@ -513,14 +513,15 @@ def missing_field(rng: Generator, kind: str, key_id: int) -> Malformed:
 def _wrong_type_value(rng: Generator, ftype: str, doc_value: Any) -> Any:
     if ftype == _INT:
         return _pick(rng, ("7", 1.5, True, [1], None))
+    # A msgpack int is a valid real (messages: many encoders write whole numbers as ints).
     if ftype == _FLOAT:
-        return _pick(rng, ("x", 1, False, [1.0], None))
+        return _pick(rng, ("x", False, [1.0], None))
     if ftype == _VECTOR:
         n = len(doc_value)
-        return _pick(rng, ("abc", 1.0, None, [1] * n, ["x"] * n, [True] * n, {"a": 1.0}))
+        return _pick(rng, ("abc", 1.0, None, ["x"] * n, [True] * n, {"a": 1.0}))
     if ftype == _MATRIX:
         cols = len(doc_value[0])
-        return _pick(rng, ("abc", 1.0, [[0] * cols] * 4, ["row"] * 4, [[None] * cols] * 4))
+        return _pick(rng, ("abc", 1.0, [[False] * cols] * 4, ["row"] * 4, [[None] * cols] * 4))
     if ftype == _CHOICE:
         return _pick(rng, (3, None, ["leader"], 1.0))
     if ftype == _BOOL:
@@ -530,12 +531,12 @@ def _wrong_type_value(rng: Generator, ftype: str, doc_value: Any) -> Any:
     if ftype == _TEXT:
         return _pick(rng, (1, 1.0, None, ["a"], True, b"ab"))
     if ftype == _PARAMS:
-        return _pick(rng, ("spacing=1", 1, [1.0], None, {"spacing": 1}, {"spacing": "1"}))
+        return _pick(rng, ("spacing=1", 1, [1.0], None, {"spacing": True}, {"spacing": "1"}))
     raise AssertionError(ftype)
 
 
 def wrong_type(rng: Generator, kind: str, key_id: int) -> Malformed:
-    """One field of the wrong msgpack type (int for float, bool for int, str for array...)."""
+    """One field of the wrong msgpack type (bool for float or int, str for array...)."""
     doc = valid_map(kind, key_id)
     name = _pick(rng, FIELDS[kind])
     doc[name] = _wrong_type_value(rng, FIELDS[kind][name], doc[name])
