@@ -586,7 +586,7 @@ def trade_step(
 
     # Partner's fields, gathered per row (index clipped; masked by has_p).
     has_p = state.partner >= 0
-    p = np.clip(state.partner, 0, k_count - 1)
+    p = np.minimum(np.maximum(state.partner, 0), k_count - 1)
     p_valid = valid[rows, p] & has_p
     p_alive = alive[rows, p] & has_p
     p_phase = view.phase[rows, p]
@@ -681,7 +681,7 @@ def slot_tokens(state: TradeState, live: ArrayLike) -> IntArray:
     n = state.slot.shape[0]
     tok = np.where(alive, state.slot, -1)
     acc = alive & (state.phase == ACCEPTING)
-    m = np.clip(state.partner, 0, n - 1)
+    m = np.minimum(np.maximum(state.partner, 0), n - 1)
     m_committed = (
         (state.phase[m] == COMMITTED)
         & (state.epoch[m] == state.epoch)

@@ -202,7 +202,9 @@ def leader_floor_for_age(
 
     ``max(base, 1 - FOLLOWER_WEIGHT_BOUND[d])``, with the last entry beyond the table.
     """
-    d = np.clip(np.asarray(extra_periods, dtype=np.int64), 0, len(FOLLOWER_WEIGHT_BOUND) - 1)
+    d = np.minimum(
+        np.maximum(np.asarray(extra_periods, dtype=np.int64), 0), len(FOLLOWER_WEIGHT_BOUND) - 1
+    )
     return np.maximum(base, 1.0 - np.asarray(FOLLOWER_WEIGHT_BOUND)[d])
 
 

@@ -530,12 +530,12 @@ def progress_derivatives(kind: Progress, u: ArrayLike, count: int) -> NDArray[np
     out = np.zeros((count, *tt.shape))
     inside = (tt >= 0.0) & (tt <= 1.0)
     if kind is Progress.LINEAR:
-        out[0] = np.clip(tt, 0.0, 1.0)
+        out[0] = np.minimum(np.maximum(tt, 0.0), 1.0)
         if count > 1:
             out[1] = np.where(inside, 1.0, 0.0)
         return out
-    uc = np.clip(tt, 0.0, 1.0)
-    piece = np.clip(np.searchsorted(_SNAP_BREAKS, uc, side="right") - 1, 0, 3)
+    uc = np.minimum(np.maximum(tt, 0.0), 1.0)
+    piece = np.minimum(np.maximum(np.searchsorted(_SNAP_BREAKS, uc, side="right") - 1, 0), 3)
     h = uc - _SNAP_BREAKS[piece]
     data = _SNAP_DATA[piece]  # (..., 5)
     powers = [np.ones_like(h)]
@@ -600,7 +600,7 @@ def progress(
         raise InvalidParameter(f"t_s2 must be finite and > t_s1, got t_s1={t_s1}, t_s2={t_s2}")
     tt = np.asarray(t, dtype=np.float64)
     span = t2 - t1
-    u = np.clip((tt - t1) / span, 0.0, 1.0)
+    u = np.minimum(np.maximum((tt - t1) / span, 0.0), 1.0)
     inside = (tt >= t1) & (tt <= t2)
     if kind is Progress.LINEAR:
         if derivative == 0:
@@ -608,7 +608,7 @@ def progress(
         value = np.full(tt.shape, 1.0 / span if derivative == 1 else 0.0)
         return np.where(inside, value, 0.0)
     # CONSTANT_SNAP: Taylor expansion from the start of the piece containing u
-    piece = np.clip(np.searchsorted(_SNAP_BREAKS, u, side="right") - 1, 0, 3)
+    piece = np.minimum(np.maximum(np.searchsorted(_SNAP_BREAKS, u, side="right") - 1, 0), 3)
     h = u - _SNAP_BREAKS[piece]
     data = _SNAP_DATA[piece]  # (..., 5)
     out = np.zeros(tt.shape)

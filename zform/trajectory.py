@@ -347,8 +347,8 @@ def _evaluate_pieces(
     tt = np.asarray(t, dtype=np.float64)
     if tt.ndim == 0:
         return _evaluate_piece_at(knots, coefficients, float(tt), d)
-    seg = np.clip(np.searchsorted(knots, tt, side="right") - 1, 0, knots.size - 2)
-    local = np.clip(tt, knots[0], knots[-1]) - knots[seg]
+    seg = np.minimum(np.maximum(np.searchsorted(knots, tt, side="right") - 1, 0), knots.size - 2)
+    local = np.minimum(np.maximum(tt, knots[0]), knots[-1]) - knots[seg]
     coef = coefficients[seg]  # (..., 4, p+1)
     size = coef.shape[-1]
     out = np.zeros((*tt.shape, _AXES))

@@ -180,11 +180,15 @@ class ShapeSchedule:
 
         A slot number means nothing without its shape: a message sent before a change's
         start names the slots of the shape before it (a trade, an ownership check)."""
-        out = np.asarray(slot, dtype=np.int64).copy()
-        since = np.broadcast_to(np.asarray(since), out.shape)
-        until = np.broadcast_to(np.asarray(until), out.shape)
+        since = np.asarray(since)
+        until = np.asarray(until)
         if not np.any(since < until):
-            return out  # no change started in between (nearly every message heard)
+            # No change started in between (nearly every message heard): decided before
+            # broadcasting, which only repeats the same comparisons.
+            return np.array(slot, dtype=np.int64)
+        out = np.asarray(slot, dtype=np.int64).copy()
+        since = np.broadcast_to(since, out.shape)
+        until = np.broadcast_to(until, out.shape)
         for k in range(1, self.offsets.shape[0]):
             step = (since < k) & (k <= until) & (out >= 0)
             if np.any(step):
@@ -252,8 +256,8 @@ class ShapeSchedule:
         self, index: NDArray[np.int64], slot: NDArray[np.int64], hold: FloatArray
     ) -> FloatArray:
         """Goal points offsets[index, slot] (..., 4); ``hold`` where slot < 0 (in transit)."""
-        idx = np.clip(index, 0, self.offsets.shape[0] - 1)
-        g = self.offsets[idx, np.clip(slot, 0, self.slots - 1)]
+        idx = np.minimum(np.maximum(index, 0), self.offsets.shape[0] - 1)
+        g = self.offsets[idx, np.minimum(np.maximum(slot, 0), self.slots - 1)]
         return np.where((slot >= 0)[..., None], g, hold)
 
     def advance(
@@ -272,8 +276,8 @@ class ShapeSchedule:
         that moves a broadcast point on agrees with the robot that moved it.
         """
         idx = self.active(t_to)
-        b_from = self.b(idx, t_from)
-        b_to = self.b(idx, t_to)
+        # b at both times in one evaluation (the same values as one call each).
+        b_from, b_to = self.b(idx, np.stack(np.broadcast_arrays(t_from, t_to)))
         denom = 1.0 - b_from
         gap = np.linalg.norm((goal - q)[..., :3], axis=-1)
         step = TAIL_SPEED_MPS * np.maximum(np.asarray(t_to) - np.asarray(t_from), 0.0)
@@ -400,7 +404,7 @@ class ShapeSchedule:
         nxt = idx + 1
         has_next = nxt < self.offsets.shape[0]
         nxt_c = np.minimum(nxt, self.offsets.shape[0] - 1)
-        mapped = self.slot_maps[nxt_c, np.clip(slot, 0, self.slots - 1)]
+        mapped = self.slot_maps[nxt_c, np.minimum(np.maximum(slot, 0), self.slots - 1)]
         g2 = self.offsets[nxt_c, mapped]
         ok = has_next & (slot >= 0)
         return np.where(ok[..., None], g2, goal)
@@ -452,4 +456,3 @@ def window_polynomial(traj: Trajectory, t: float, horizon: float, order: int) ->
         return None  # the horizon meets a knot: g is not one polynomial over it
     out[:, :size] = poly.shift(coefficients[k], t - float(knots[k]))
     return out
-

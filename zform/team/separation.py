@@ -242,7 +242,7 @@ def _project(
             new = np.maximum(0.0, lam[:, j] + np.where(np.isfinite(gap), gap, -np.inf))
             u = u + (new - lam[:, j])[:, None] * nj
             lam[:, j] = new
-        u = np.clip(u, lo, hi)
+        u = np.minimum(np.maximum(u, lo), hi)
     norm = np.sqrt(np.einsum("ri,ri->r", u, u))
     scale = np.minimum(1.0, limit / np.maximum(norm, 1e-12))
     return u * scale[:, None]
@@ -263,7 +263,7 @@ class SeparationLayer:
         h = self.solver.horizon / count
         self._steps = np.arange(count, dtype=np.float64) * h
         nodes = self.solver.nodes
-        step = np.clip((nodes / h).astype(np.intp), 0, count - 1)
+        step = np.minimum(np.maximum((nodes / h).astype(np.intp), 0), count - 1)
         self._node_step = step
         self._node_offset = nodes - self._steps[step]
         # New plans at age 0 on the layer's steps: the same basis at every replan, (1, S, n),
