@@ -38,7 +38,8 @@ def test_every_part_is_timed_at_the_agents_rates(budget: tuple[dict, float]) -> 
     assert result["drops"] == 0
     assert result["plans_received"] >= 3.9 * result["plans_sent"] * 0.95
     assert result["plan_bytes"] > 500  # a real order-10 plan of the flight
-    for codec in ("plan_decode_loop_us", "plan_encode_loop_us", "pose_decode_loop_us"):
+    codecs = ("plan_decode_loop_us", "plan_encode_loop_us", "pose_decode_loop_us")
+    for codec in (*codecs, "plan_msgpack_unpack_loop_us", "plan_msgpack_pack_loop_us"):
         assert 0.0 < result[codec] < rows["replan"]["us_p50"]
     # Only robot 1 hosts the group reference: its own calls are timed apart.
     assert result["virtual_leader_host_us_p50"] > rows["virtual-leader host"]["us_p50"]

@@ -34,6 +34,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Any
 
+import msgpack
 import numpy as np
 
 from zform.runtime import agent_process, keys
@@ -225,9 +226,14 @@ def _codec_timings(agent: AgentProcess, plan: bytes) -> dict[str, float]:
     message = decode_plan(plan, agent.robot_id)
     position, attitude = _pose(agent, 1.0)
     pose = encode_mocap(agent.robot_id, 1, 1.0, position, attitude, 1)
+    # The same-run baseline: msgpack's own unpack and pack of that plan, to a dict and back,
+    # with no check and no array: what any msgpack codec in Python costs at least.
+    body = msgpack.unpackb(plan)
     return {
         "plan_bytes": len(plan),
         "plan_decode_loop_us": _loop_us(lambda: decode_plan(plan, agent.robot_id)),
         "plan_encode_loop_us": _loop_us(lambda: encode(message)),
+        "plan_msgpack_unpack_loop_us": _loop_us(lambda: msgpack.unpackb(plan)),
+        "plan_msgpack_pack_loop_us": _loop_us(lambda: msgpack.packb(body)),
         "pose_decode_loop_us": _loop_us(lambda: decode_mocap(pose, agent.robot_id)),
     }

@@ -409,9 +409,10 @@ DESCRIPTIONS = {
     "in_flight_minus_floor_minus_parts_ms_per_s is what neither explains (contention, the GIL, "
     "cache and the codecs' share of the floor's own work). *_loop_us: the codecs on a plan "
     "of that flight and on a pose, each alone in a hot loop (their floor; the rows time them in "
-    "place). Targets (the lean-agent issue): plan decode and encode <= 8 us, a "
-    "replan p50 <= 100 us and p99 <= 150 us, the virtual-leader host's extra <= 50 us, an agent "
-    "<= 80 ms/s in flight.",
+    "place); plan_msgpack_*_loop_us, the same-run baseline: msgpack's own unpack and pack of "
+    "that plan to a dict and back, with no check and no array. Targets (the lean-agent "
+    "issue): plan decode and encode <= 8 us, a replan p50 <= 100 us and p99 <= 150 us, the "
+    "virtual-leader host's extra <= 50 us, an agent <= 80 ms/s in flight.",
     "floor": "The transport floor (zform.tooling.floor): a world and N agents as separate "
     "processes on loopback, peered as `zform up` peers them, exchanging the team's messages at "
     "the paper's rates (a pose per robot at 150 Hz, a command per robot at 50 Hz, a plan per "
