@@ -578,6 +578,12 @@ def test_encode_refuses_what_decode_would_reject() -> None:
         with pytest.raises(InvalidMessage) as info:
             m.encode(m.PlanMessage(**fields))
         assert info.value.reason == reason
+    for kwargs, reason in (({"seq": 2**70}, "bad_value"), ({"slot": np.int64(1)}, "bad_type")):
+        # Values msgpack has no form for are named by the checks, not by the packer.
+        fields = {name: getattr(good, name) for name in good.__dataclass_fields__} | kwargs
+        with pytest.raises(InvalidMessage) as info:
+            m.encode(m.PlanMessage(**fields))
+        assert info.value.reason == reason, kwargs
     with pytest.raises(InvalidMessage) as shape:
         m.MocapMessage(1, 0, 0.0, np.zeros(2), np.array([1.0, 0, 0, 0]), 0)
     assert shape.value.reason == "bad_shape"

@@ -1244,7 +1244,7 @@ def encode(msg: Message) -> bytes:
         # never sent, and the field-by-field decoder names the reason of one we would.
         try:
             payload: bytes = _ENCODER.encode(envelope)
-        except TypeError:
+        except (TypeError, OverflowError):
             payload = b""  # a value msgpack has no form for: the checks below name it
         if typed(payload, None) is not None:
             if len(payload) > MAX_PAYLOAD_BYTES[kind]:
