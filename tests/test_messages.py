@@ -687,18 +687,15 @@ def test_fuzz_only_invalid_message_escapes() -> None:
 
 
 def _fast(kind: str, body: dict[str, Any], key_id: int | None) -> Any:
-    """The fast path's answer for a body: the plan's typed decoder reads its bytes."""
-    if kind in m._TYPED:
-        return m._TYPED[kind](_pack(body), key_id)
-    return m._FAST[kind](body, key_id)
+    """The typed decoder's answer for a body (it reads the body's bytes)."""
+    return m._TYPED[kind](_pack(body), key_id)
 
 
 def test_the_fast_paths_accept_only_what_the_checked_decoders_accept() -> None:
-    """A plan is decoded by msgspec against its field table's types (messages._TYPED), a pose
-    or command checked in a few passes (messages._FAST), and only otherwise field by field:
-    on the fuzz corpus above (mutated values, missing and swapped fields), whatever the fast
-    path returns is what the checked decoder returns, and it never accepts a body that the
-    checked decoder refuses."""
+    """A plan, pose or command is decoded by msgspec against its field table's types
+    (messages._TYPED), and only otherwise field by field: on the fuzz corpus above (mutated
+    values, missing and swapped fields), whatever the typed decoder returns is what the
+    checked decoder returns, and it never accepts a body that the checked decoder refuses."""
     rng = random.Random(FUZZ_SEED + 1)
     bases = {"plan": _plan_dict(), "mocap": _mocap_dict(), "command": _command_dict()}
     taken = refused = 0

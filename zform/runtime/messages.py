@@ -50,7 +50,6 @@ from array import array as pyarray
 from collections.abc import Callable, Container, Mapping
 from dataclasses import dataclass, field
 from itertools import pairwise, repeat
-from operator import itemgetter
 from typing import Annotated, Any, Final, Literal, TypeVar
 
 import msgpack
@@ -575,6 +574,27 @@ class CommandMessage:
         _freeze(self, "angular_velocity", (3,))
 
 
+MOCAP_FIELDS: Final[dict[str, tuple[Callable[..., Any], tuple[Any, ...]]]] = {
+    "robot_id": (_int, (0, MAX_ROBOT_ID)),
+    "seq": (_int, (0,)),
+    "time": (_float, ()),
+    "position": (_vector, (3,)),
+    "attitude": (_unit_quaternion, ()),
+    "frame": (_int, (0,)),
+}
+"""The pose's field list, as :data:`PLAN_FIELDS` is the plan's."""
+COMMAND_FIELDS: Final[dict[str, tuple[Callable[..., Any], tuple[Any, ...]]]] = {
+    "robot_id": (_int, (0, MAX_ROBOT_ID)),
+    "seq": (_int, (0,)),
+    "time": (_float, ()),
+    "thrust_n": (_float, (0.0, MAX_THRUST_N)),
+    "attitude": (_unit_quaternion, ()),
+    "angular_velocity": (_vector, (3,)),
+    "frame": (_int, (-1,)),
+}
+"""The command's field list, as :data:`PLAN_FIELDS` is the plan's."""
+
+
 @dataclass(frozen=True)
 class WorldStatus:
     """The world's status.
@@ -803,33 +823,29 @@ def _check_horizon(m: PlanMessage) -> PlanMessage:
     return m
 
 
-def _mocap_from(d: Mapping[str, Any], key_id: int | None) -> MocapMessage:
+def _from_table(
+    cls: type[_M],
+    table: Mapping[str, tuple[Callable[..., Any], tuple[Any, ...]]],
+    d: Mapping[str, Any],
+    key_id: int | None,
+) -> _M:
+    """The message of a body checked field by field in ``table``'s order, the sender first
+    (a message on another robot's key is refused as such)."""
     robot_id = _int(d, "robot_id", 0, MAX_ROBOT_ID)
     _check_sender(robot_id, key_id)
-    return _checked(
-        MocapMessage,
-        robot_id=robot_id,
-        seq=_int(d, "seq", 0),
-        time=_float(d, "time"),
-        position=_vector(d, "position", 3),
-        attitude=_unit_quaternion(d, "attitude"),
-        frame=_int(d, "frame", 0),
-    )
+    fields: dict[str, Any] = {"robot_id": robot_id}
+    for name, (check, arguments) in table.items():
+        if name != "robot_id":
+            fields[name] = check(d, name, *arguments)
+    return _checked(cls, **fields)
+
+
+def _mocap_from(d: Mapping[str, Any], key_id: int | None) -> MocapMessage:
+    return _from_table(MocapMessage, MOCAP_FIELDS, d, key_id)
 
 
 def _command_from(d: Mapping[str, Any], key_id: int | None) -> CommandMessage:
-    robot_id = _int(d, "robot_id", 0, MAX_ROBOT_ID)
-    _check_sender(robot_id, key_id)
-    return _checked(
-        CommandMessage,
-        robot_id=robot_id,
-        seq=_int(d, "seq", 0),
-        time=_float(d, "time"),
-        thrust_n=_float(d, "thrust_n", 0.0, MAX_THRUST_N),
-        attitude=_unit_quaternion(d, "attitude"),
-        angular_velocity=_vector(d, "angular_velocity", 3),
-        frame=_int(d, "frame", -1),
-    )
+    return _from_table(CommandMessage, COMMAND_FIELDS, d, key_id)
 
 
 def _status_from(d: Mapping[str, Any], key_id: int | None) -> WorldStatus:
@@ -907,13 +923,11 @@ def _mocap_frame_from(d: Mapping[str, Any], key_id: int | None) -> MocapFrameMes
 # ----------------------------------------------------------------------------- fast paths
 # The decoders above check field by field, one call each, to name the reason a message is
 # refused. A valid plan, pose or command (nearly every message a robot hears, hundreds a
-# second) is checked here instead in a few C-level passes over all its fields at once: the
-# same conditions, never more lenient. Anything these do not accept as plainly valid (None)
-# goes through the field-by-field decoder, which then accepts it or names its reason.
-
-# The plan, the message every process hears most, is decoded by msgspec against a type
-# built from PLAN_FIELDS (:func:`_typed_plan`): one pass in C over the bytes that checks
-# every field's type, range and shape as the checked decoder does, without building a dict.
+# second) is decoded here instead by msgspec against a type built from its field table
+# (PLAN_FIELDS, MOCAP_FIELDS, COMMAND_FIELDS): one pass in C over the bytes that checks every
+# field's type, range and shape as the checked decoder does, without building a dict; never
+# more lenient. Anything this does not accept as plainly valid (None) goes through the
+# field-by-field decoder, which then accepts it or names its reason.
 
 _DOUBLE_MAX: Final = float(np.finfo(np.float64).max)
 _FiniteFloat = Annotated[float, msgspec.Meta(ge=-_DOUBLE_MAX, le=_DOUBLE_MAX)]
@@ -929,9 +943,11 @@ def _wire_type(check: Callable[..., Any], arguments: tuple[Any, ...]) -> Any:
         return Annotated[int, msgspec.Meta(ge=lo, le=hi)]
     if check is _float:
         lo = max(arguments[0], -_DOUBLE_MAX) if arguments else -_DOUBLE_MAX
-        return Annotated[float, msgspec.Meta(ge=lo, le=_DOUBLE_MAX)]
-    if check is _vector:
-        (length,) = arguments
+        hi = min(arguments[1], _DOUBLE_MAX) if len(arguments) > 1 else _DOUBLE_MAX
+        return Annotated[float, msgspec.Meta(ge=lo, le=hi)]
+    if check is _vector or check is _unit_quaternion:
+        # The unit norm of a quaternion is checked after decoding (_is_unit).
+        (length,) = arguments or (4,)
         return Annotated[list[_FiniteFloat], msgspec.Meta(min_length=length, max_length=length)]
     if check is _matrix:
         rows, min_cols, max_cols = arguments
@@ -943,23 +959,35 @@ def _wire_type(check: Callable[..., Any], arguments: tuple[Any, ...]) -> Any:
     raise TypeError(f"no wire type for {check.__name__}")
 
 
-_PlanWire = msgspec.defstruct(
-    "_PlanWire",
-    [
-        ("v", Literal[VERSION]),
-        ("t", Literal["plan"]),
-        *(
-            (name, _wire_type(check, arguments), _PLAN_OPTIONAL[name])
-            if name in _PLAN_OPTIONAL
-            else (name, _wire_type(check, arguments))
-            for name, (check, arguments) in PLAN_FIELDS.items()
-        ),
-    ],
-    # A field the type does not know goes to the checked decoder, which unpacks it under the
-    # unpacker's limits (msgspec would skip it unread).
-    forbid_unknown_fields=True,
-)
-_PLAN_DECODER: Final = msgspec.msgpack.Decoder(_PlanWire)
+def _wire_decoder(
+    kind: str,
+    table: Mapping[str, tuple[Callable[..., Any], tuple[Any, ...]]],
+    optional: Mapping[str, Any],
+) -> msgspec.msgpack.Decoder[Any]:
+    """msgspec's decoder of a ``kind`` payload whose body is ``table`` (fields in wire order,
+    ``optional`` ones with their default)."""
+    wire = msgspec.defstruct(
+        f"_{kind}_wire",
+        [
+            ("v", Literal[VERSION]),
+            ("t", Literal[kind]),
+            *(
+                (name, _wire_type(check, arguments), optional[name])
+                if name in optional
+                else (name, _wire_type(check, arguments))
+                for name, (check, arguments) in table.items()
+            ),
+        ],
+        # A field the type does not know goes to the checked decoder, which unpacks it under
+        # the unpacker's limits (msgspec would skip it unread).
+        forbid_unknown_fields=True,
+    )
+    return msgspec.msgpack.Decoder(wire)
+
+
+_PLAN_DECODER: Final = _wire_decoder("plan", PLAN_FIELDS, _PLAN_OPTIONAL)
+_MOCAP_DECODER: Final = _wire_decoder("mocap", MOCAP_FIELDS, {})
+_COMMAND_DECODER: Final = _wire_decoder("command", COMMAND_FIELDS, {})
 _ENCODER: Final = msgspec.msgpack.Encoder()
 _MAX_MAP_LEN: Final = 64
 """Most entries of a message's map (the unpacker's ``max_map_len``)."""
@@ -976,25 +1004,48 @@ def _map_len(payload: bytes | bytearray | memoryview) -> int | None:
     return None
 
 
-def _typed_plan_fields(payload: bytes | bytearray | memoryview, key_id: int | None) -> Any:
-    """The typed decoder's reading of a plainly valid plan payload (every check of
-    :data:`PLAN_FIELDS`, :func:`_unpack` and :func:`_check_horizon`), else None."""
+def _read(
+    decoder: msgspec.msgpack.Decoder[Any],
+    payload: bytes | bytearray | memoryview,
+    key_id: int | None,
+) -> Any:
+    """The typed decoder's reading of a payload (the checks of its field table and of
+    :func:`_unpack`, the sender against ``key_id``), else None."""
     entries = _map_len(payload)
     if entries is None or entries > _MAX_MAP_LEN:
         return None  # a map with repeated keys can be longer than the unpacker allows
     try:
-        w: Any = _PLAN_DECODER.decode(payload)
+        w: Any = decoder.decode(payload)
     except (msgspec.DecodeError, msgspec.ValidationError):
+        return None
+    if key_id is not None and w.robot_id != key_id:
+        return None
+    return w
+
+
+def _float_buffer(values: list[float]) -> Float64Array:
+    """One read-only array of a message's floats, on the immutable bytes array.array packs
+    them into in C (faster than np.array): the message's arrays are views of it."""
+    return np.frombuffer(pyarray("d", values).tobytes(), dtype=np.float64)
+
+
+def _is_unit(quaternion: list[float]) -> bool:
+    try:
+        _check_unit(quaternion, "attitude")
+    except InvalidMessage:
+        return False
+    return True
+
+
+def _typed_plan_fields(payload: bytes | bytearray | memoryview, key_id: int | None) -> Any:
+    """The typed decoder's reading of a plainly valid plan payload (every check of
+    :data:`PLAN_FIELDS`, :func:`_unpack` and :func:`_check_horizon`), else None."""
+    w = _read(_PLAN_DECODER, payload, key_id)
+    if w is None:
         return None
     rows = w.coefficients
     cols = len(rows[0])
-    if (
-        (key_id is not None and w.robot_id != key_id)
-        or not w.horizon > 0.0
-        or len(rows[1]) != cols
-        or len(rows[2]) != cols
-        or len(rows[3]) != cols
-    ):
+    if not w.horizon > 0.0 or len(rows[1]) != cols or len(rows[2]) != cols or len(rows[3]) != cols:
         return None
     return w
 
@@ -1007,15 +1058,9 @@ def _typed_plan(payload: bytes | bytearray | memoryview, key_id: int | None) -> 
         return None
     rows = w.coefficients
     cols = len(rows[0])
-    # One buffer for every array, the immutable bytes of the floats (array.array packs them
-    # in C, faster than np.array): the message's arrays are read-only views of it.
-    flat = np.frombuffer(
-        pyarray(
-            "d",
-            [*rows[0], *rows[1], *rows[2], *rows[3], *w.position, *w.velocity, *w.shape_point,
-             *w.goal_point],
-        ).tobytes(),
-        dtype=np.float64,
+    flat = _float_buffer(
+        [*rows[0], *rows[1], *rows[2], *rows[3], *w.position, *w.velocity, *w.shape_point,
+         *w.goal_point]
     )  # fmt: skip
     n = 4 * cols
     message = object.__new__(PlanMessage)
@@ -1053,126 +1098,72 @@ def _typed_plan(payload: bytes | bytearray | memoryview, key_id: int | None) -> 
 # decoder, which then accepts it or names its reason.
 
 
-def _all_floats(values: list[Any]) -> bool:
-    """True if every element is a float (bool and int are not), checked in C."""
-    return all(map(isinstance, values, repeat(float)))
+def _typed_mocap_fields(payload: bytes | bytearray | memoryview, key_id: int | None) -> Any:
+    """The typed decoder's reading of a plainly valid pose payload (:data:`MOCAP_FIELDS`),
+    else None."""
+    w = _read(_MOCAP_DECODER, payload, key_id)
+    return w if w is not None and _is_unit(w.attitude) else None
 
 
-def _finite_array(values: list[float]) -> Float64Array | None:
-    """The floats as a read-only array, or None unless their sum is finite.
-
-    A NaN or an infinity makes the sum NaN or infinite, so every message with one goes to
-    the checked decoder (as does one whose finite values overflow the sum: it then decides).
-    """
-    if not math.isfinite(sum(values)):
+def _typed_mocap(payload: bytes | bytearray | memoryview, key_id: int | None) -> Any:
+    """A plainly valid pose payload as a message, else None (see :func:`_typed_plan`)."""
+    w = _typed_mocap_fields(payload, key_id)
+    if w is None:
         return None
-    array = np.array(values, dtype=np.float64)
-    array.setflags(write=False)
-    return array
-
-
-def _with_unit_quaternion(values: list[Any], quaternion: list[Any]) -> Float64Array | None:
-    """``values`` (which contain ``quaternion``) as :func:`_finite_array` gives them, or None
-    unless they are all floats and ``quaternion`` is a unit quaternion."""
-    if not _all_floats(values):
-        return None
-    array = _finite_array(values)
-    if array is None:
-        return None
-    try:
-        _check_unit(quaternion, "attitude")
-    except InvalidMessage:
-        return None
-    return array
-
-
-_mocap_fields = itemgetter("robot_id", "seq", "time", "position", "attitude", "frame")
-
-
-def _mocap_fast(d: dict[str, Any], key_id: int | None) -> MocapMessage | None:
-    """A plainly valid pose body as a message (the checks of :func:`_mocap_from`), else None."""
-    try:
-        robot_id, seq, t, position, attitude, frame = _mocap_fields(d)
-    except KeyError:
-        return None
-    if {type(robot_id), type(seq), type(frame)} != {int} or type(t) is not float:
-        return None
-    if not (
-        0 <= robot_id <= MAX_ROBOT_ID
-        and (key_id is None or robot_id == key_id)
-        and 0 <= seq <= MAX_INT
-        and 0 <= frame <= MAX_INT
-        and math.isfinite(t)
-        and type(position) is list
-        and type(attitude) is list
-        and len(position) == 3
-        and len(attitude) == 4
-    ):
-        return None
-    array = _with_unit_quaternion(position + attitude, attitude)
-    if array is None:
-        return None
-    return _checked(
-        MocapMessage,
-        robot_id=robot_id,
-        seq=seq,
-        time=t,
-        position=array[:3],
-        attitude=array[3:],
-        frame=frame,
+    flat = _float_buffer([*w.position, *w.attitude])
+    message = object.__new__(MocapMessage)
+    message.__dict__.update(
+        {
+            "robot_id": w.robot_id,
+            "seq": w.seq,
+            "time": w.time,
+            "position": flat[:3],
+            "attitude": flat[3:],
+            "frame": w.frame,
+        }
     )
+    return message
 
 
-_command_fields = itemgetter(
-    "robot_id", "seq", "time", "thrust_n", "attitude", "angular_velocity", "frame"
-)
+def _typed_command_fields(payload: bytes | bytearray | memoryview, key_id: int | None) -> Any:
+    """The typed decoder's reading of a plainly valid command payload
+    (:data:`COMMAND_FIELDS`), else None."""
+    w = _read(_COMMAND_DECODER, payload, key_id)
+    return w if w is not None and _is_unit(w.attitude) else None
 
 
-def _command_fast(d: dict[str, Any], key_id: int | None) -> CommandMessage | None:
-    """A plainly valid command body as a message (the checks of :func:`_command_from`), else
-    None."""
-    try:
-        robot_id, seq, t, thrust, attitude, rates, frame = _command_fields(d)
-    except KeyError:
+def _typed_command(payload: bytes | bytearray | memoryview, key_id: int | None) -> Any:
+    """A plainly valid command payload as a message, else None (see :func:`_typed_plan`)."""
+    w = _typed_command_fields(payload, key_id)
+    if w is None:
         return None
-    if {type(robot_id), type(seq), type(frame)} != {int} or {type(t), type(thrust)} != {float}:
-        return None
-    if not (
-        0 <= robot_id <= MAX_ROBOT_ID
-        and (key_id is None or robot_id == key_id)
-        and 0 <= seq <= MAX_INT
-        and -1 <= frame <= MAX_INT
-        and math.isfinite(t)
-        and 0.0 <= thrust <= MAX_THRUST_N
-        and type(attitude) is list
-        and type(rates) is list
-        and len(attitude) == 4
-        and len(rates) == 3
-    ):
-        return None
-    array = _with_unit_quaternion(attitude + rates, attitude)
-    if array is None:
-        return None
-    return _checked(
-        CommandMessage,
-        robot_id=robot_id,
-        seq=seq,
-        time=t,
-        thrust_n=thrust,
-        attitude=array[:4],
-        angular_velocity=array[4:],
-        frame=frame,
+    flat = _float_buffer([*w.attitude, *w.angular_velocity])
+    message = object.__new__(CommandMessage)
+    message.__dict__.update(
+        {
+            "robot_id": w.robot_id,
+            "seq": w.seq,
+            "time": w.time,
+            "thrust_n": w.thrust_n,
+            "attitude": flat[:4],
+            "angular_velocity": flat[4:],
+            "frame": w.frame,
+        }
     )
+    return message
 
 
-_FAST: Final[dict[str, Callable[[dict[str, Any], int | None], Any]]] = {
-    "mocap": _mocap_fast,
-    "command": _command_fast,
+_TYPED: Final[dict[str, Callable[[bytes, int | None], Any]]] = {
+    "plan": _typed_plan,
+    "mocap": _typed_mocap,
+    "command": _typed_command,
 }
-"""The fast path of each message type that has one (see above)."""
-_TYPED: Final[dict[str, Callable[[bytes, int | None], Any]]] = {"plan": _typed_plan}
 """The message types decoded by msgspec from their bytes (see above)."""
-_TYPED_CHECK: Final[dict[str, Callable[[bytes, int | None], Any]]] = {"plan": _typed_plan_fields}
+_TYPED_CHECK: Final[dict[str, Callable[[bytes, int | None], Any]]] = {
+    "plan": _typed_plan_fields,
+    "mocap": _typed_mocap_fields,
+    "command": _typed_command_fields,
+}
 """Their checks alone, without building the message (what :func:`encode` needs)."""
 
 
@@ -1256,9 +1247,7 @@ def encode(msg: Message) -> bytes:
         payload = msgpack.packb(envelope, use_bin_type=True)
     else:
         # Round through the decoder's checks: a message we would drop is never sent.
-        fast = _FAST.get(kind)
-        if fast is None or fast(body, None) is None:
-            _FROM[kind](body, None)
+        _FROM[kind](body, None)
         payload = msgpack.packb(envelope, use_bin_type=True)
     if len(payload) > MAX_PAYLOAD_BYTES[kind]:
         raise InvalidMessage("too_large", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES[kind]}")
@@ -1289,13 +1278,15 @@ def encode_mocap(
         "attitude": attitude,
         "frame": frame,
     }
-    _int(body, "robot_id", 0, MAX_ROBOT_ID)
-    _int(body, "seq", 0)
-    _float(body, "time")
-    _finite_floats(position, "position", 3)
-    _check_unit(_finite_floats(attitude, "attitude", 4), "attitude")
-    _int(body, "frame", 0)
-    payload: bytes = msgpack.packb({"v": VERSION, "t": "mocap", **body}, use_bin_type=True)
+    envelope = {"v": VERSION, "t": "mocap", **body}
+    try:
+        payload: bytes = _ENCODER.encode(envelope)
+    except (TypeError, OverflowError):
+        payload = b""  # a value msgpack has no form for: the checks below name it
+    if _typed_mocap_fields(payload, None) is None:
+        # Read back by the typed decoder as a receiver would: the field checks name the reason.
+        _mocap_from(body, None)
+        payload = msgpack.packb(envelope, use_bin_type=True)
     if len(payload) > MAX_PAYLOAD_BYTES["mocap"]:
         raise InvalidMessage("too_large", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES['mocap']}")
     return payload
@@ -1349,13 +1340,7 @@ def _decode(payload: bytes, kind: str, key_id: int | None) -> Any:
         message = typed(payload, key_id)
         if message is not None:
             return message
-    body = _unpack(payload, kind)
-    fast = _FAST.get(kind)
-    if fast is not None:
-        message = fast(body, key_id)
-        if message is not None:
-            return message
-    return _FROM[kind](body, key_id)
+    return _FROM[kind](_unpack(payload, kind), key_id)
 
 
 def decode_plan(payload: bytes, key_id: int | None) -> PlanMessage:
