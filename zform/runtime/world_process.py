@@ -181,6 +181,9 @@ class WorldProcess:
         )
         self.stats = WorldStats()
         self._lock = threading.Lock()
+        # Signalled (under _lock) when an ack arrives or an agent leaves: what a lockstep
+        # frame waits for (_wait_acks), without polling.
+        self._acks_changed = threading.Condition(self._lock)
         self._commands: dict[int, CommandMessage] = {}
         self._applied_seq: dict[int, int] = {}
         self._plans: dict[int, PlanMessage] = {}
@@ -355,6 +358,7 @@ class WorldProcess:
         if msg is not None and self._ack_filter.accept(rid, msg.frame):
             with self._lock:
                 self._acks[rid] = max(self._acks.get(rid, -1), msg.frame)
+                self._acks_changed.notify_all()
 
     def _on_presence(self, key: str, present: bool) -> None:
         try:
@@ -391,6 +395,7 @@ class WorldProcess:
                 self.scenario.leader == "virtual" and rid in self._hosts_before()
             )
             self._alive.discard(rid)
+            self._acks_changed.notify_all()  # a frame no longer waits for it
             self.stats.failovers.append(
                 FailoverWatch(
                     dead_id=rid,
@@ -527,16 +532,15 @@ class WorldProcess:
         return doc
 
     def _wait_acks(self, frame: int) -> None:
+        """Until every live agent has answered ``frame``, or the lockstep timeout."""
         deadline = time.monotonic() + self.lockstep_timeout_s
-        while True:
-            with self._lock:
-                live = set(self._alive)
-                if all(self._acks.get(r, -1) >= frame for r in live):
+        with self._acks_changed:
+            while not all(self._acks.get(r, -1) >= frame for r in self._alive):
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0:
+                    self.stats.lockstep_timeouts += 1
                     return
-            if time.monotonic() > deadline:
-                self.stats.lockstep_timeouts += 1
-                return
-            time.sleep(0.0002)
+                self._acks_changed.wait(remaining)
 
     def _apply_commands(self) -> None:
         for key, payload, arrived in self._command_inbox.drain_stamped():
