@@ -1091,13 +1091,6 @@ def _typed_plan(payload: bytes | bytearray | memoryview, key_id: int | None) -> 
     return message
 
 
-# The decoders above check field by field, one call each, to name the reason a message is
-# refused. A valid pose or command (hundreds a second) is checked here instead in a few
-# C-level passes over all its fields at once: the same conditions, never more lenient.
-# Anything these do not accept as plainly valid (None) goes through the field-by-field
-# decoder, which then accepts it or names its reason.
-
-
 def _typed_mocap_fields(payload: bytes | bytearray | memoryview, key_id: int | None) -> Any:
     """The typed decoder's reading of a plainly valid pose payload (:data:`MOCAP_FIELDS`),
     else None."""
@@ -1227,26 +1220,23 @@ def encode(msg: Message) -> bytes:
         If ``msg`` is not a zform message.
     """
     kind = _type_name(msg)
-    body = _to_dict(msg)
+    return _pack_checked(kind, _to_dict(msg))
+
+
+def _pack_checked(kind: str, body: dict[str, Any]) -> bytes:
+    """A message body packed, after the checks its decoder would run: a message we would drop
+    is never sent. A type that msgspec reads is packed first and read back by its typed
+    decoder; whatever that refuses, and every other type, goes through the field-by-field
+    decoder, which names the reason."""
     envelope = {"v": VERSION, "t": kind, **body}
     typed = _TYPED_CHECK.get(kind)
+    payload = b""
     if typed is not None:
-        # Packed first, then read back by the typed decoder: a message we would drop is
-        # never sent, and the field-by-field decoder names the reason of one we would.
         try:
-            payload: bytes = _ENCODER.encode(envelope)
+            payload = _ENCODER.encode(envelope)
         except (TypeError, OverflowError):
             payload = b""  # a value msgpack has no form for: the checks below name it
-        if typed(payload, None) is not None:
-            if len(payload) > MAX_PAYLOAD_BYTES[kind]:
-                raise InvalidMessage(
-                    "too_large", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES[kind]}"
-                )
-            return payload
-        _FROM[kind](body, None)
-        payload = msgpack.packb(envelope, use_bin_type=True)
-    else:
-        # Round through the decoder's checks: a message we would drop is never sent.
+    if typed is None or typed(payload, None) is None:
         _FROM[kind](body, None)
         payload = msgpack.packb(envelope, use_bin_type=True)
     if len(payload) > MAX_PAYLOAD_BYTES[kind]:
@@ -1260,9 +1250,9 @@ def encode_mocap(
     """``encode(MocapMessage(...))`` without building the message: the same checks, the same
     bytes.
 
-    Why: the world encodes one pose per robot per frame (150 Hz each); building the frozen
-    dataclass and running the decoder's checks on it cost about 16 µs a pose, most of the
-    world's messaging time. ``position`` and ``attitude`` are lists of floats (``tolist()``).
+    Why: the world encodes one pose per robot per frame (150 Hz each), and a frozen dataclass
+    per pose would cost more than packing and checking it. ``position`` and ``attitude`` are
+    lists of floats (``tolist()``).
 
     Raises
     ------
@@ -1278,18 +1268,7 @@ def encode_mocap(
         "attitude": attitude,
         "frame": frame,
     }
-    envelope = {"v": VERSION, "t": "mocap", **body}
-    try:
-        payload: bytes = _ENCODER.encode(envelope)
-    except (TypeError, OverflowError):
-        payload = b""  # a value msgpack has no form for: the checks below name it
-    if _typed_mocap_fields(payload, None) is None:
-        # Read back by the typed decoder as a receiver would: the field checks name the reason.
-        _mocap_from(body, None)
-        payload = msgpack.packb(envelope, use_bin_type=True)
-    if len(payload) > MAX_PAYLOAD_BYTES["mocap"]:
-        raise InvalidMessage("too_large", f"{len(payload)} bytes > {MAX_PAYLOAD_BYTES['mocap']}")
-    return payload
+    return _pack_checked("mocap", body)
 
 
 def encode_mocap_frame(
