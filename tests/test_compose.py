@@ -101,6 +101,26 @@ def run(
     return proc
 
 
+PAUSE_ATTEMPTS = 5
+"""Tries at freezing a container: the cgroup freezer can give up on a loaded host ("unable to
+freeze") and succeed a moment later."""
+
+
+def pause(container_id: str) -> float:
+    """``docker pause`` the container; the wall time of the attempt that froze it."""
+    for attempt in range(PAUSE_ATTEMPTS):
+        began = time.time()
+        proc = run(["docker", "pause", container_id], timeout=DOCKER_TIMEOUT_S, check=False)
+        if proc.returncode == 0:
+            return began
+        if "unable to freeze" not in proc.stderr or attempt == PAUSE_ATTEMPTS - 1:
+            raise RuntimeError(
+                f"docker pause {container_id} exited {proc.returncode}\n{proc.stderr}"
+            )
+        time.sleep(0.1)
+    raise AssertionError("unreachable")
+
+
 def wait_until(predicate: Callable[[], bool], *, timeout: float, what: str) -> None:
     """Poll ``predicate`` every POLL_S until it is true; raise TimeoutError naming ``what``."""
     deadline = time.monotonic() + timeout
@@ -337,8 +357,7 @@ def test_swarm_survives_kill_pause_disconnect(compose_project: ComposeProject) -
 
     at(PAUSE_AT_S)
     paused = project.container_id(PAUSED_SERVICE)
-    pause_wall = time.time()
-    run(["docker", "pause", paused], timeout=DOCKER_TIMEOUT_S)
+    pause_wall = pause(paused)
     at(PAUSE_AT_S + PAUSE_FOR_S)
     run(["docker", "unpause", paused], timeout=DOCKER_TIMEOUT_S)
 
