@@ -151,6 +151,15 @@ def test_sigstop_peer_declared_dead_within_lease(tmp_path: Path) -> None:
     # The stopped robot's vehicle fails safe and lands; the others keep flying.
     assert 3 in rt.landed
     assert report.summary.collisions == 0
+    # The world saw it go, in order: hover after the command timeout, descent, landing; and
+    # no other vehicle's failsafe ever came on.
+    events = [(e.robot_id, e.state) for e in rt.failsafe_events]
+    assert events == [(3, "hover"), (3, "descend"), (3, "landed")], rt.failsafe_events
+    hover = rt.failsafe_events[0]
+    timeout = load_scenario(str(tmp_path / "scenario.toml")).control.command_timeout_s
+    assert 2.0 + timeout - 0.05 <= hover.t <= 2.0 + timeout + 1.0, hover
+    # Seen at the end of the frame in which it came on (frames are 1/150 s).
+    assert timeout < hover.since_command_s <= timeout + 0.01, hover
 
 
 def test_sigkill_of_a_follower_during_a_trade_keeps_a_permutation(tmp_path: Path) -> None:

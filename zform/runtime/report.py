@@ -161,6 +161,21 @@ class FailoverEvent:
 
 
 @dataclass(frozen=True)
+class FailsafeEvent:
+    """A vehicle's onboard failsafe changed state, as the world flew it.
+
+    ``state``: ``"hover"`` (its commands stopped for the command timeout), ``"descend"``,
+    ``"landed"``, or ``"off"`` (a command came back during the hover); ``t``: the frame's
+    simulated time, s; ``since_command_s``: simulated time since the vehicle's last command.
+    """
+
+    robot_id: int
+    t: float
+    state: str
+    since_command_s: float
+
+
+@dataclass(frozen=True)
 class Recovery:
     """After a robot loss: how long until the live robots' shape error stayed under 0.1 m
     (None: never), and the worst error after the loss (NaN: no sample)."""
@@ -175,7 +190,8 @@ class WorldRuntime:
     """The ``runtime`` section the world writes in its own ``report.json``.
 
     ``landed`` / ``failsafe`` / ``alive``: robot ids whose vehicle landed, whose vehicle
-    failed safe, whose agent is present at the end.
+    failed safe, whose agent is present at the end; ``failsafe_events``: how each vehicle's
+    failsafe got there, in order.
     """
 
     clock: str
@@ -184,6 +200,7 @@ class WorldRuntime:
     world_pid: int
     world: WorldReport
     failover_events: tuple[FailoverEvent, ...]
+    failsafe_events: tuple[FailsafeEvent, ...]
     slot_conflicts: int
     recovery: tuple[Recovery, ...]
     landed: tuple[int, ...]

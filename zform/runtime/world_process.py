@@ -55,6 +55,7 @@ from zform.runtime.realtime import (
 from zform.runtime.report import (
     CpuTime,
     FailoverEvent,
+    FailsafeEvent,
     Recovery,
     WorldMissed,
     WorldReceived,
@@ -79,7 +80,7 @@ from zform.team.outcome import RunSummary, TrialResult
 from zform.team.progress import ShapeProgress
 from zform.team.schedule import ShapeSchedule, build_group_trajectory
 from zform.team.setup import initial_slots
-from zform.team.world_core import FailsafeConfig, WorldBatch
+from zform.team.world_core import FAILSAFE_STATES, FailsafeConfig, WorldBatch
 from zform.vehicle.params_file import load_vehicle
 from zform.vehicle.quadrotor import AttitudeCommand
 from zform.vehicle.safety import SafetyMonitor
@@ -121,6 +122,7 @@ class WorldStats:
     slot_conflicts: int = 0
     partial_reports_skipped: int = 0  # a partial report still being written a second later
     failovers: list[FailoverWatch] = field(default_factory=list)
+    failsafes: list[FailsafeEvent] = field(default_factory=list)
     start: WorldStart | None = None  # how the clock started (wait_for_agents)
 
 
@@ -180,6 +182,7 @@ class WorldProcess:
             downwash_half_height_m=self.vehicle.downwash_half_height_m,
         )
         self.stats = WorldStats()
+        self._failsafe_seen = self.world.failsafe.copy()
         self._lock = threading.Lock()
         # Signalled (under _lock) when an ack arrives or an agent leaves: what a lockstep
         # frame waits for (_wait_acks), without polling.
@@ -486,6 +489,8 @@ class WorldProcess:
                 step = target_step
                 self.safety.update_many(positions[:, None], flying[:, None])
             t = step * dt
+            if not np.array_equal(self.world.failsafe, self._failsafe_seen):
+                self._note_failsafes(t)
             self._publish_mocap(t, frame)
             self._heartbeat.beat()
             if t >= next_metrics:
@@ -530,6 +535,27 @@ class WorldProcess:
             self._publish_status(t, done=True)
             time.sleep(0.02)
         return doc
+
+    def _note_failsafes(self, t: float) -> None:
+        """Log and keep each vehicle's failsafe change: on a healthy team it never happens, so
+        the log says which robot stopped being piloted, when, and after how long without a
+        command."""
+        now = self.world.failsafe
+        for i in np.nonzero(now != self._failsafe_seen)[0]:
+            event = FailsafeEvent(
+                robot_id=int(i) + 1,
+                t=round(t, 6),
+                state=FAILSAFE_STATES[int(now[i])],
+                since_command_s=round(t - float(self.world.last_command_time[i]), 6),
+            )
+            self.stats.failsafes.append(event)
+            print(
+                f"world: robot {event.robot_id} failsafe {event.state} at t={t:.3f} s "
+                f"({event.since_command_s * 1000:.0f} ms since its last command)",
+                file=sys.stderr,
+                flush=True,
+            )
+        self._failsafe_seen = now.copy()
 
     def _wait_acks(self, frame: int) -> None:
         """Until every live agent has answered ``frame``, or the lockstep timeout."""
@@ -858,6 +884,7 @@ class WorldProcess:
                 ),
             ),
             failover_events=tuple(e.report() for e in self.stats.failovers),
+            failsafe_events=tuple(self.stats.failsafes),
             slot_conflicts=self.stats.slot_conflicts,
             recovery=self._recovery(),
             landed=tuple(int(i) + 1 for i in np.nonzero(self.world.landed)[0]),

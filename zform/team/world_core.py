@@ -38,6 +38,8 @@ FAILSAFE_NONE = 0
 FAILSAFE_HOVER = 1
 FAILSAFE_DESCEND = 2
 FAILSAFE_LANDED = 3
+FAILSAFE_STATES: tuple[str, ...] = ("off", "hover", "descend", "landed")
+"""The name of each failsafe state, by its number (the world's log and report)."""
 
 
 @dataclass(frozen=True)
