@@ -380,10 +380,13 @@ def test_swarm_survives_kill_pause_disconnect(compose_project: ComposeProject) -
         "compose report:",
         json.dumps(
             {"summary": doc["summary"], "events": doc["runtime"]["failover_events"],
-             "landed": runtime.landed},
+             "failsafe": doc["runtime"]["failsafe_events"], "landed": runtime.landed},
             indent=1,
         ),
     )  # fmt: skip
+    # What the processes said (failsafe changes, peers lost, slow frames): the story of a
+    # failure, in the test's output rather than in a temporary directory.
+    print("process logs:", *_log_lines(logs), sep="\n  ")
     assert report.summary.collisions == 0, logs
     assert report.partial is False
     # docker kill of the leader (the host of the virtual leader): detected and re-hosted.
@@ -403,6 +406,7 @@ def test_swarm_survives_kill_pause_disconnect(compose_project: ComposeProject) -
     # (hover, descent or landed); robot 4 was never touched and still flies on commands.
     assert {2, 3} <= set(runtime.failsafe), runtime
     assert 4 in runtime.alive and 4 not in runtime.failsafe, runtime
+    assert all(e.robot_id != 4 for e in runtime.failsafe_events), runtime.failsafe_events
     assert project.state(LEADER_SERVICE)["ExitCode"] == 137  # SIGKILL: the fault really happened
     assert runtime.slot_conflicts == 0
     # The exit status is the report's verdict. Robots near the failing ones hold until those
@@ -441,6 +445,18 @@ def test_secure_profile_flies_in_compose(compose_project: ComposeProject, tmp_pa
     assert start is not None and start.timed_out is False and start.ready == (1, 2, 3, 4), logs
     s = report.summary
     assert verdict == (WORLD_PASS_EXIT if s.converged == s.trials else 1), logs
+
+
+def _log_lines(logs: str) -> list[str]:
+    """The processes' own lines of a compose log in time order, without the world's final
+    report."""
+    kept = []
+    for line in logs.splitlines():
+        service, sep, rest = line.partition("|")
+        stamp, _, text = rest.strip().partition(" ")  # the engine's RFC 3339 timestamp first
+        if sep and text.startswith(("world:", "agent ")):
+            kept.append((stamp, f"{service.strip()} {text}"))
+    return [text for _, text in sorted(kept)]
 
 
 def _epoch(rfc3339: str) -> float:
