@@ -45,8 +45,8 @@ from __future__ import annotations
 
 import logging
 import math
+import struct
 import threading
-from array import array as pyarray
 from collections.abc import Callable, Container, Mapping
 from dataclasses import dataclass, field
 from itertools import pairwise, repeat
@@ -1024,9 +1024,24 @@ def _read(
 
 
 def _float_buffer(values: list[float]) -> Float64Array:
-    """One read-only array of a message's floats, on the immutable bytes array.array packs
-    them into in C (faster than np.array): the message's arrays are views of it."""
-    return np.frombuffer(pyarray("d", values).tobytes(), dtype=np.float64)
+    """One read-only array of a message's floats, on the immutable bytes a struct packs them
+    into in C (one copy, where np.array or array.array take two passes): the message's arrays
+    are views of it."""
+    return np.frombuffer(_float_packer(len(values)).pack(*values), dtype=np.float64)
+
+
+def _float_packer(n: int) -> struct.Struct:
+    """The packer of ``n`` native doubles (kept for the lengths a sender can pick: bounded)."""
+    packer = _FLOAT_PACKERS.get(n)
+    if packer is None:
+        packer = struct.Struct(f"={n}d")
+        if len(_FLOAT_PACKERS) < _FLOAT_PACKERS_KEPT:
+            _FLOAT_PACKERS[n] = packer
+    return packer
+
+
+_FLOAT_PACKERS: dict[int, struct.Struct] = {}
+_FLOAT_PACKERS_KEPT: Final = 64
 
 
 def _is_unit(quaternion: list[float]) -> bool:
@@ -1058,11 +1073,13 @@ def _typed_plan(payload: bytes | bytearray | memoryview, key_id: int | None) -> 
         return None
     rows = w.coefficients
     cols = len(rows[0])
-    flat = _float_buffer(
-        [*rows[0], *rows[1], *rows[2], *rows[3], *w.position, *w.velocity, *w.shape_point,
-         *w.goal_point]
-    )  # fmt: skip
     n = 4 * cols
+    # _float_buffer's array, packed from the fields without a list in between.
+    packed = _float_packer(n + 14).pack(
+        *rows[0], *rows[1], *rows[2], *rows[3], *w.position, *w.velocity, *w.shape_point,
+        *w.goal_point,
+    )  # fmt: skip
+    flat = np.frombuffer(packed, dtype=np.float64)
     message = object.__new__(PlanMessage)
     # What _checked does, with the fields written out (a dict display costs less than keywords).
     message.__dict__.update(
