@@ -279,3 +279,33 @@ def test_the_recording_shows_what_the_layer_did_as_the_trial_counted_it() -> Non
         assert result.safety_max_shift_m > 0.0
         assert a["layer_shift_m"][:, r].max() == pytest.approx(result.safety_max_shift_m)
     assert a["hold"].max() > 0  # robots waited for their trades at 300 ms
+
+
+def _continued(coefficients: np.ndarray, u: float, horizon: float) -> tuple[np.ndarray, ...]:
+    """Position, velocity, acceleration of one plan (A, n) at local time u, by numpy's own
+    polynomial evaluation; past the horizon, on at the velocity it ends with."""
+    from numpy.polynomial import polynomial as npoly
+
+    at = min(u, horizon)
+    p, v, a = (
+        np.array([npoly.polyval(at, npoly.polyder(c, m)) for c in coefficients]) for m in range(3)
+    )
+    if u > horizon:
+        return p + (u - horizon) * v, v, np.zeros_like(a)
+    return p, v, a
+
+
+@pytest.mark.parametrize("lead", [(7,), (3, 5)])
+def test_predictions_match_polynomial_evaluation(lead: tuple[int, ...]) -> None:
+    """Plans all of one age (the shared-basis product) and of different ages (a basis per
+    plan), inside and past the horizon, against numpy's evaluation of each plan alone."""
+    rng = np.random.default_rng(4)
+    coefficients = rng.normal(size=(*lead, 3, 11)) * 0.5
+    times = np.linspace(0.0, 1.4, 15)
+    for ages in (np.zeros(lead), np.full(lead, 0.3), rng.uniform(0.0, 0.5, size=lead)):
+        got = predict(coefficients, ages, times, 1.0)
+        for index in np.ndindex(*lead):
+            for s, t in enumerate(times):
+                want = _continued(coefficients[index], ages[index] + t, 1.0)
+                for g, w in zip(got, want, strict=True):
+                    np.testing.assert_allclose(g[index][s], w, rtol=1e-10, atol=1e-10)

@@ -121,7 +121,17 @@ def predict(
     -------
     three (..., S, A) arrays: position, velocity, acceleration.
     """
-    basis = time_basis(age_s, times_s, horizon_s, coefficients.shape[-1], extrapolation_s)
+    terms = coefficients.shape[-1]
+    age = np.asarray(age_s, dtype=np.float64)
+    lead = coefficients.shape[:-2]
+    if age.size and np.broadcast_shapes(age.shape, lead) == lead:
+        first = age.flat[0]
+        if np.all(age == first):
+            # One age for every plan (the simulator's synchronous replans): one (S, n) basis,
+            # and one matrix product for all the plans instead of a small one per plan.
+            basis = time_basis(np.asarray(first), times_s, horizon_s, terms, extrapolation_s)
+            return _predict_shared(basis, coefficients)
+    basis = time_basis(age, times_s, horizon_s, terms, extrapolation_s)
     return predict_on(basis, coefficients)
 
 
@@ -175,6 +185,20 @@ def predict_on(
     p = np.matmul(basis.powers, c)
     v = np.matmul(basis.d1, c)
     a = np.matmul(basis.d2, c)
+    p = p + basis.beyond[..., None] * v
+    a = np.where((basis.beyond > 0.0)[..., None], 0.0, a)
+    return p, v, a
+
+
+def _predict_shared(
+    basis: TimeBasis, coefficients: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """:func:`predict_on` for one (S, n) basis that every plan shares."""
+    samples, terms = basis.powers.shape
+    stacked = np.concatenate([basis.powers, basis.d1, basis.d2]).T  # (n, 3S)
+    out = coefficients.reshape(-1, terms) @ stacked  # (... * A, 3S)
+    out = np.moveaxis(out.reshape(*coefficients.shape[:-1], 3, samples), -3, -1)
+    p, v, a = out[..., 0, :, :], out[..., 1, :, :], out[..., 2, :, :]  # (..., S, A)
     p = p + basis.beyond[..., None] * v
     a = np.where((basis.beyond > 0.0)[..., None], 0.0, a)
     return p, v, a
