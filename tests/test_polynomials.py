@@ -13,6 +13,7 @@ from numpy.polynomial import polynomial as nppoly
 
 from zform import polynomials as poly
 from zform.errors import InvalidParameter
+from zform.team.agent_core import _derivative_matrices, evaluate_rows
 
 #: Relative agreement of float routines with numpy.polynomial / direct evaluation.
 FLOAT_RTOL = 1e-12
@@ -182,3 +183,18 @@ def test_legendre_conversion_exact_and_matches_numpy(horizon: float) -> None:
 def test_invalid_parameters_name_the_argument(call: object, name: str) -> None:
     with pytest.raises(InvalidParameter, match=name):
         call()  # type: ignore[operator]
+
+
+def test_evaluate_rows_matches_numpy_per_row() -> None:
+    """Each row's value and derivatives at its own time, against numpy's polynomial
+    evaluation of that row alone."""
+    rng = np.random.default_rng(7)
+    coefficients = rng.normal(size=(6, 4, 11))
+    local_t = rng.uniform(0.0, 1.0, size=6)
+    got = evaluate_rows(coefficients, local_t, _derivative_matrices(10, 4))  # (D, B, A)
+    assert got.shape == (4, 6, 4)
+    for b in range(6):
+        for a in range(4):
+            for d in range(4):
+                want = nppoly.polyval(local_t[b], nppoly.polyder(coefficients[b, a], d))
+                assert got[d, b, a] == pytest.approx(want, rel=1e-12, abs=1e-12)
