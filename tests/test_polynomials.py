@@ -88,6 +88,21 @@ def test_shift_batched_delta_broadcasts() -> None:
     np.testing.assert_allclose(poly.shift(c, 0.1), c @ poly.shift_matrix(10, 0.1).T, rtol=1e-14)
 
 
+def test_shift_by_one_delta_array_is_each_rows_shift() -> None:
+    """An array of equal deltas (the shared product) shifts each row as its own matrix does,
+    and a delta with more leading axes than the rows broadcasts them (not the shared path)."""
+    c = RNG.normal(size=(5, 4, 11))
+    same = poly.shift(c, np.full((5, 1), 0.3))
+    for i in range(5):
+        for a in range(4):
+            want = poly.shift_matrix(10, 0.3) @ c[i, a]
+            np.testing.assert_allclose(same[i, a], want, rtol=1e-13, atol=1e-13)
+    row = c[0]  # (4, 11)
+    wide = poly.shift(row, np.full((3, 4), 0.3))
+    assert wide.shape == (3, 4, 11)
+    np.testing.assert_allclose(wide, np.broadcast_to(same[0], (3, 4, 11)), rtol=1e-13, atol=1e-13)
+
+
 def _weighted_error_quad(c: list[Fraction], horizon: float, kappa: tuple[float, ...]) -> mpmath.mpf:
     """int_0^t_h [sum_k kappa_k e^(k)]^2 dt by mpmath quadrature (independent of H)."""
     cm = [mpmath.mpf(v.numerator) / v.denominator for v in c]

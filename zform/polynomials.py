@@ -274,6 +274,12 @@ def shift(coeffs: ArrayLike, delta: ArrayLike) -> FloatArray:
         return c @ (binom * scalar**exponent).T
     if not np.all(np.isfinite(d)):
         raise InvalidParameter("delta: expected finite values (s)")
+    if d.size and np.broadcast_shapes(d.shape, c.shape[:-1]) == c.shape[:-1]:
+        first = d.flat[0]
+        if np.all(d == first):
+            # One shift for all (the simulator's synchronous replans): one Y and one product,
+            # instead of a Y per polynomial.
+            return c @ (binom * float(first) ** exponent).T
     # Batched delta: Y[..., j, i] = C(i, j) delta^(i-j), built from a power table.
     powers = d[..., np.newaxis] ** np.arange(n, dtype=np.float64)  # (..., n)
     y = binom * powers[..., exponent]  # (..., n, n), zero below the diagonal via binom
