@@ -301,8 +301,12 @@ def test_predictions_match_polynomial_evaluation(lead: tuple[int, ...]) -> None:
     plan), inside and past the horizon, against numpy's evaluation of each plan alone."""
     rng = np.random.default_rng(4)
     coefficients = rng.normal(size=(*lead, 3, 11)) * 0.5
-    times = np.linspace(0.0, 1.4, 15)
-    for ages in (np.zeros(lead), np.full(lead, 0.3), rng.uniform(0.0, 0.5, size=lead)):
+    cases = [
+        (ages, times)
+        for ages in (np.zeros(lead), np.full(lead, 0.3), rng.uniform(0.0, 0.5, size=lead))
+        for times in (np.linspace(0.0, 1.4, 15), np.linspace(0.0, 0.45, 10))  # past, inside
+    ]
+    for ages, times in cases:
         got = predict(coefficients, ages, times, 1.0)
         for index in np.ndindex(*lead):
             for s, t in enumerate(times):

@@ -199,8 +199,9 @@ def _predict_shared(
     out = coefficients.reshape(-1, terms) @ stacked  # (... * A, 3S)
     out = np.moveaxis(out.reshape(*coefficients.shape[:-1], 3, samples), -3, -1)
     p, v, a = out[..., 0, :, :], out[..., 1, :, :], out[..., 2, :, :]  # (..., S, A)
-    p = p + basis.beyond[..., None] * v
-    a = np.where((basis.beyond > 0.0)[..., None], 0.0, a)
+    if np.any(basis.beyond > 0.0):  # (S,): most windows end inside every plan's horizon
+        p = p + basis.beyond[..., None] * v
+        a = np.where((basis.beyond > 0.0)[..., None], 0.0, a)
     return p, v, a
 
 
