@@ -152,3 +152,21 @@ def _children_alive(pid: int) -> bool:
     except OSError:
         return False
     return state != "Z"
+
+
+def test_monte_carlo_workers_run_one_blas_thread(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Each worker of the pool runs its batch with one BLAS thread (the pool itself fills the
+    cores); the forked workers see the patched batch runner."""
+    from threadpoolctl import threadpool_info
+
+    from zform.sim import simulator
+    from zform.sim.simulator import Recording
+
+    def blas_threads(args: object) -> tuple[list[int], Recording]:
+        return [max(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas")], (
+            Recording()
+        )
+
+    monkeypatch.setattr(simulator, "_worker", blas_threads)
+    results, _, _ = simulator.run_trials(load_scenario("square-to-line"), 4, 0, workers=2, chunk=1)
+    assert results == [1, 1, 1, 1]

@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
+from threadpoolctl import threadpool_limits
 
 from zform.recording.recorder import TeamRecorder
 from zform.recording.spec import RecordingSpec
@@ -303,7 +304,10 @@ def _indexed_worker(
     job: tuple[int, _Job],
 ) -> tuple[int, tuple[list[TrialResult], Recording]]:
     index, args = job
-    return index, _worker(args)
+    # The pool already runs one batch per core: a BLAS that also threads its large products
+    # puts two spinning threads on each core and slows every batch down.
+    with threadpool_limits(limits=1, user_api="blas"):
+        return index, _worker(args)
 
 
 def run_trials(
