@@ -266,24 +266,33 @@ def shift(coeffs: ArrayLike, delta: ArrayLike) -> FloatArray:
     d = np.asarray(delta, dtype=np.float64)
     n = c.shape[-1]
     binom, exponent = _shift_tables(n)
-    if d.ndim == 0:
-        # shift_matrix's Y from the cached tables: one array power, no Python double loop.
-        scalar = float(d)
+    scalar = common_value(d, c.shape[:-1])
+    if scalar is not None:
+        # One delta for all (a scalar, or the simulator's synchronous replans): shift_matrix's
+        # Y from the cached tables, one array power and one product, no Y per polynomial.
         if not isfinite(scalar):
             raise InvalidParameter("delta: expected finite values (s)")
         return c @ (binom * scalar**exponent).T
     if not np.all(np.isfinite(d)):
         raise InvalidParameter("delta: expected finite values (s)")
-    if d.size and np.broadcast_shapes(d.shape, c.shape[:-1]) == c.shape[:-1]:
-        first = d.flat[0]
-        if np.all(d == first):
-            # One shift for all (the simulator's synchronous replans): one Y and one product,
-            # instead of a Y per polynomial.
-            return c @ (binom * float(first) ** exponent).T
     # Batched delta: Y[..., j, i] = C(i, j) delta^(i-j), built from a power table.
     powers = d[..., np.newaxis] ** np.arange(n, dtype=np.float64)  # (..., n)
     y = binom * powers[..., exponent]  # (..., n, n), zero below the diagonal via binom
     return np.einsum("...ji,...i->...j", y, c)
+
+
+def common_value(values: FloatArray, lead: tuple[int, ...]) -> float | None:
+    """The value every entry of ``values`` holds, when one scalar can stand for them all
+    against arrays of leading shape ``lead`` (``values`` broadcasts into it); else None.
+
+    A 0-d array is its own value; NaN entries never count as equal.
+    """
+    if values.ndim == 0:
+        return float(values)
+    if not values.size or np.broadcast_shapes(values.shape, lead) != lead:
+        return None
+    first = float(values.flat[0])
+    return first if bool(np.all(values == first)) else None
 
 
 @lru_cache(maxsize=32)

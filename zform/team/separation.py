@@ -46,6 +46,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from zform.planner import FollowerSolver
+from zform.polynomials import common_value
 from zform.scenario import SeparationConfig
 from zform.team.broadcast import PlanBroadcast
 
@@ -123,14 +124,12 @@ def predict(
     """
     terms = coefficients.shape[-1]
     age = np.asarray(age_s, dtype=np.float64)
-    lead = coefficients.shape[:-2]
-    if age.size and np.broadcast_shapes(age.shape, lead) == lead:
-        first = age.flat[0]
-        if np.all(age == first):
-            # One age for every plan (the simulator's synchronous replans): one (S, n) basis,
-            # and one matrix product for all the plans instead of a small one per plan.
-            basis = time_basis(np.asarray(first), times_s, horizon_s, terms, extrapolation_s)
-            return _predict_shared(basis, coefficients)
+    shared = common_value(age, coefficients.shape[:-2])
+    if shared is not None:
+        # One age for every plan (the simulator's synchronous replans): one (S, n) basis,
+        # and one matrix product for all the plans instead of a small one per plan.
+        basis = time_basis(np.asarray(shared), times_s, horizon_s, terms, extrapolation_s)
+        return _predict_shared(basis, coefficients)
     basis = time_basis(age, times_s, horizon_s, terms, extrapolation_s)
     return predict_on(basis, coefficients)
 
@@ -185,9 +184,18 @@ def predict_on(
     p = np.matmul(basis.powers, c)
     v = np.matmul(basis.d1, c)
     a = np.matmul(basis.d2, c)
-    p = p + basis.beyond[..., None] * v
-    a = np.where((basis.beyond > 0.0)[..., None], 0.0, a)
-    return p, v, a
+    return _continued(basis, p, v, a)
+
+
+def _continued(
+    basis: TimeBasis, p: FloatArray, v: FloatArray, a: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The samples past the horizon on at the plan's end velocity (acceleration 0); the
+    extra passes only where some sample lies past it (most windows end inside)."""
+    past = basis.beyond > 0.0
+    if not np.any(past):
+        return p, v, a
+    return p + basis.beyond[..., None] * v, v, np.where(past[..., None], 0.0, a)
 
 
 def _predict_shared(
@@ -198,11 +206,7 @@ def _predict_shared(
     stacked = np.concatenate([basis.powers, basis.d1, basis.d2]).T  # (n, 3S)
     out = coefficients.reshape(-1, terms) @ stacked  # (... * A, 3S)
     out = np.moveaxis(out.reshape(*coefficients.shape[:-1], 3, samples), -3, -1)
-    p, v, a = out[..., 0, :, :], out[..., 1, :, :], out[..., 2, :, :]  # (..., S, A)
-    if np.any(basis.beyond > 0.0):  # (S,): most windows end inside every plan's horizon
-        p = p + basis.beyond[..., None] * v
-        a = np.where((basis.beyond > 0.0)[..., None], 0.0, a)
-    return p, v, a
+    return _continued(basis, out[..., 0, :, :], out[..., 1, :, :], out[..., 2, :, :])
 
 
 def _barrier_bounds(
