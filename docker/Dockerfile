@@ -45,7 +45,7 @@ ARG PIP_INSTALL_FLAGS=--no-index
 COPY ${PROJECT_WHEELHOUSE}/ /tmp/project/
 RUN /opt/zform/bin/python -m pip install --no-cache-dir --disable-pip-version-check \
         ${PIP_INSTALL_FLAGS} --find-links /tmp/project --find-links /tmp/wheelhouse zform \
- && /opt/zform/bin/python -c "import zform, zenoh, numpy, scipy, piqp, msgpack, msgspec, threadpoolctl, typer, numba, pydantic" \
+ && /opt/zform/bin/python -c "import zform, zenoh, numpy, scipy, piqp, msgpack, msgspec, threadpoolctl, typer, numba, pydantic, zform.kernels._compiled" \
  && /opt/zform/bin/python -c "import importlib.metadata as md, os, shutil; \
 [ (os.makedirs(os.path.dirname('/stage' + p), exist_ok=True), shutil.copy2(p, '/stage' + p)) \
   for p in (os.path.normpath(str(md.distribution('zform').locate_file(f))) \

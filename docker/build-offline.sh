@@ -116,7 +116,7 @@ list_sources() {
         for path in pyproject.toml setup.cfg setup.py README* LICENSE*; do
             if [[ -f "${path}" ]]; then printf "%s\n" "${path}"; fi
         done
-        find zform -type f ! -path '*/__pycache__/*' ! -name '*.pyc'
+        find zform -type f ! -path '*/__pycache__/*' ! -name '*.pyc' ! -name '*.so'
     ) | LC_ALL=C sort -u
 }
 

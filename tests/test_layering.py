@@ -102,6 +102,7 @@ LAYERS: list[tuple[str, tuple[str, ...]]] = [
             "zform.csv_files",
             "zform.vehicle",
             "zform.control",
+            "zform.kernels",
         ),
     ),
     ("team", ("zform.team",)),

@@ -38,6 +38,7 @@ from typing import Any
 
 import numpy as np
 
+from zform import kernels
 from zform.errors import TransportError
 from zform.runtime import keys
 from zform.runtime.health import Heartbeat
@@ -189,6 +190,7 @@ class AgentStats:
             replan_phase_s=self.replan_phase_s,
             mocap_intake=self.mocap_intake,
             poses_found_waiting=self.poses_found_waiting,
+            kernels=kernels.backend(),
             scheduling=AgentScheduling(
                 **vars(self.scheduling), replan_priority=self.replan_priority
             ),

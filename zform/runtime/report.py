@@ -304,7 +304,9 @@ class AgentReport:
     ``latency_us``: pose arrival -> command sent; ``plan_latency_us``: pose arrival -> replan
     published; ``slow_commands``: (simulated s, latency ms) of the slow ones;
     ``mocap_intake``: ``"zenoh ring"`` or ``"callback"``; ``poses_found_waiting``: poses
-    already queued when the loop came for them; ``cpu_s_by_thread``: CPU s by thread role.
+    already queued when the loop came for them; ``kernels``: ``"aot"`` (the compiled kernels
+    installed with zform) or ``"jit"`` (compiled by numba in the process, zform.kernels);
+    ``cpu_s_by_thread``: CPU s by thread role.
     """
 
     robot_id: int
@@ -327,6 +329,7 @@ class AgentReport:
     replan_phase_s: float
     mocap_intake: str
     poses_found_waiting: int
+    kernels: str
     scheduling: AgentScheduling
     slow_commands: tuple[tuple[float, float], ...]
     cpu_s: CpuTime

@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from zform.kernels import kernels, layout
 from zform.planner import FollowerSolver
 from zform.polynomials import common_value
 from zform.scenario import SeparationConfig
@@ -277,6 +278,21 @@ def _project(
     return u * scale[:, None]
 
 
+def check_params(config: SeparationConfig) -> FloatArray:
+    """``config`` packed as the check kernel reads it (zform.kernels.separation)."""
+    params = np.zeros(layout.SEPARATION_PARAMS)
+    params[layout.GAIN] = config.gain
+    params[layout.SEPARATION] = config.separation_m
+    params[layout.TRACKING] = config.tracking_error_m
+    params[layout.DEVIATION] = config.deviation_accel
+    params[layout.CLOCK] = config.clock_offset_s
+    params[layout.WALL_MARGIN] = config.wall_margin_m
+    params[layout.TOLERANCE] = CHECK_TOLERANCE
+    params[layout.BOX_MIN : layout.BOX_MIN + 3] = config.box_min
+    params[layout.BOX_MAX : layout.BOX_MAX + 3] = config.box_max
+    return params
+
+
 @dataclass
 class SeparationLayer:
     """The layer for one solver (order, horizon): precomputed sample times and operators."""
@@ -300,6 +316,7 @@ class SeparationLayer:
         self._own_basis = time_basis(
             np.zeros(1), self._steps, self.solver.horizon, self.solver.order + 1
         )
+        self._params = check_params(self.config)
 
     def _own_samples(self, alpha: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
         """:func:`predict` of new plans (R, 3, p+1) at age 0 on the layer's steps."""
@@ -325,44 +342,24 @@ class SeparationLayer:
         cfg = self.config
         if not cfg.enabled or b == 0:
             return out
-        steps = self._steps
-        own_p, own_v, own_a = self._own_samples(alpha[:, :XYZ])
-        # (B, S, 3) plan samples; neighbours (B, K, S, 3)
-        mask = neighbours.mask
-        rows = np.nonzero(np.any(mask, axis=1))[0]
-        wall_lo, wall_hi = _wall_bounds(cfg, own_p, own_v)
-        wall_bad = np.any(
-            (own_a < wall_lo - CHECK_TOLERANCE) | (own_a > wall_hi + CHECK_TOLERANCE), axis=(1, 2)
-        )
-        bad = wall_bad.copy()
-        pred: tuple[FloatArray, FloatArray, FloatArray] | None = None
-        margin = np.zeros(mask.shape)
-        if rows.size:
-            sub = neighbours.coefficients[rows][..., :XYZ, :]
-            pj, vj, aj = predict(sub, neighbours.age_s[rows], steps, self.solver.horizon)
-            speed = np.sqrt(np.einsum("rki,rki->rk", vj[:, :, 0], vj[:, :, 0]))
-            margin_r = cfg.margin(neighbours.age_s[rows], speed)
-            margin[rows] = margin_r
-            n, bound = _barrier_bounds(
-                cfg,
-                own_p[rows],
-                own_v[rows],
-                np.moveaxis(pj, 1, 2),
-                np.moveaxis(vj, 1, 2),
-                np.moveaxis(aj, 1, 2),
-                margin_r[:, None, :],
-            )  # (R, S, K, 3), (R, S, K)
-            lhs = np.einsum("rski,rsi->rsk", n, own_a[rows])
-            violated = (lhs < bound - CHECK_TOLERANCE) & mask[rows][:, None, :]
-            bad[rows] |= np.any(violated, axis=(1, 2))
-            pred = (pj, vj, aj)
+        # The plans on the layer's steps, the neighbours' predictions and margins, and the
+        # barriers over the horizon, in one compiled pass (zform.kernels.separation).
+        k_count = neighbours.mask.shape[1]
+        count = self._steps.shape[0]
+        own = np.empty((3, b, 1, count, XYZ))
+        pj, vj, aj = (np.empty((b, k_count, count, XYZ)) for _ in range(3))
+        margin = np.empty((b, k_count))
+        bad = np.empty(b, dtype=bool)
+        kernels().separation_check(
+            alpha[:, None], neighbours.coefficients, neighbours.age_s, neighbours.mask,
+            self._steps, self.solver.horizon, self._params,
+            own[0], own[1], own[2], pj, vj, aj, margin, bad,
+        )  # fmt: skip
+        own_p, own_v, own_a = own[:, :, 0]
         if not np.any(bad):
             return out
         idx = np.nonzero(bad)[0]
-        filtered = self._simulate(
-            alpha, d, idx, own_p, own_v, own_a, neighbours, margin, pred, rows
-        )
-        return filtered
+        return self._simulate(alpha, d, idx, own_p, own_v, own_a, neighbours, margin, pj, vj, aj)
 
     def _simulate(
         self,
@@ -374,8 +371,9 @@ class SeparationLayer:
         own_a: FloatArray,
         neighbours: Neighbours,
         margin: FloatArray,
-        pred: tuple[FloatArray, FloatArray, FloatArray] | None,
-        pred_rows: NDArray[np.intp],
+        pj_all: FloatArray,
+        vj_all: FloatArray,
+        aj_all: FloatArray,
     ) -> FilterOutcome:
         cfg = self.config
         b = alpha.shape[0]
@@ -383,19 +381,9 @@ class SeparationLayer:
         h = self.step_s
         count = steps.shape[0]
         r_count = idx.shape[0]
-        k_count = neighbours.mask.shape[1]
-        # Neighbour predictions for the rows being filtered (rows without any neighbour
-        # only meet the walls).
-        pj = np.zeros((r_count, k_count, count, XYZ))
-        vj = np.zeros_like(pj)
-        aj = np.zeros_like(pj)
-        if pred is not None:
-            where = np.searchsorted(pred_rows, idx)
-            has = (where < pred_rows.shape[0]) & (
-                pred_rows[np.minimum(where, pred_rows.shape[0] - 1)] == idx
-            )
-            sel = where[has]
-            pj[has], vj[has], aj[has] = pred[0][sel], pred[1][sel], pred[2][sel]
+        # Neighbour predictions of the rows being filtered (zeros in rows without any
+        # neighbour: those only meet the walls).
+        pj, vj, aj = pj_all[idx], vj_all[idx], aj_all[idx]
         active = neighbours.mask[idx]
         marg = margin[idx]
         p = d[idx, :XYZ, 0].copy()

@@ -134,6 +134,8 @@ def _run(
         "replans": ("staggered" if any(a.replan_phase_s > 0.0 for a in agents) else "aligned"),
         # How the agents took their poses, as they report it (transport.WaitInbox or Inbox).
         "mocap_intake": "/".join(sorted({a.mocap_intake or "?" for a in agents})),
+        # The separation check compiled ahead of time with zform, or by numba in each agent.
+        "kernels": "/".join(sorted({a.kernels for a in agents})),
         "frames": frames,
         "deadline_misses": misses,
         "miss_rate": misses / max(frames, 1),

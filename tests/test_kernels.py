@@ -1,0 +1,201 @@
+"""The compiled kernels (zform.kernels) against numpy references of the same formulas."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+from numpy.polynomial import polynomial
+
+from zform import kernels
+from zform.kernels import layout
+from zform.scenario import SeparationConfig
+from zform.team.separation import (
+    CHECK_TOLERANCE,
+    _barrier_bounds,
+    _wall_bounds,
+    check_params,
+    predict,
+)
+
+HORIZON = 1.0
+STEPS = np.arange(20) * 0.05
+TERMS = 11
+
+
+def _run(
+    backend_check: object,
+    alpha: np.ndarray,
+    coefficients: np.ndarray,
+    age: np.ndarray,
+    mask: np.ndarray,
+    config: SeparationConfig,
+) -> dict[str, np.ndarray]:
+    b, k = mask.shape
+    s = STEPS.size
+    out = {
+        "own": np.full((3, b, 1, s, 3), np.nan),
+        "pj": np.full((b, k, s, 3), np.nan),
+        "vj": np.full((b, k, s, 3), np.nan),
+        "aj": np.full((b, k, s, 3), np.nan),
+        "margin": np.full((b, k), np.nan),
+        "bad": np.zeros(b, dtype=bool),
+    }
+    backend_check(  # type: ignore[operator]
+        alpha[:, None], coefficients, age, mask, STEPS, HORIZON, check_params(config),
+        out["own"][0], out["own"][1], out["own"][2], out["pj"], out["vj"], out["aj"],
+        out["margin"], out["bad"],
+    )  # fmt: skip
+    return out
+
+
+def _reference(
+    alpha: np.ndarray,
+    coefficients: np.ndarray,
+    age: np.ndarray,
+    mask: np.ndarray,
+    config: SeparationConfig,
+) -> dict[str, np.ndarray]:
+    """The same quantities from numpy's polynomial evaluation and the layer's numpy barrier
+    and wall formulas."""
+    b = mask.shape[0]
+    own = np.empty((3, b, STEPS.size, 3))
+    for d in range(3):
+        for r in range(b):
+            for i in range(3):
+                c = polynomial.polyder(alpha[r, i], d) if d else alpha[r, i]
+                own[d, r, :, i] = polynomial.polyval(STEPS, c)
+    pj, vj, aj = predict(coefficients[..., :3, :], age, STEPS, HORIZON)
+    speed = np.linalg.norm(vj[:, :, 0], axis=-1)
+    heard = np.any(mask, axis=1)
+    margin = np.where(heard[:, None], config.margin(age, speed), 0.0)
+    n, bound = _barrier_bounds(
+        config, own[0], own[1], np.moveaxis(pj, 1, 2), np.moveaxis(vj, 1, 2),
+        np.moveaxis(aj, 1, 2), margin[:, None, :],
+    )  # fmt: skip
+    lhs = np.einsum("rski,rsi->rsk", n, own[2])
+    broken = np.any((lhs < bound - CHECK_TOLERANCE) & mask[:, None, :], axis=(1, 2))
+    lo, hi = _wall_bounds(config, own[0], own[1])
+    wall = np.any((own[2] < lo - CHECK_TOLERANCE) | (own[2] > hi + CHECK_TOLERANCE), axis=(1, 2))
+    z = ~heard[:, None, None, None]
+    return {
+        "own": own,
+        "pj": np.where(z, 0.0, pj),
+        "vj": np.where(z, 0.0, vj),
+        "aj": np.where(z, 0.0, aj),
+        "margin": margin,
+        "bad": broken | wall,
+    }
+
+
+def _random_case(seed: int, b: int = 12, k: int = 5) -> tuple[np.ndarray, ...]:
+    """Plans around a formation a few metres across: some robots close enough to break a
+    barrier, some ages past the neighbours' horizons, some senders masked out, a row with
+    no neighbour at all and one near the floor."""
+    rng = np.random.default_rng(seed)
+    scale = 0.5 ** np.arange(TERMS)
+    alpha = rng.normal(size=(b, 4, TERMS)) * scale
+    alpha[:, :3, 0] = rng.uniform(-3.0, 3.0, size=(b, 3))
+    alpha[:, 2, 0] = rng.uniform(0.5, 3.0, size=b)
+    alpha[-1, 2, 0] = 0.25  # near the floor (box_min z = 0.2, wall margin 0.1)
+    coefficients = rng.normal(size=(b, k, 4, TERMS)) * scale
+    coefficients[..., :3, 0] = alpha[:, None, :3, 0] + rng.normal(size=(b, k, 3)) * 1.5
+    age = rng.uniform(0.0, 1.6, size=(b, k))  # past the 1 s horizon for about a third
+    mask = rng.uniform(size=(b, k)) > 0.3
+    mask[0] = False
+    return alpha, coefficients, age, mask
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_the_check_matches_the_numpy_formulas(seed: int) -> None:
+    config = SeparationConfig()
+    case = _random_case(seed)
+    got = _run(kernels.kernels().separation_check, *case, config)
+    want = _reference(*case, config)
+    for name in ("own", "pj", "vj", "aj", "margin"):
+        np.testing.assert_allclose(got[name].reshape(want[name].shape), want[name], atol=1e-12,
+                                   rtol=1e-12, err_msg=name)  # fmt: skip
+    np.testing.assert_array_equal(got["bad"], want["bad"])
+    # The cases exercise both answers and every branch: a kept and a broken plan, a row
+    # without neighbours, and a prediction past the horizon.
+    assert got["bad"].any() and not got["bad"].all()
+    assert not case[3][0].any() and (case[2] > HORIZON).any()
+
+
+def test_a_broken_barrier_is_found_and_a_masked_sender_is_ignored() -> None:
+    """Two robots 1 m apart closing at 2 m/s break the barrier of a 0.6 m separation; the
+    same neighbour masked out, or far away, does not."""
+    config = SeparationConfig()
+    alpha = np.zeros((1, 4, TERMS))
+    alpha[0, :3, 0] = (0.0, 0.0, 2.0)
+    alpha[0, 0, 1] = 1.0  # toward the neighbour at 1 m/s
+    neighbour = np.zeros((1, 1, 4, TERMS))
+    neighbour[0, 0, :3, 0] = (1.0, 0.0, 2.0)
+    neighbour[0, 0, 0, 1] = -1.0
+    age = np.zeros((1, 1))
+    check = kernels.kernels().separation_check
+    assert _run(check, alpha, neighbour, age, np.ones((1, 1), bool), config)["bad"][0]
+    assert not _run(check, alpha, neighbour, age, np.zeros((1, 1), bool), config)["bad"][0]
+    far = neighbour.copy()
+    far[0, 0, 0, 0] = 40.0
+    far[0, 0, 0, 1] = 0.0
+    assert not _run(check, alpha, far, age, np.ones((1, 1), bool), config)["bad"][0]
+
+
+def test_the_compiled_module_and_numba_agree_bit_for_bit() -> None:
+    """The same source compiled ahead of time and by numba in this process."""
+    numba = pytest.importorskip("numba")
+    from zform.kernels import separation
+
+    if kernels.backend() != "aot":
+        pytest.skip("the ahead-of-time build is not installed (a source tree never built)")
+    jit = numba.njit(separation.CHECK_SIGNATURE)(separation.check)
+    config = SeparationConfig()
+    case = _random_case(7, b=30)
+    aot = _run(kernels.kernels().separation_check, *case, config)
+    jitted = _run(jit, *case, config)
+    for name, value in aot.items():
+        np.testing.assert_array_equal(value, jitted[name], err_msg=name)
+
+
+def test_an_installed_zform_runs_the_ahead_of_time_build_without_numba() -> None:
+    """What keeps an agent small: the agent process imports, and the layer runs, with neither
+    numba nor LLVM loaded."""
+    code = textwrap.dedent(
+        """
+        import sys
+        import numpy as np
+        import zform.runtime.agent_process
+        from zform import kernels
+        from zform.planner import follower_solver
+        from zform.scenario import SeparationConfig
+        from zform.team.separation import Neighbours, SeparationLayer
+        layer = SeparationLayer(SeparationConfig(), follower_solver())
+        alpha = np.zeros((1, 4, 11))
+        alpha[0, 2, 0] = 2.0
+        neighbours = Neighbours(alpha[:, None].copy(), np.zeros((1, 1)), np.ones((1, 1), bool))
+        outcome = layer.apply(alpha, np.zeros((1, 4, 3)), neighbours)
+        assert outcome.filtered[0]  # a neighbour in the same place: the barrier is broken
+        assert kernels.backend() == "aot", kernels.backend()
+        assert "numba" not in sys.modules and "llvmlite" not in sys.modules
+        print("ok")
+        """
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=60
+    )
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.strip() == "ok"
+
+
+def test_the_packed_configuration_has_each_field_in_its_place() -> None:
+    config = SeparationConfig(gain=3.0, separation_m=0.7, box_min=(-9.0, -8.0, 0.3))
+    params = check_params(config)
+    assert params.shape == (layout.SEPARATION_PARAMS,)
+    assert params[layout.GAIN] == 3.0 and params[layout.SEPARATION] == 0.7
+    assert tuple(params[layout.BOX_MIN : layout.BOX_MIN + 3]) == (-9.0, -8.0, 0.3)
+    assert tuple(params[layout.BOX_MAX : layout.BOX_MAX + 3]) == config.box_max
+    assert params[layout.TOLERANCE] == CHECK_TOLERANCE

@@ -1,0 +1,17 @@
+"""The ahead-of-time build of the kernels (numba.pycc): setup.py adds :data:`cc`'s extension.
+
+The result, ``zform.kernels._compiled``, is an ordinary extension module: importing it loads
+no numba and no LLVM, which is what keeps an agent process small (docs/contributing.md
+§9). The code is generic x86-64 (or the build machine's architecture), so a
+wheel built on one host runs on another.
+"""
+
+from __future__ import annotations
+
+from numba.pycc import CC
+
+from zform.kernels import separation
+
+cc = CC("_compiled")
+cc.verbose = False
+cc.export("separation_check", separation.CHECK_SIGNATURE)(separation.check)

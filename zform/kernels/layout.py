@@ -1,0 +1,9 @@
+"""How the kernels' packed arguments are laid out; importable without numba."""
+
+from __future__ import annotations
+
+# The ``params`` array of zform.kernels.separation.check (packed by zform.team.separation).
+GAIN, SEPARATION, TRACKING, DEVIATION, CLOCK, WALL_MARGIN, TOLERANCE = range(7)
+BOX_MIN = 7  # x, y, z at 7, 8, 9
+BOX_MAX = 10  # x, y, z at 10, 11, 12
+SEPARATION_PARAMS = 13
