@@ -199,3 +199,24 @@ def test_the_packed_configuration_has_each_field_in_its_place() -> None:
     assert tuple(params[layout.BOX_MIN : layout.BOX_MIN + 3]) == (-9.0, -8.0, 0.3)
     assert tuple(params[layout.BOX_MAX : layout.BOX_MAX + 3]) == config.box_max
     assert params[layout.TOLERANCE] == CHECK_TOLERANCE
+
+
+def test_a_build_older_than_its_source_is_not_run(
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """An editable install whose kernel source was edited after the build: the source runs
+    (compiled by numba), and the process says why."""
+    pytest.importorskip("numba")
+    if kernels.backend() != "aot":
+        pytest.skip("the ahead-of-time build is not installed (a source tree never built)")
+    edited = kernels.source_digest() ^ 1
+    monkeypatch.setattr(kernels, "source_digest", lambda: edited)
+    backend, module = kernels._load.__wrapped__()  # type: ignore[attr-defined]
+    assert backend == "jit"
+    assert "older than their source" in capsys.readouterr().err
+    config = SeparationConfig()
+    case = _random_case(3)
+    np.testing.assert_array_equal(
+        _run(module.separation_check, *case, config)["bad"],
+        _run(kernels.kernels().separation_check, *case, config)["bad"],
+    )

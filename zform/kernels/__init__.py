@@ -5,20 +5,37 @@ is built ahead of time into the extension module ``zform.kernels._compiled`` whe
 installed (setup.py, zform/kernels/build.py). The agent and the simulator call the same
 compiled code, for one robot or for thousands; neither imports numba for it.
 
-A source tree that was never built (no ``_compiled`` next to this file) compiles the same
-functions with numba on first use instead: the same results, at the cost of numba's import and
-compile time in that process. :func:`backend` says which one runs; processes report it.
+A source tree that was never built (no ``_compiled`` next to this file), or whose kernels'
+source changed since it was built (an editable install after an edit), compiles the same
+functions with numba on first use instead, and says so on stderr: the same results as a fresh
+build, at the cost of numba's import and compile time in that process. :func:`backend` says
+which one runs; processes report it.
 """
 
 from __future__ import annotations
 
+import hashlib
+import sys
 from functools import cache
+from pathlib import Path
 from types import SimpleNamespace
 from typing import Any, Literal
 
 Backend = Literal["aot", "jit"]
 
-__all__ = ["Backend", "backend", "kernels"]
+__all__ = ["SOURCES", "Backend", "backend", "kernels", "source_digest"]
+
+SOURCES = ("layout.py", "separation.py")
+"""The files the compiled kernels are built from, in this folder."""
+
+
+def source_digest() -> int:
+    """A 63-bit digest of :data:`SOURCES`, built into the compiled module: a build older than
+    its source is told apart from a current one."""
+    h = hashlib.sha256()
+    for name in SOURCES:
+        h.update((Path(__file__).parent / name).read_bytes())
+    return int.from_bytes(h.digest()[:8], "little") >> 1
 
 
 @cache
@@ -26,13 +43,24 @@ def _load() -> tuple[Backend, Any]:
     try:
         from zform.kernels import _compiled  # type: ignore[attr-defined]
     except ImportError:
-        import numba
-
-        from zform.kernels import separation
-
-        jit = numba.njit(separation.CHECK_SIGNATURE, cache=True)
-        return "jit", SimpleNamespace(separation_check=jit(separation.check))
+        return "jit", _jit()
+    if _compiled.source_digest() != source_digest():
+        print(
+            "zform.kernels: the compiled kernels are older than their source "
+            "(reinstall zform: pip install -e .); compiling the source with numba meanwhile",
+            file=sys.stderr,
+        )
+        return "jit", _jit()
     return "aot", _compiled
+
+
+def _jit() -> Any:
+    import numba
+
+    from zform.kernels import separation
+
+    jit = numba.njit(separation.CHECK_SIGNATURE, cache=True)
+    return SimpleNamespace(separation_check=jit(separation.check))
 
 
 def kernels() -> Any:

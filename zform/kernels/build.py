@@ -10,8 +10,16 @@ from __future__ import annotations
 
 from numba.pycc import CC
 
-from zform.kernels import separation
+from zform.kernels import separation, source_digest
+
+DIGEST = source_digest()
+
+
+def _digest() -> int:
+    return DIGEST  # a constant of the compiled code (numba freezes global ints)
+
 
 cc = CC("_compiled")
 cc.verbose = False
 cc.export("separation_check", separation.CHECK_SIGNATURE)(separation.check)
+cc.export("source_digest", "i8()")(_digest)
