@@ -13,11 +13,15 @@ from numpy.polynomial import polynomial
 from zform import kernels
 from zform.kernels import layout
 from zform.scenario import SeparationConfig
+from zform.team.broadcast import PlanBroadcast
 from zform.team.separation import (
     CHECK_TOLERANCE,
+    AssumptionMonitor,
+    LayerCounters,
     _barrier_bounds,
     _wall_bounds,
     check_params,
+    positions_now,
     predict,
 )
 
@@ -220,3 +224,90 @@ def test_a_build_older_than_its_source_is_not_run(
         _run(module.separation_check, *case, config)["bad"],
         _run(kernels.kernels().separation_check, *case, config)["bad"],
     )
+
+
+def test_positions_now_are_the_predictions_at_no_offset() -> None:
+    _, coefficients, age, _ = _random_case(5)
+    want, _, _ = predict(coefficients[..., :3, :], age, np.zeros(1), HORIZON)
+    got = positions_now(coefficients, age, HORIZON)
+    np.testing.assert_allclose(got, want[..., 0, :], atol=1e-12, rtol=1e-12)
+    assert (age > HORIZON).any()
+
+
+def _monitor_reference(
+    monitor: AssumptionMonitor,
+    t: float,
+    latest: PlanBroadcast,
+    mask: np.ndarray,
+    own_reference: np.ndarray,
+    position: np.ndarray,
+    counters: LayerCounters,
+) -> None:
+    """AssumptionMonitor.check in numpy, its docstring's rules one by one."""
+    cfg = monitor.config
+    age = t - latest.t0
+    counters.stale += np.sum(mask & (age > cfg.max_age_s), axis=1)
+    future = age < -(cfg.clock_offset_s + monitor.period_s)
+    counters.future_stamps += np.sum(mask & future, axis=1)
+    held_c, held_t0, held_seq = monitor._coefficients, monitor._t0, monitor._seq
+    new = mask & (latest.seq != held_seq) & (held_seq >= 0) & (latest.t0 > held_t0)
+    for r, j in zip(*np.nonzero(new), strict=True):
+        dt = latest.t0[r, j] - held_t0[r, j]
+        then, velocity, _ = predict(held_c[r, j], np.asarray(dt), np.zeros(1), monitor.horizon_s)
+        error = np.linalg.norm(latest.position[r, j] - then[0])
+        bound = (
+            2.0 * cfg.tracking_error_m
+            + 0.5 * cfg.deviation_accel * dt**2
+            + np.linalg.norm(velocity[0]) * cfg.clock_offset_s
+        )
+        counters.mispredicted[r] += int(error > bound)
+        counters.max_prediction_error_m[r] = max(counters.max_prediction_error_m[r], error)
+    off = np.linalg.norm(position - own_reference, axis=-1)
+    counters.off_plan += off > cfg.tracking_error_m
+    counters.max_off_plan_m = np.maximum(counters.max_off_plan_m, off)
+    held = latest.seq >= 0
+    monitor._coefficients = np.where(held[..., None, None], latest.coefficients[..., :3, :], held_c)
+    monitor._t0 = np.where(held, latest.t0, held_t0)
+    monitor._seq = np.where(held, latest.seq, held_seq)
+
+
+def test_the_monitor_counts_as_its_rules_say() -> None:
+    """Ten replans of 6 robots hearing 5 senders: plans that arrive, repeat, go stale, come
+    stamped in the future, and senders that keep to their plans or depart from them."""
+    config = SeparationConfig()
+    b, k = 6, 5
+    rng = np.random.default_rng(11)
+    kernel = AssumptionMonitor(config, b, k, TERMS - 1, HORIZON, 0.025)
+    numpy = AssumptionMonitor(config, b, k, TERMS - 1, HORIZON, 0.025)
+    got, want = LayerCounters.zeros(b), LayerCounters.zeros(b)
+    latest = PlanBroadcast.empty((b, k), TERMS - 1)
+    scale = 0.5 ** np.arange(TERMS)
+    for step in range(10):
+        t = 0.025 * (step + 1)
+        fresh = rng.uniform(size=(b, k)) < 0.6
+        coefficients = rng.normal(size=(b, k, 4, TERMS)) * scale
+        t0 = t - rng.choice([0.0, 0.01, 0.3, 1.4, -0.2], size=(b, k))  # late, stale, future
+        previous = latest.coefficients[..., :3, :]
+        held_then, _, _ = predict(previous, t0 - latest.t0, np.zeros(1), HORIZON)
+        # Half the senders are where their previous plan put them, the others 1 m off.
+        position = held_then[..., 0, :] + (rng.uniform(size=(b, k, 1)) < 0.5)
+        latest = PlanBroadcast(
+            **{
+                **vars(latest),
+                "seq": np.where(fresh, latest.seq + 1, latest.seq),
+                "t0": np.where(fresh, t0, latest.t0),
+                "coefficients": np.where(fresh[..., None, None], coefficients, latest.coefficients),
+                "position": np.where(fresh[..., None], position, latest.position),
+            }
+        )
+        mask = rng.uniform(size=(b, k)) < 0.8
+        own = rng.normal(size=(b, 3))
+        estimate = own + rng.normal(size=(b, 3)) * 0.1
+        kernel.check(t, latest, mask, own, estimate, got)
+        _monitor_reference(numpy, t, latest, mask, own, estimate, want)
+    for name, value in vars(want).items():
+        np.testing.assert_allclose(getattr(got, name), value, atol=1e-12, err_msg=name)
+    np.testing.assert_array_equal(kernel._seq, numpy._seq)
+    np.testing.assert_allclose(kernel._coefficients, numpy._coefficients, atol=0.0)
+    for name in ("stale", "future_stamps", "mispredicted", "off_plan"):
+        assert getattr(want, name).sum() > 0, name  # every rule fired somewhere

@@ -59,12 +59,20 @@ def _jit() -> Any:
 
     from zform.kernels import separation
 
-    jit = numba.njit(separation.CHECK_SIGNATURE, cache=True)
-    return SimpleNamespace(separation_check=jit(separation.check))
+    def jit(signature: str, function: Any) -> Any:
+        return numba.njit(signature, cache=True)(function)
+
+    return SimpleNamespace(
+        separation_check=jit(separation.CHECK_SIGNATURE, separation.check),
+        separation_positions=jit(separation.POSITIONS_SIGNATURE, separation.positions),
+        separation_monitor=jit(separation.MONITOR_SIGNATURE, separation.monitor),
+    )
 
 
 def kernels() -> Any:
-    """The kernels' module: ``separation_check`` (:func:`zform.kernels.separation.check`)."""
+    """The kernels: ``separation_check``, ``separation_positions`` and ``separation_monitor``
+    (:func:`~zform.kernels.separation.check`, :func:`~zform.kernels.separation.positions`,
+    :func:`~zform.kernels.separation.monitor`)."""
     return _load()[1]
 
 

@@ -22,4 +22,6 @@ def _digest() -> int:
 cc = CC("_compiled")
 cc.verbose = False
 cc.export("separation_check", separation.CHECK_SIGNATURE)(separation.check)
+cc.export("separation_positions", separation.POSITIONS_SIGNATURE)(separation.positions)
+cc.export("separation_monitor", separation.MONITOR_SIGNATURE)(separation.monitor)
 cc.export("source_digest", "i8()")(_digest)

@@ -7,3 +7,8 @@ GAIN, SEPARATION, TRACKING, DEVIATION, CLOCK, WALL_MARGIN, TOLERANCE = range(7)
 BOX_MIN = 7  # x, y, z at 7, 8, 9
 BOX_MAX = 10  # x, y, z at 10, 11, 12
 SEPARATION_PARAMS = 13
+
+# The ``params`` array of zform.kernels.separation.monitor (packed by zform.team.separation).
+MONITOR_MAX_AGE, MONITOR_CLOCK, MONITOR_PERIOD, MONITOR_TRACKING, MONITOR_DEVIATION = range(5)
+MONITOR_HORIZON = 5
+MONITOR_PARAMS = 6

@@ -30,6 +30,12 @@ from zform.kernels.layout import (
     CLOCK,
     DEVIATION,
     GAIN,
+    MONITOR_CLOCK,
+    MONITOR_DEVIATION,
+    MONITOR_HORIZON,
+    MONITOR_MAX_AGE,
+    MONITOR_PERIOD,
+    MONITOR_TRACKING,
     SEPARATION,
     TOLERANCE,
     TRACKING,
@@ -237,6 +243,133 @@ def _barrier_broken(
     lhs = n0 * own_a[r, 0, s, 0] + n1 * own_a[r, 0, s, 1] + n2 * own_a[r, 0, s, 2]
     return lhs < bound - tol
 
+
+def positions(coefficients: np.ndarray, age: np.ndarray, horizon: float, out: np.ndarray) -> None:
+    """Where plans ``coefficients`` (B, K, 4, n) put their senders at ``age`` (B, K), s, past
+    the horizon on at the end velocity (zform.team.separation.predict at one time): into
+    ``out`` (B, K, 3)."""
+    rows, senders = age.shape
+    n = coefficients.shape[-1]
+    basis = np.empty((1, 3, n))
+    velocity = np.empty((rows, senders, 1, 3))
+    acceleration = np.empty((rows, senders, 1, 3))
+    sample = np.empty((rows, senders, 1, 3))
+    for r in range(rows):
+        for j in range(senders):
+            u = age[r, j]
+            _basis(min(u, horizon), basis, 0)
+            _evaluate(coefficients, r, j, basis, 0, sample, velocity, acceleration, r, j, 0)
+            beyond = max(u - horizon, 0.0)
+            for i in range(3):
+                p = sample[r, j, 0, i]
+                if beyond > 0.0:
+                    p = p + beyond * velocity[r, j, 0, i]
+                out[r, j, i] = p
+
+
+def monitor(
+    t: float,
+    t0: np.ndarray,
+    seq: np.ndarray,
+    position: np.ndarray,
+    coefficients: np.ndarray,
+    mask: np.ndarray,
+    own_reference: np.ndarray,
+    estimate: np.ndarray,
+    params: np.ndarray,
+    held_coefficients: np.ndarray,
+    held_t0: np.ndarray,
+    held_seq: np.ndarray,
+    stale: np.ndarray,
+    future_stamps: np.ndarray,
+    mispredicted: np.ndarray,
+    max_prediction_error: np.ndarray,
+    off_plan: np.ndarray,
+    max_off_plan: np.ndarray,
+) -> None:
+    """The layer's assumptions at one replan at ``t``, for B robots
+    (zform.team.separation.AssumptionMonitor.check).
+
+    ``t0``, ``seq``, ``position``, ``coefficients`` (B, K, ...) the plans held now, ``mask``
+    (B, K) the neighbours kept apart from, ``own_reference`` and ``estimate`` (B, 3) the
+    robot's plan now and its state estimate; ``held_*`` the plans held at the replan before,
+    updated in place to these; the counters (B,) are added to in place.
+
+    A maximum becomes NaN once a NaN distance reaches it, as numpy's maximum does.
+    """
+    rows, senders = mask.shape
+    n = coefficients.shape[-1]
+    max_age = params[MONITOR_MAX_AGE]
+    clock = params[MONITOR_CLOCK]
+    tracking = params[MONITOR_TRACKING]
+    deviation = params[MONITOR_DEVIATION]
+    horizon = params[MONITOR_HORIZON]
+    early = -(clock + params[MONITOR_PERIOD])
+    basis = np.empty((1, 3, n))
+    then = np.empty((1, 1, 1, 3))
+    velocity = np.empty((1, 1, 1, 3))
+    acceleration = np.empty((1, 1, 1, 3))
+    for r in range(rows):
+        for j in range(senders):
+            if mask[r, j]:
+                age = t - t0[r, j]
+                if age > max_age:
+                    stale[r] += 1
+                if age < early:
+                    future_stamps[r] += 1
+                if seq[r, j] != held_seq[r, j] and held_seq[r, j] >= 0 and t0[r, j] > held_t0[r, j]:
+                    # A new plan: was its sender where its previous plan said it would be?
+                    dt = t0[r, j] - held_t0[r, j]
+                    _basis(min(dt, horizon), basis, 0)
+                    _evaluate(
+                        held_coefficients, r, j, basis, 0, then, velocity, acceleration, 0, 0, 0
+                    )
+                    beyond = max(dt - horizon, 0.0)
+                    e0 = position[r, j, 0] - (then[0, 0, 0, 0] + beyond * velocity[0, 0, 0, 0])
+                    e1 = position[r, j, 1] - (then[0, 0, 0, 1] + beyond * velocity[0, 0, 0, 1])
+                    e2 = position[r, j, 2] - (then[0, 0, 0, 2] + beyond * velocity[0, 0, 0, 2])
+                    error = math.sqrt(e0 * e0 + e1 * e1 + e2 * e2)
+                    speed = math.sqrt(
+                        velocity[0, 0, 0, 0] * velocity[0, 0, 0, 0]
+                        + velocity[0, 0, 0, 1] * velocity[0, 0, 0, 1]
+                        + velocity[0, 0, 0, 2] * velocity[0, 0, 0, 2]
+                    )
+                    bound = 2.0 * tracking + 0.5 * deviation * dt**2 + speed * clock
+                    if error > bound:
+                        mispredicted[r] += 1
+                    max_prediction_error[r] = _maximum(max_prediction_error[r], error)
+        o0 = estimate[r, 0] - own_reference[r, 0]
+        o1 = estimate[r, 1] - own_reference[r, 1]
+        o2 = estimate[r, 2] - own_reference[r, 2]
+        off = math.sqrt(o0 * o0 + o1 * o1 + o2 * o2)
+        if off > tracking:
+            off_plan[r] += 1
+        max_off_plan[r] = _maximum(max_off_plan[r], off)
+        for j in range(senders):
+            if seq[r, j] >= 0:
+                for i in range(3):
+                    for m in range(n):
+                        held_coefficients[r, j, i, m] = coefficients[r, j, i, m]
+                held_t0[r, j] = t0[r, j]
+                held_seq[r, j] = seq[r, j]
+
+
+@numba.njit(cache=False, inline="always")
+def _maximum(a: float, b: float) -> float:
+    """numpy's maximum of two floats: NaN if either is NaN."""
+    if a != a or b != b:
+        return math.nan
+    return a if a >= b else b
+
+
+POSITIONS_SIGNATURE = "void(f8[:, :, :, :], f8[:, :], f8, f8[:, :, :])"
+"""The numba signature :func:`positions` is compiled for."""
+
+MONITOR_SIGNATURE = (
+    "void(f8, f8[:, :], i8[:, :], f8[:, :, :], f8[:, :, :, :], b1[:, :], f8[:, :], f8[:, :], "
+    "f8[:], f8[:, :, :, :], f8[:, :], i8[:, :], i8[:], i8[:], i8[:], f8[:], i8[:], f8[:])"
+)
+"""The numba signature :func:`monitor` is compiled for."""
 
 CHECK_SIGNATURE = (
     "void(f8[:, :, :, :], f8[:, :, :, :], f8[:, :], b1[:, :], f8[:], f8, f8[:], "

@@ -68,6 +68,7 @@ from zform.team.separation import (
     Neighbours,
     SeparationConfig,
     SeparationLayer,
+    positions_now,
     predict,
 )
 from zform.trajectory import Trajectory
@@ -93,7 +94,6 @@ LATENESS_RELEASE_PER_PLAN = 0.05
 # Late neighbour plans are continued past their horizon for ages rounded to this, s (the
 # prediction then errs by at most half of it times the neighbour's speed: < 1 mm).
 CONTINUATION_QUANTUM_S = 0.0005
-_NOW = np.zeros(1)  # the one sample time of a prediction of where a neighbour is now
 CONTINUATION_CACHE = 4096  # operators kept per batch (ages up to 2 s at the quantum)
 
 
@@ -462,8 +462,8 @@ class AgentBatch:
         # by its last plan and the age of that plan, whatever the formation asks for.
         # Heard robots, gated by h at where their plans put them now (their broadcast
         # position is as old as the message: a fast neighbour would slip out of the gate).
-        now_j, _, _ = predict(latest.coefficients[..., :3, :], t - latest.t0, _NOW, solver.horizon)
-        predicted_gap = np.linalg.norm(now_j[..., 0, :] - position[:, None, :], axis=-1)
+        now_j = positions_now(latest.coefficients, t - latest.t0, solver.horizon)
+        predicted_gap = np.linalg.norm(now_j - position[:, None, :], axis=-1)
         keep_apart = (
             view.valid
             & view.alive

@@ -135,6 +135,14 @@ def predict(
     return predict_on(basis, coefficients)
 
 
+def positions_now(coefficients: FloatArray, age_s: FloatArray, horizon_s: float) -> FloatArray:
+    """:func:`predict`'s positions of plans (B, K, 4, p+1) at their ages (B, K) and no offset:
+    where each sender is now by its plan, (B, K, 3); compiled (zform.kernels.separation)."""
+    out = np.empty((*age_s.shape, XYZ))
+    kernels().separation_positions(coefficients, age_s, horizon_s, out)
+    return out
+
+
 @dataclass(frozen=True)
 class TimeBasis:
     """What :func:`predict` evaluates plans with at given ages and sample times: the monomials
@@ -516,9 +524,17 @@ class AssumptionMonitor:
         self.config = config
         self.horizon_s = horizon_s
         self.period_s = period_s
+        # The plans held at the replan before, per (robot, sender).
         self._coefficients = np.zeros((b, senders, XYZ, order + 1))
         self._t0 = np.zeros((b, senders))
         self._seq = np.full((b, senders), -1, dtype=np.int64)
+        self._params = np.zeros(layout.MONITOR_PARAMS)
+        self._params[layout.MONITOR_MAX_AGE] = config.max_age_s
+        self._params[layout.MONITOR_CLOCK] = config.clock_offset_s
+        self._params[layout.MONITOR_PERIOD] = period_s
+        self._params[layout.MONITOR_TRACKING] = config.tracking_error_m
+        self._params[layout.MONITOR_DEVIATION] = config.deviation_accel
+        self._params[layout.MONITOR_HORIZON] = horizon_s
 
     def check(
         self,
@@ -531,34 +547,13 @@ class AssumptionMonitor:
     ) -> None:
         """One replan at t: ``latest`` the held messages (B, K), ``mask`` the neighbours kept
         apart from, ``own_reference`` (B, 3) the robot's plan now, ``position`` its estimate."""
-        cfg = self.config
-        age = t - latest.t0
-        counters.stale += np.sum(mask & (age > cfg.max_age_s), axis=1)
-        future = age < -(cfg.clock_offset_s + self.period_s)
-        counters.future_stamps += np.sum(mask & future, axis=1)
-        new = mask & (latest.seq != self._seq) & (self._seq >= 0) & (latest.t0 > self._t0)
-        if np.any(new):
-            dt = (latest.t0 - self._t0)[new]
-            then, velocity, _ = predict(self._coefficients[new], dt, np.zeros(1), self.horizon_s)
-            error = np.linalg.norm(latest.position[new] - then[:, 0], axis=-1)
-            speed = np.linalg.norm(velocity[:, 0], axis=-1)
-            bound = (
-                2.0 * cfg.tracking_error_m
-                + 0.5 * cfg.deviation_accel * dt**2
-                + speed * cfg.clock_offset_s
-            )
-            rows = np.nonzero(new)[0]
-            np.add.at(counters.mispredicted, rows, (error > bound).astype(np.int64))
-            np.maximum.at(counters.max_prediction_error_m, rows, error)
-        off = np.linalg.norm(position - own_reference, axis=-1)
-        counters.off_plan += off > cfg.tracking_error_m
-        counters.max_off_plan_m = np.maximum(counters.max_off_plan_m, off)
-        held = latest.seq >= 0
-        self._coefficients = np.where(
-            held[..., None, None], latest.coefficients[..., :XYZ, :], self._coefficients
-        )
-        self._t0 = np.where(held, latest.t0, self._t0)
-        self._seq = np.where(held, latest.seq, self._seq)
+        # One compiled pass over the robots and their neighbours (zform.kernels.separation).
+        kernels().separation_monitor(
+            t, latest.t0, latest.seq, latest.position, latest.coefficients, mask,
+            own_reference, position, self._params, self._coefficients, self._t0, self._seq,
+            counters.stale, counters.future_stamps, counters.mispredicted,
+            counters.max_prediction_error_m, counters.off_plan, counters.max_off_plan_m,
+        )  # fmt: skip
 
 
 ACTIVITY_HZ = 20.0
