@@ -944,6 +944,32 @@ def test_every_broadcast_field_reaches_the_wire_and_comes_back() -> None:
     assert set(wire.SHARED_FIELDS) | {"role"} == {f.name for f in fields(b)}
 
 
+@pytest.mark.parametrize("t", [0.0, 0.5, 3.0, 6.0, 30.0])
+def test_the_virtual_leader_message_is_its_broadcast_row_on_the_wire(t: float) -> None:
+    """The host's direct message and the broadcast route give the same bytes: before g
+    starts, across a knot (the sampled projection), inside one piece (the exact window), and
+    after its end."""
+    from zform.runtime import wire
+    from zform.scenario_file import load_scenario
+    from zform.team.agent_core import virtual_leader_broadcast, virtual_leader_reference
+    from zform.team.schedule import build_group_trajectory, window_polynomial
+    from zform.team.setup import agent_config
+    from zform.vehicle.params_file import load_vehicle
+
+    sc = load_scenario("leader-follow")
+    trajectory = build_group_trajectory(sc)
+    solver = agent_config(sc, load_vehicle(sc.vehicle_file)).solver
+    seq = 1234
+    via_rows = wire.plan_message(virtual_leader_broadcast(trajectory, solver, t, seq, (1,)), 0, 1.0)
+    direct = wire.virtual_leader_message(
+        *virtual_leader_reference(trajectory, solver, t), t, seq, 1.0
+    )
+    assert m.encode(direct) == m.encode(via_rows)
+    assert m.decode_plan(m.encode(direct), 0).role == "virtual-leader"
+    exact = window_polynomial(trajectory, t, solver.horizon, solver.order) is not None
+    assert exact == (t not in (0.5, 6.0))  # the knots of leader-follow's g
+
+
 def test_a_plan_without_a_hold_level_decodes_as_no_hold() -> None:
     body = _plan_dict()
     body["hold"] = 2

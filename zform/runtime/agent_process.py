@@ -94,10 +94,10 @@ from zform.runtime.transport import (
     TransportConfig,
     WaitInbox,
 )
-from zform.runtime.wire import build_view, plan_message
+from zform.runtime.wire import build_view, plan_message, virtual_leader_message
 from zform.runtime.worker import LatestRequestWorker
 from zform.scenario import Scenario
-from zform.team.agent_core import MAX_HOLD_HOPS, AgentBatch, virtual_leader_broadcast, yaw_of
+from zform.team.agent_core import MAX_HOLD_HOPS, AgentBatch, virtual_leader_reference, yaw_of
 from zform.team.broadcast import NeighbourView, heard_senders
 from zform.team.hazard import unpiloted_obstacles
 from zform.team.mission import MissionState, limits_of
@@ -312,7 +312,6 @@ class AgentProcess:
         # its peers (and two robots never both host the virtual leader at t = 0).
         self._ready_token: Handle | None = None
         self._team_seen = threading.Event()
-        self._vl_seq = 0
         self._plans_made = 0
         self._telemetry_seq = 0
         self._cmd_seq = 0
@@ -692,12 +691,12 @@ class AgentProcess:
                 self._host_token = self.transport.declare_presence(
                     keys.presence(self.swarm, "leader-host", self.robot_id)
                 )
-            self._vl_seq += 1
-            vl = virtual_leader_broadcast(self.trajectory, self.core.solver, t, self._vl_seq, (1,))
             # Sequence numbers of the virtual leader must grow across hosts, and an early
             # replan after a failover falls between plan ticks: count simulated time in ms.
-            vl.seq[0] = round(t * VL_SEQ_PER_S)
-            vl_msg = plan_message(vl, 0, self.config.horizon_s)
+            vl_msg = virtual_leader_message(
+                *virtual_leader_reference(self.trajectory, self.core.solver, t),
+                t, round(t * VL_SEQ_PER_S), self.config.horizon_s,
+            )  # fmt: skip
             # Our own puts do not come back: move the filter on ourselves, or a replayed old
             # group reference would pass it and replace ours.
             payload = encode(vl_msg)

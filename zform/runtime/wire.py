@@ -51,6 +51,26 @@ def plan_message(
     )
 
 
+def virtual_leader_message(
+    coefficients: np.ndarray, position: np.ndarray, velocity: np.ndarray, t: float, seq: int,
+    horizon: float,
+) -> PlanMessage:
+    """The virtual leader's plan at ``t`` as a wire message
+    (zform.team.agent_core.virtual_leader_reference): the same message as
+    :func:`plan_message` of its one-row broadcast, without building the broadcast (the host
+    sends one each replan)."""
+    return PlanMessage(
+        robot_id=0, seq=int(seq), t0=float(t), horizon=float(horizon),
+        coefficients=coefficients, position=position, velocity=velocity, yaw=0.0, slot=-1,
+        shape_point=_ORIGIN, goal_point=_ORIGIN, role=ROLE_NAMES[ROLE_VIRTUAL], trade_phase=0,
+        trade_partner=-1, trade_epoch=0, trade_give=-1, trade_take=-1, hold=0, mission=0,
+    )  # fmt: skip
+
+
+_ORIGIN = np.zeros(4)
+_ORIGIN.setflags(write=False)  # shared by every virtual leader message
+
+
 def build_view(
     latest: dict[int, PlanMessage],
     alive: set[int],

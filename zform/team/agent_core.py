@@ -690,22 +690,29 @@ class AgentBatch:
         )
 
 
-def virtual_leader_broadcast(
-    trajectory: Trajectory, solver: FollowerSolver, t: float, seq: int, shape: tuple[int, ...] = ()
-) -> PlanBroadcast:
-    """The virtual leader's plan message: the projection of g over the horizon
-    (docs/model.md §6)."""
-    out = PlanBroadcast.empty(shape, solver.order)
+def virtual_leader_reference(
+    trajectory: Trajectory, solver: FollowerSolver, t: float
+) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """The virtual leader's plan at t: the projection of g over the horizon (docs/model.md
+    §6) as (4, p+1) coefficients, with g(t) and g'(t), (3,) each."""
     exact = window_polynomial(trajectory, float(t), float(solver.horizon), solver.order)
     if exact is not None:
         # g is this polynomial over the horizon: its first two coefficients are g(t), g'(t).
-        out.coefficients[...] = exact
-        out.position[...] = exact[:3, 0]
-        out.velocity[...] = exact[:3, 1]
-    else:
-        out.coefficients[...] = sampled_projection(trajectory, t, solver)
-        out.position[...] = trajectory.evaluate(t)[:3]
-        out.velocity[...] = trajectory.evaluate(t, 1)[:3]
+        return exact, exact[:3, 0].copy(), exact[:3, 1].copy()
+    coefficients = sampled_projection(trajectory, t, solver)
+    return coefficients, trajectory.evaluate(t)[:3], trajectory.evaluate(t, 1)[:3]
+
+
+def virtual_leader_broadcast(
+    trajectory: Trajectory, solver: FollowerSolver, t: float, seq: int, shape: tuple[int, ...] = ()
+) -> PlanBroadcast:
+    """The virtual leader's plan message (:func:`virtual_leader_reference`), as rows of a
+    broadcast batch of ``shape``."""
+    out = PlanBroadcast.empty(shape, solver.order)
+    coefficients, position, velocity = virtual_leader_reference(trajectory, solver, t)
+    out.coefficients[...] = coefficients
+    out.position[...] = position
+    out.velocity[...] = velocity
     out.t0[...] = t
     out.seq[...] = seq
     out.role[...] = ROLE_VIRTUAL
