@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import subprocess
 import sys
 import textwrap
@@ -13,7 +14,10 @@ from numpy.polynomial import polynomial
 from zform import kernels
 from zform.kernels import layout
 from zform.scenario import SeparationConfig
+from zform.scenario_file import load_scenario
+from zform.shapes import Progress
 from zform.team.broadcast import PlanBroadcast
+from zform.team.schedule import TAIL_SPEED_MPS, ShapeSchedule
 from zform.team.separation import (
     CHECK_TOLERANCE,
     AssumptionMonitor,
@@ -311,3 +315,40 @@ def test_the_monitor_counts_as_its_rules_say() -> None:
     np.testing.assert_allclose(kernel._coefficients, numpy._coefficients, atol=0.0)
     for name in ("stale", "future_stamps", "mispredicted", "off_plan"):
         assert getattr(want, name).sum() > 0, name  # every rule fired somewhere
+
+
+def _advance_reference(
+    sched: ShapeSchedule, q: np.ndarray, goal: np.ndarray, t_from: np.ndarray, t_to: np.ndarray
+) -> np.ndarray:
+    """ShapeSchedule.advance's rule in numpy, from the schedule's own b(t)."""
+    idx = sched.active(t_to)
+    b_from, b_to = sched.b(idx, t_from), sched.b(idx, t_to)
+    denom = 1.0 - b_from
+    gap = np.linalg.norm((goal - q)[..., :3], axis=-1)
+    tail = np.minimum(1.0, TAIL_SPEED_MPS * np.maximum(t_to - t_from, 0.0) / np.maximum(gap, 1e-12))
+    beta = np.where(denom > 1e-12, (b_to - b_from) / np.where(denom > 1e-12, denom, 1.0), tail)
+    return q + beta[..., None] * (goal - q)
+
+
+@pytest.mark.parametrize("kind", list(Progress))
+def test_advance_is_eq_8_with_the_tail(kind: Progress) -> None:
+    """Points moved from times before, inside and after each change of square-to-line (the
+    initial shape, a change that starts between the two times, a point held past the end),
+    for both b(t) profiles, with the broadcasting the replan uses ((B, K) points, (B, 1)
+    times)."""
+    base = ShapeSchedule.from_scenario(load_scenario("square-to-line"))
+    sched = dataclasses.replace(base, kind=kind)
+    rng = np.random.default_rng(2)
+    b, k = 40, 5
+    span = float(sched.ends[-1]) + 3.0
+    q = rng.normal(size=(b, k, 4))
+    goal = q + rng.normal(size=(b, k, 4)) * rng.choice([0.0, 1e-13, 1.0], size=(b, k, 1))
+    t_to = rng.uniform(0.0, span, size=(b, 1))
+    t_from = t_to - rng.uniform(0.0, 4.0, size=(b, k))
+    got = sched.advance(q, goal, t_from, t_to)
+    want = _advance_reference(sched, q, goal, t_from, np.broadcast_to(t_to, (b, k)))
+    np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-12)
+    idx = sched.active(t_to[:, 0])
+    b_from = sched.b(sched.active(np.broadcast_to(t_to, (b, k))), t_from)
+    assert (idx == 0).any() and (idx > 0).any()  # the initial shape and a change
+    assert (b_from >= 1.0).any() and (b_from < 1.0).any()  # the tail and eq. (8)

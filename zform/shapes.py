@@ -510,6 +510,14 @@ def _constant_snap_pieces() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
 
 
 _SNAP_BREAKS, _SNAP_DATA = _constant_snap_pieces()
+
+
+def constant_snap_table() -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The constant-snap profile's breakpoints (5,) and per-piece Taylor data (4, 5) (b and
+    its first three derivatives, and the snap, at each piece's start), normalised time."""
+    return _SNAP_BREAKS, _SNAP_DATA
+
+
 #: |b''''| of the constant-snap profile in normalised time (b(1) = 1).
 CONSTANT_SNAP_MAGNITUDE = float(_SNAP_DATA[0, 4])
 

@@ -25,7 +25,7 @@ Backend = Literal["aot", "jit"]
 
 __all__ = ["SOURCES", "Backend", "backend", "kernels", "source_digest"]
 
-SOURCES = ("layout.py", "separation.py")
+SOURCES = ("layout.py", "schedule.py", "separation.py")
 """The files the compiled kernels are built from, in this folder."""
 
 
@@ -57,7 +57,7 @@ def _load() -> tuple[Backend, Any]:
 def _jit() -> Any:
     import numba
 
-    from zform.kernels import separation
+    from zform.kernels import schedule, separation
 
     def jit(signature: str, function: Any) -> Any:
         return numba.njit(signature, cache=True)(function)
@@ -66,13 +66,15 @@ def _jit() -> Any:
         separation_check=jit(separation.CHECK_SIGNATURE, separation.check),
         separation_positions=jit(separation.POSITIONS_SIGNATURE, separation.positions),
         separation_monitor=jit(separation.MONITOR_SIGNATURE, separation.monitor),
+        schedule_advance=jit(schedule.ADVANCE_SIGNATURE, schedule.advance),
     )
 
 
 def kernels() -> Any:
-    """The kernels: ``separation_check``, ``separation_positions`` and ``separation_monitor``
+    """The kernels: ``separation_check``, ``separation_positions``, ``separation_monitor``
     (:func:`~zform.kernels.separation.check`, :func:`~zform.kernels.separation.positions`,
-    :func:`~zform.kernels.separation.monitor`)."""
+    :func:`~zform.kernels.separation.monitor`) and ``schedule_advance``
+    (:func:`~zform.kernels.schedule.advance`)."""
     return _load()[1]
 
 

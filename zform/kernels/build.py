@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from numba.pycc import CC
 
-from zform.kernels import separation, source_digest
+from zform.kernels import schedule, separation, source_digest
 
 DIGEST = source_digest()
 
@@ -24,4 +24,5 @@ cc.verbose = False
 cc.export("separation_check", separation.CHECK_SIGNATURE)(separation.check)
 cc.export("separation_positions", separation.POSITIONS_SIGNATURE)(separation.positions)
 cc.export("separation_monitor", separation.MONITOR_SIGNATURE)(separation.monitor)
+cc.export("schedule_advance", schedule.ADVANCE_SIGNATURE)(schedule.advance)
 cc.export("source_digest", "i8()")(_digest)

@@ -25,9 +25,11 @@ from numpy.typing import ArrayLike, NDArray
 
 from zform import polynomials as poly
 from zform.assignment import optimal_assignment, resolved_slot_map
+from zform.kernels import kernels
+from zform.kernels.layout import PROGRESS_CONSTANT_SNAP, PROGRESS_LINEAR
 from zform.planner import FollowerSolver
 from zform.scenario import Scenario, TrajectorySpec
-from zform.shapes import Progress, progress, progress_derivatives
+from zform.shapes import Progress, constant_snap_table, progress, progress_derivatives
 from zform.team.heading import HeadingFrame
 from zform.trajectory import (
     ConstantTrajectory,
@@ -40,6 +42,7 @@ FloatArray = NDArray[np.float64]
 
 #: Speed at which a shape point held past the end of its change goes on to its goal, m/s.
 TAIL_SPEED_MPS = 0.8
+_PROGRESS_CODES = {Progress.LINEAR: PROGRESS_LINEAR, Progress.CONSTANT_SNAP: PROGRESS_CONSTANT_SNAP}
 
 
 def build_group_trajectory(scenario: Scenario) -> Trajectory:
@@ -275,15 +278,24 @@ class ShapeSchedule:
         from t0 to t1 and then to t2 lands where moving from t0 to t2 does, so a neighbour
         that moves a broadcast point on agrees with the robot that moved it.
         """
-        idx = self.active(t_to)
-        # b at both times in one evaluation (the same values as one call each).
-        b_from, b_to = self.b(idx, np.stack(np.broadcast_arrays(t_from, t_to)))
-        denom = 1.0 - b_from
-        gap = np.linalg.norm((goal - q)[..., :3], axis=-1)
-        step = TAIL_SPEED_MPS * np.maximum(np.asarray(t_to) - np.asarray(t_from), 0.0)
-        tail = np.minimum(1.0, step / np.maximum(gap, 1e-12))
-        beta = np.where(denom > 1e-12, (b_to - b_from) / np.where(denom > 1e-12, denom, 1.0), tail)
-        return q + beta[..., None] * (goal - q)
+        # One compiled pass over the points (zform.kernels.schedule).
+        q = np.asarray(q, dtype=np.float64)
+        goal = np.asarray(goal, dtype=np.float64)
+        t_from = np.asarray(t_from, dtype=np.float64)
+        t_to = np.asarray(t_to, dtype=np.float64)
+        lead = np.broadcast_shapes(q.shape[:-1], goal.shape[:-1], t_from.shape, t_to.shape)
+        dims = q.shape[-1]
+        rows = math.prod(lead)
+        out = np.empty((rows, dims))
+        breaks, data = constant_snap_table()
+        kernels().schedule_advance(
+            np.broadcast_to(q, (*lead, dims)).reshape(rows, dims),
+            np.broadcast_to(goal, (*lead, dims)).reshape(rows, dims),
+            np.broadcast_to(t_from, lead).reshape(rows),
+            np.broadcast_to(t_to, lead).reshape(rows),
+            self.starts, self.ends, _PROGRESS_CODES[self.kind], breaks, data, TAIL_SPEED_MPS, out,
+        )  # fmt: skip
+        return out.reshape(*lead, dims)
 
     def horizon_profiles(
         self, t: FloatArray | float, solver: FollowerSolver

@@ -1,0 +1,105 @@
+"""Eq. (8)'s shape point update (zform.team.schedule.ShapeSchedule.advance), for numba.
+
+Every replan moves the robot's own shape point and each neighbour's broadcast one on to now;
+as numpy calls on a handful of points that was some forty calls each time. The arithmetic
+follows ``ShapeSchedule.active``, ``ShapeSchedule.b`` and ``zform.shapes.progress`` (b(t) of
+both profiles) operation by operation, so the two agree to rounding (tests/test_kernels.py).
+Compiled ahead of time with the other kernels (zform.kernels).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numba
+import numpy as np
+
+from zform.kernels.layout import PROGRESS_LINEAR
+
+
+@numba.njit(cache=False, inline="always")
+def _active(starts: np.ndarray, t: float) -> int:
+    """Index of the transition in force at t (``searchsorted(starts, t, "right") - 1``)."""
+    count = starts.shape[0]
+    if t != t:
+        return count - 1  # NaN sorts last
+    index = -1
+    for k in range(count):
+        if starts[k] <= t:
+            index = k
+    return index
+
+
+@numba.njit(cache=False, inline="always")
+def _b(
+    kind: int, starts: np.ndarray, ends: np.ndarray, snap_breaks: np.ndarray,
+    snap_data: np.ndarray, index: int, t: float,
+) -> float:  # fmt: skip
+    """b(t) of transition ``index`` (1 for the initial shape)."""
+    s1 = starts[index]
+    if not math.isfinite(s1):
+        return 1.0
+    tt = (t - s1) / (ends[index] - s1)
+    u = min(max(tt, 0.0), 1.0)
+    if kind == PROGRESS_LINEAR:
+        return u
+    # The constant-snap profile: Taylor expansion from the start of u's piece.
+    piece = 0
+    for k in range(snap_breaks.shape[0]):
+        if snap_breaks[k] <= u:
+            piece = k
+    piece = min(max(piece, 0), 3)
+    h = u - snap_breaks[piece]
+    # Term by term as zform.shapes.progress sums them: data * h**n / n!, with numpy's
+    # powers (its square for n = 2, the C pow above).
+    out = 0.0
+    out = out + snap_data[piece, 0] * 1.0 / 1.0
+    out = out + snap_data[piece, 1] * h / 1.0
+    out = out + snap_data[piece, 2] * (h * h) / 2.0
+    out = out + snap_data[piece, 3] * math.pow(h, 3.0) / 6.0
+    out = out + snap_data[piece, 4] * math.pow(h, 4.0) / 24.0
+    if tt > 1.0:
+        return 1.0
+    if tt < 0.0:
+        return 0.0
+    return out
+
+
+def advance(
+    q: np.ndarray,
+    goal: np.ndarray,
+    t_from: np.ndarray,
+    t_to: np.ndarray,
+    starts: np.ndarray,
+    ends: np.ndarray,
+    kind: int,
+    snap_breaks: np.ndarray,
+    snap_data: np.ndarray,
+    tail_speed: float,
+    out: np.ndarray,
+) -> None:
+    """Shape points ``q`` (M, 4) known at ``t_from`` (M,) moved on to ``t_to`` (M,) toward
+    ``goal`` (M, 4) by eq. (8), into ``out`` (M, 4); past the end of their change at
+    ``tail_speed`` along the straight line (ShapeSchedule.advance)."""
+    for r in range(q.shape[0]):
+        index = _active(starts, t_to[r])
+        b_from = _b(kind, starts, ends, snap_breaks, snap_data, index, t_from[r])
+        b_to = _b(kind, starts, ends, snap_breaks, snap_data, index, t_to[r])
+        denom = 1.0 - b_from
+        g0 = goal[r, 0] - q[r, 0]
+        g1 = goal[r, 1] - q[r, 1]
+        g2 = goal[r, 2] - q[r, 2]
+        if denom > 1e-12:
+            beta = (b_to - b_from) / denom
+        else:
+            gap = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+            step = tail_speed * max(t_to[r] - t_from[r], 0.0)
+            beta = min(1.0, step / max(gap, 1e-12))
+        for i in range(q.shape[1]):
+            out[r, i] = q[r, i] + beta * (goal[r, i] - q[r, i])
+
+
+ADVANCE_SIGNATURE = (
+    "void(f8[:, :], f8[:, :], f8[:], f8[:], f8[:], f8[:], i8, f8[:], f8[:, :], f8, f8[:, :])"
+)
+"""The numba signature :func:`advance` is compiled for (zform/kernels/build.py)."""
