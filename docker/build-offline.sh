@@ -2,7 +2,8 @@
 # Build the zform container image without any container registry.
 #
 #   (a) base image  zform-base:bookworm  from debootstrap (Debian mirror only), cached as a tarball
-#   (b) wheelhouse  docker/wheelhouse/   zform wheel + manylinux cp311 wheels of every dependency
+#   (b) wheelhouse  docker/wheelhouse/   zform wheel (with its compiled kernels) + manylinux cp311
+#                                        wheels of every dependency
 #   (c) image       zform:latest         docker/Dockerfile with BASE_IMAGE=zform-base:bookworm
 #
 # Every stage is cached; a second run with unchanged inputs takes seconds.
@@ -167,6 +168,9 @@ stage_wheels() {
         done
         platforms+=(--platform "manylinux2014_${ARCH}" --platform "manylinux2010_${ARCH}"
             --platform "manylinux1_${ARCH}")
+        # The zform wheel carries its compiled kernels, built on this host (linux_<arch>; the
+        # Dockerfile imports them in the image); the index has no linux_ wheels of others.
+        platforms+=(--platform "linux_${ARCH}")
         rm -rf "${deps_dir}.part" && mkdir -p "${deps_dir}.part"
         log "stage b: downloading dependency wheels for ${PY_ABI} ${ARCH} from the package index"
         "${PYTHON}" -m pip download --quiet --only-binary=:all: "${platforms[@]}" \
