@@ -63,9 +63,10 @@ def test_settled_horizon_profiles_are_exactly_the_general_ones(
 
 @pytest.mark.parametrize("name", SCENARIOS)
 @pytest.mark.parametrize("kind", list(Progress))
-def test_unsampled_profiles_are_the_sampled_ones(name: str, kind: Progress) -> None:
-    """At one time (a replan) a profile that is 0 over the horizon is not sampled; around
-    every change's start and end, what that gives is bit for bit what sampling it gives."""
+def test_the_profiles_are_the_sampled_formulas(name: str, kind: Progress) -> None:
+    """The compiled profiles (zform.kernels.schedule) are b's numpy derivatives, re-based as
+    eq. (8) re-bases them, to rounding, around every change's start and end; zero exactly
+    where those are zero (a profile over, or not begun within the horizon)."""
     sc = load_scenario(name)
     sch = dataclasses.replace(ShapeSchedule.from_scenario(sc), kind=kind)
     solver = follower_solver()
@@ -86,8 +87,8 @@ def test_unsampled_profiles_are_the_sampled_ones(name: str, kind: Progress) -> N
         nxt = min(int(idx) + 1, sch.offsets.shape[0] - 1)
         s2 = np.where(int(idx) + 1 < sch.offsets.shape[0], sch.b_derivatives(nxt, nodes, k), 0.0)
         for got, want in zip(sch._profile_samples(tt, solver), (s1, s2), strict=True):
-            np.testing.assert_array_equal(got, want)
-            assert np.array_equal(np.signbit(got), np.signbit(want))
+            np.testing.assert_allclose(got, want, rtol=0.0, atol=1e-12)
+            assert np.array_equal(got == 0.0, want == 0.0)
         skipped += not np.any(s2)
     assert 0 < skipped < times.size
 

@@ -67,14 +67,15 @@ def _jit() -> Any:
         separation_positions=jit(separation.POSITIONS_SIGNATURE, separation.positions),
         separation_monitor=jit(separation.MONITOR_SIGNATURE, separation.monitor),
         schedule_advance=jit(schedule.ADVANCE_SIGNATURE, schedule.advance),
+        schedule_profiles=jit(schedule.PROFILES_SIGNATURE, schedule.profiles),
     )
 
 
 def kernels() -> Any:
     """The kernels: ``separation_check``, ``separation_positions``, ``separation_monitor``
     (:func:`~zform.kernels.separation.check`, :func:`~zform.kernels.separation.positions`,
-    :func:`~zform.kernels.separation.monitor`) and ``schedule_advance``
-    (:func:`~zform.kernels.schedule.advance`)."""
+    :func:`~zform.kernels.separation.monitor`), ``schedule_advance`` and ``schedule_profiles``
+    (:func:`~zform.kernels.schedule.advance`, :func:`~zform.kernels.schedule.profiles`)."""
     return _load()[1]
 
 

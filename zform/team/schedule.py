@@ -321,30 +321,18 @@ class ShapeSchedule:
     ) -> tuple[FloatArray, FloatArray]:
         """β1 and β2 of :meth:`horizon_profiles` and their derivatives 0..len(κ)-1 at the
         horizon's quadrature nodes, (..., len(κ), Q) each, before projection."""
-        nodes = t[..., None] + solver.nodes  # (..., Q)
-        idx = self.active(t)
-        b_now = self.b(idx, t)
-        denom = np.maximum(1.0 - b_now, 1e-12)
+        # One compiled pass per time (zform.kernels.schedule).
         k = len(solver.kappa)
-        zeros = np.zeros((*t.shape, k, solver.nodes.size))
-        # One time (a replan): a profile that is 0 over the whole horizon is not sampled, the
-        # same zeros as the sampling would give (the change in force is over; the next one
-        # starts after the last node: b and its derivatives are 0 before a change starts).
-        one = t.ndim == 0
-        if one and not 1.0 - float(b_now) > 1e-12:
-            s1 = zeros
-        else:
-            s1 = self.b_derivatives(idx, nodes, k)  # (..., k, Q)
-            s1[..., 0, :] -= b_now[..., None]
-            s1 = np.where((1.0 - b_now)[..., None, None] > 1e-12, s1 / denom[..., None, None], 0.0)
-        nxt = np.minimum(idx + 1, self.offsets.shape[0] - 1)
-        has_next = (idx + 1) < self.offsets.shape[0]
-        if one and not (has_next and float(t) + float(solver.nodes.max()) >= self.starts[nxt]):
-            s2 = zeros.copy()
-        else:
-            s2 = self.b_derivatives(nxt, nodes, k)
-            s2 = np.where(has_next[..., None, None], s2, 0.0)
-        return s1, s2
+        times = np.asarray(t, dtype=np.float64).reshape(-1)
+        s1 = np.empty((times.size, k, solver.nodes.size))
+        s2 = np.empty_like(s1)
+        breaks, data = constant_snap_table()
+        kernels().schedule_profiles(
+            times, solver.nodes, self.starts, self.ends, _PROGRESS_CODES[self.kind], breaks,
+            data, s1, s2,
+        )  # fmt: skip
+        shape = (*np.shape(t), k, solver.nodes.size)
+        return s1.reshape(shape), s2.reshape(shape)
 
     def horizon_offsets(
         self,
