@@ -1,6 +1,7 @@
 """Compiled kernels of the numerical core: the arithmetic of a replan as loops over scalars.
 
-Each kernel is written once, in Python that numba compiles (zform/kernels/separation.py), and
+Each kernel is written once, in Python that numba compiles (zform/kernels/separation.py and
+schedule.py; the layout of their packed arguments in layout.py, importable without numba), and
 is built ahead of time into the extension module ``zform.kernels._compiled`` when zform is
 installed (setup.py, zform/kernels/build.py). The agent and the simulator call the same
 compiled code, for one robot or for thousands; neither imports numba for it.

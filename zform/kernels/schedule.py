@@ -4,10 +4,11 @@ shape point update (ShapeSchedule.advance) and the interpolation profiles over t
 
 Every replan moves the robot's own shape point and each neighbour's broadcast one on to now,
 and samples b(t) and its derivatives over the horizon; as numpy calls on a handful of points
-that was some forty calls each time. The arithmetic
-follows ``ShapeSchedule.active``, ``ShapeSchedule.b`` and ``zform.shapes.progress`` (b(t) of
-both profiles) operation by operation, so the two agree to rounding (tests/test_kernels.py).
-Compiled ahead of time with the other kernels (zform.kernels).
+that was some forty calls each time. The arithmetic follows ``ShapeSchedule.active``,
+``ShapeSchedule.b``, ``ShapeSchedule.b_derivatives`` and ``zform.shapes.progress`` /
+``progress_derivatives`` (both b(t) profiles) operation by operation, so the two agree to
+rounding (tests/test_kernels.py, tests/test_schedule.py). Compiled ahead of time with the
+other kernels (zform.kernels).
 """
 
 from __future__ import annotations
@@ -54,7 +55,7 @@ def _b(
     piece = min(max(piece, 0), 3)
     h = u - snap_breaks[piece]
     # Term by term as zform.shapes.progress sums them: data * h**n / n!, with numpy's
-    # powers (its square for n = 2, the C pow above).
+    # powers for n <= 2 (its square for 2) and the C library's pow for 3 and 4.
     out = 0.0
     out = out + snap_data[piece, 0] * 1.0 / 1.0
     out = out + snap_data[piece, 1] * h / 1.0
