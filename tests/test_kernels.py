@@ -230,6 +230,26 @@ def test_a_build_older_than_its_source_is_not_run(
     )
 
 
+def test_the_kernels_source_flies_a_team_as_the_build_does(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """A team flown on the source compiled by numba (a build older than its source) and on the
+    ahead-of-time build: every kernel is called as the replan calls it (read-only views among
+    its arguments), with the same results."""
+    pytest.importorskip("numba")
+    if kernels.backend() != "aot":
+        pytest.skip("the ahead-of-time build is not installed (a source tree never built)")
+    from zform.sim.simulator import run_batch
+
+    scenario = dataclasses.replace(load_scenario("square-to-line"), duration_s=2.5)
+    built, _ = run_batch(scenario, [0])
+    source = kernels._jit()
+    monkeypatch.setattr(kernels, "_load", lambda: ("jit", source))
+    assert kernels.backend() == "jit"
+    jitted, _ = run_batch(scenario, [0])
+    assert dataclasses.asdict(jitted[0]) == dataclasses.asdict(built[0])
+
+
 def test_positions_now_are_the_predictions_at_no_offset() -> None:
     _, coefficients, age, _ = _random_case(5)
     want, _, _ = predict(coefficients[..., :3, :], age, np.zeros(1), HORIZON)

@@ -60,15 +60,18 @@ def _jit() -> Any:
 
     from zform.kernels import schedule, separation
 
-    def jit(signature: str, function: Any) -> Any:
-        return numba.njit(signature, cache=True)(function)
+    def jit(function: Any) -> Any:
+        # Typed on first call rather than by the build's signatures: numba's explicit
+        # signatures take writable arrays only, and the wrappers pass read-only views too
+        # (np.broadcast_to), which the compiled module's exports accept.
+        return numba.njit(cache=True)(function)
 
     return SimpleNamespace(
-        separation_check=jit(separation.CHECK_SIGNATURE, separation.check),
-        separation_positions=jit(separation.POSITIONS_SIGNATURE, separation.positions),
-        separation_monitor=jit(separation.MONITOR_SIGNATURE, separation.monitor),
-        schedule_advance=jit(schedule.ADVANCE_SIGNATURE, schedule.advance),
-        schedule_profiles=jit(schedule.PROFILES_SIGNATURE, schedule.profiles),
+        separation_check=jit(separation.check),
+        separation_positions=jit(separation.positions),
+        separation_monitor=jit(separation.monitor),
+        schedule_advance=jit(schedule.advance),
+        schedule_profiles=jit(schedule.profiles),
     )
 
 
