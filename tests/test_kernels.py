@@ -16,7 +16,8 @@ from zform.kernels import layout
 from zform.scenario import SeparationConfig
 from zform.scenario_file import load_scenario
 from zform.shapes import Progress
-from zform.team.broadcast import PlanBroadcast
+from zform.team.agent_core import MAX_HOLD_HOPS
+from zform.team.broadcast import ROLE_VIRTUAL, PlanBroadcast
 from zform.team.schedule import TAIL_SPEED_MPS, ShapeSchedule
 from zform.team.separation import (
     CHECK_TOLERANCE,
@@ -372,3 +373,82 @@ def test_advance_is_eq_8_with_the_tail(kind: Progress) -> None:
     b_from = sched.b(sched.active(np.broadcast_to(t_to, (b, k))), t_from)
     assert (idx == 0).any() and (idx > 0).any()  # the initial shape and a change
     assert (b_from >= 1.0).any() and (b_from < 1.0).any()  # the tail and eq. (8)
+
+
+def _shape_points_reference(
+    sched: ShapeSchedule, t: float, shape_index: np.ndarray, point: np.ndarray,
+    point_time: np.ndarray, slot: np.ndarray, hazard: np.ndarray, waiting: np.ndarray,
+    latest: PlanBroadcast,
+) -> dict[str, np.ndarray]:  # fmt: skip
+    """The shape points of a replan from ShapeSchedule's numpy methods, one by one."""
+    b, k = latest.slot.shape
+    tb = np.full(b, t)
+    idx = sched.active(tb)
+    frozen = hazard | waiting
+    goal = np.where(frozen[:, None], point, sched.goal(idx, slot, hold=point))
+    q = sched.advance(point, goal, point_time, tb)
+    slot_goal = sched.goal(idx, slot, hold=q)
+    goal = np.where(frozen[:, None], q, slot_goal)
+    sender_index = sched.active(latest.t0)
+    now = np.broadcast_to(idx[:, None], (b, k))
+    slot_j = sched.relabel(latest.slot, sender_index, now)
+    virtual = (latest.role == ROLE_VIRTUAL)[..., None]
+    slot_goal_j = np.where(virtual, 0.0, sched.goal(now, slot_j, hold=latest.shape_point))
+    goal_j = np.where((latest.hold > 0)[..., None], latest.shape_point, slot_goal_j)
+    q_j = np.where(virtual, 0.0, sched.advance(latest.shape_point, goal_j, latest.t0, tb[:, None]))
+    near_dead = ((latest.hold > 0) & (latest.hold <= MAX_HOLD_HOPS))[..., None]
+    mine = np.broadcast_to(shape_index[:, None], (b, k))
+    return {
+        "q": q,
+        "goal": goal,
+        "goal_next": np.where(hazard[:, None], q, sched.next_goal(tb, slot, goal)),
+        "trade_goal": np.where(hazard[:, None], q, slot_goal),
+        "sender_index": sender_index,
+        "slot_j": slot_j,
+        "give_j": sched.relabel(latest.trade_give, sender_index, mine),
+        "take_j": sched.relabel(latest.trade_take, sender_index, mine),
+        "goal_j": goal_j,
+        "q_j": q_j,
+        "trade_goal_j": np.where(near_dead, q_j, slot_goal_j),
+        "goal_next_j": np.where(
+            virtual, 0.0, sched.next_goal(np.broadcast_to(tb[:, None], (b, k)), slot_j, goal_j)
+        ),
+    }
+
+
+@pytest.mark.parametrize("kind", list(Progress))
+@pytest.mark.parametrize("seed", range(3))
+def test_shape_points_are_the_schedules_own(kind: Progress, seed: int) -> None:
+    """The compiled shape points of a replan equal ShapeSchedule's goal, advance, relabel and
+    next_goal composed as AgentBatch.plan uses them: robots held or not, in transit (slot -1),
+    senders holding near a dead robot or waiting, the virtual leader, messages sent before
+    one or two changes started (their slots moved through random slot maps), at times
+    before, during, between and after helix-12's changes."""
+    base = ShapeSchedule.from_scenario(load_scenario("helix-12"))
+    rng = np.random.default_rng(seed)
+    s, n = base.slot_maps.shape
+    maps = np.stack([np.arange(n)] + [rng.permutation(n) for _ in range(s - 1)])
+    sched = dataclasses.replace(base, kind=kind, slot_maps=maps)
+    b, k = 30, 13
+    latest = PlanBroadcast.empty((b, k), 10)
+    latest.slot[...] = rng.integers(-1, n, size=(b, k))
+    latest.trade_give[...] = rng.integers(-1, n, size=(b, k))
+    latest.trade_take[...] = rng.integers(-1, n, size=(b, k))
+    latest.shape_point[...] = rng.normal(size=(b, k, 4))
+    latest.hold[...] = rng.choice([0, 0, 1, 3, MAX_HOLD_HOPS + 1], size=(b, k))
+    latest.role[:, 0] = ROLE_VIRTUAL
+    moved = 0
+    for t in (0.5, 2.0, 5.3, 9.0, 11.0, 14.2, 20.0):
+        latest.t0[...] = t - rng.choice([0.0, 0.03, 2.5, 9.0], size=(b, k))
+        args = (
+            t, rng.integers(0, s, size=b), rng.normal(size=(b, 4)),
+            t - rng.uniform(0.0, 0.1, size=b), rng.integers(-1, n, size=b),
+            rng.random(b) < 0.3, rng.random(b) < 0.3,
+        )  # fmt: skip
+        got = sched.shape_points(*args, latest, MAX_HOLD_HOPS)
+        want = _shape_points_reference(sched, *args, latest)
+        for name, value in want.items():
+            np.testing.assert_allclose(getattr(got, name), value, rtol=0, atol=0, err_msg=name)
+        moved += int(np.sum(want["slot_j"] != latest.slot))
+    assert moved > 0  # some slots heard went through a slot map
+

@@ -72,14 +72,16 @@ def _jit() -> Any:
         separation_monitor=jit(separation.monitor),
         schedule_advance=jit(schedule.advance),
         schedule_profiles=jit(schedule.profiles),
+        schedule_neighbourhood=jit(schedule.neighbourhood),
     )
 
 
 def kernels() -> Any:
     """The kernels: ``separation_check``, ``separation_positions``, ``separation_monitor``
     (:func:`~zform.kernels.separation.check`, :func:`~zform.kernels.separation.positions`,
-    :func:`~zform.kernels.separation.monitor`), ``schedule_advance`` and ``schedule_profiles``
-    (:func:`~zform.kernels.schedule.advance`, :func:`~zform.kernels.schedule.profiles`)."""
+    :func:`~zform.kernels.separation.monitor`), ``schedule_advance``, ``schedule_profiles``
+    (:func:`~zform.kernels.schedule.advance`, :func:`~zform.kernels.schedule.profiles`) and
+    ``schedule_neighbourhood`` (:func:`~zform.kernels.schedule.neighbourhood`)."""
     return _load()[1]
 
 

@@ -26,4 +26,5 @@ cc.export("separation_positions", separation.POSITIONS_SIGNATURE)(separation.pos
 cc.export("separation_monitor", separation.MONITOR_SIGNATURE)(separation.monitor)
 cc.export("schedule_advance", schedule.ADVANCE_SIGNATURE)(schedule.advance)
 cc.export("schedule_profiles", schedule.PROFILES_SIGNATURE)(schedule.profiles)
+cc.export("schedule_neighbourhood", schedule.NEIGHBOURHOOD_SIGNATURE)(schedule.neighbourhood)
 cc.export("source_digest", "i8()")(_digest)

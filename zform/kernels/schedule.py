@@ -69,6 +69,31 @@ def _b(
     return out
 
 
+@numba.njit(cache=False, inline="always")
+def _advance_row(
+    q: np.ndarray, goal: np.ndarray, t_from: float, t_to: float, starts: np.ndarray,
+    ends: np.ndarray, kind: int, snap_breaks: np.ndarray, snap_data: np.ndarray,
+    tail_speed: float, out: np.ndarray,
+) -> None:  # fmt: skip
+    """One shape point ``q`` (4,) moved from ``t_from`` to ``t_to`` toward ``goal`` (4,) by
+    eq. (8), into ``out`` (4,) (ShapeSchedule.advance)."""
+    index = _active(starts, t_to)
+    b_from = _b(kind, starts, ends, snap_breaks, snap_data, index, t_from)
+    b_to = _b(kind, starts, ends, snap_breaks, snap_data, index, t_to)
+    denom = 1.0 - b_from
+    g0 = goal[0] - q[0]
+    g1 = goal[1] - q[1]
+    g2 = goal[2] - q[2]
+    if denom > 1e-12:
+        beta = (b_to - b_from) / denom
+    else:
+        gap = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
+        step = tail_speed * max(t_to - t_from, 0.0)
+        beta = min(1.0, step / max(gap, 1e-12))
+    for i in range(q.shape[0]):
+        out[i] = q[i] + beta * (goal[i] - q[i])
+
+
 def advance(
     q: np.ndarray,
     goal: np.ndarray,
@@ -86,21 +111,8 @@ def advance(
     ``goal`` (M, 4) by eq. (8), into ``out`` (M, 4); past the end of their change at
     ``tail_speed`` along the straight line (ShapeSchedule.advance)."""
     for r in range(q.shape[0]):
-        index = _active(starts, t_to[r])
-        b_from = _b(kind, starts, ends, snap_breaks, snap_data, index, t_from[r])
-        b_to = _b(kind, starts, ends, snap_breaks, snap_data, index, t_to[r])
-        denom = 1.0 - b_from
-        g0 = goal[r, 0] - q[r, 0]
-        g1 = goal[r, 1] - q[r, 1]
-        g2 = goal[r, 2] - q[r, 2]
-        if denom > 1e-12:
-            beta = (b_to - b_from) / denom
-        else:
-            gap = math.sqrt(g0 * g0 + g1 * g1 + g2 * g2)
-            step = tail_speed * max(t_to[r] - t_from[r], 0.0)
-            beta = min(1.0, step / max(gap, 1e-12))
-        for i in range(q.shape[1]):
-            out[r, i] = q[r, i] + beta * (goal[r, i] - q[r, i])
+        _advance_row(q[r], goal[r], t_from[r], t_to[r], starts, ends, kind, snap_breaks,
+                     snap_data, tail_speed, out[r])  # fmt: skip
 
 
 @numba.njit(cache=False, inline="always")
@@ -189,6 +201,159 @@ def profiles(
         else:
             beta2[r] = 0.0
 
+
+@numba.njit(cache=False, inline="always")
+def _goal_into(
+    offsets: np.ndarray, index: int, slot: int, hold: np.ndarray, out: np.ndarray
+) -> None:
+    """The goal of ``slot`` in shape ``index`` (ShapeSchedule.goal), ``hold`` where slot < 0."""
+    if slot < 0:
+        for i in range(out.shape[0]):
+            out[i] = hold[i]
+        return
+    s = min(max(index, 0), offsets.shape[0] - 1)
+    n = min(slot, offsets.shape[1] - 1)
+    for i in range(out.shape[0]):
+        out[i] = offsets[s, n, i]
+
+
+@numba.njit(cache=False, inline="always")
+def _next_goal_into(
+    offsets: np.ndarray, slot_maps: np.ndarray, index: int, slot: int, goal: np.ndarray,
+    out: np.ndarray,
+) -> None:  # fmt: skip
+    """G' (ShapeSchedule.next_goal): the goal of ``slot`` in the shape after ``index``
+    through its slot map, ``goal`` when there is none or slot < 0."""
+    nxt = index + 1
+    if nxt >= offsets.shape[0] or slot < 0:
+        for i in range(out.shape[0]):
+            out[i] = goal[i]
+        return
+    nxt = min(nxt, offsets.shape[0] - 1)
+    mapped = slot_maps[nxt, min(slot, offsets.shape[1] - 1)]
+    for i in range(out.shape[0]):
+        out[i] = offsets[nxt, mapped, i]
+
+
+@numba.njit(cache=False, inline="always")
+def _relabel(slot: int, since: int, until: int, slot_maps: np.ndarray) -> int:
+    """A slot number of shape ``since`` as the same slot of shape ``until``
+    (ShapeSchedule.relabel); -1 stays -1. A number beyond the shape's slots is left as it
+    is (no slot map can move it)."""
+    out = slot
+    for k in range(max(since + 1, 1), min(until, slot_maps.shape[0] - 1) + 1):
+        if out < 0 or out >= slot_maps.shape[1]:
+            break
+        out = slot_maps[k, out]
+    return out
+
+
+def neighbourhood(
+    t: float,
+    shape_index: np.ndarray,
+    point: np.ndarray,
+    point_time: np.ndarray,
+    slot: np.ndarray,
+    hazard: np.ndarray,
+    waiting: np.ndarray,
+    nb_slot: np.ndarray,
+    nb_t0: np.ndarray,
+    nb_point: np.ndarray,
+    nb_hold: np.ndarray,
+    nb_role: np.ndarray,
+    nb_give: np.ndarray,
+    nb_take: np.ndarray,
+    virtual_role: int,
+    max_hold_hops: int,
+    offsets: np.ndarray,
+    slot_maps: np.ndarray,
+    starts: np.ndarray,
+    ends: np.ndarray,
+    kind: int,
+    snap_breaks: np.ndarray,
+    snap_data: np.ndarray,
+    tail_speed: float,
+    q: np.ndarray,
+    goal: np.ndarray,
+    goal_next: np.ndarray,
+    trade_goal: np.ndarray,
+    sender_index: np.ndarray,
+    slot_j: np.ndarray,
+    give_j: np.ndarray,
+    take_j: np.ndarray,
+    goal_j: np.ndarray,
+    q_j: np.ndarray,
+    trade_goal_j: np.ndarray,
+    goal_next_j: np.ndarray,
+) -> None:
+    """The shape points of a replan at t (AgentBatch.plan), for B robots and K senders.
+
+    Own, per robot: its shape point ``point`` (B, 4), known at ``point_time``, moved on by
+    eq. (8) toward the goal of its ``slot`` (or held, while ``hazard`` or ``waiting``) into
+    ``q``; the goal it heads for ``goal``, the next shape's ``goal_next`` and the goal its
+    trades compare ``trade_goal`` (B, 4).
+
+    Per sender heard: the shape its message numbers slots in ``sender_index`` (B, K); its
+    slot and trade slots in the shape in force now (``slot_j``) and in the robot's own
+    ``shape_index`` (``give_j``, ``take_j``); its goal, shape point now, the goal its trades
+    compare and its next goal (B, K, 4), from its broadcast ``nb_*`` fields (zeros for the
+    virtual leader, whose offset is none). A holding sender (``nb_hold`` > 0) stays at its
+    broadcast point; one within ``max_hold_hops`` of a dead robot offers that point in trades.
+    """
+    index = _active(starts, t)
+    scratch = np.empty(point.shape[1])
+    for b in range(point.shape[0]):
+        frozen = hazard[b] or waiting[b]
+        if frozen:
+            scratch[:] = point[b]
+        else:
+            _goal_into(offsets, index, slot[b], point[b], scratch)
+        _advance_row(point[b], scratch, point_time[b], t, starts, ends, kind, snap_breaks,
+                     snap_data, tail_speed, q[b])  # fmt: skip
+        _goal_into(offsets, index, slot[b], q[b], scratch)  # the slot's goal
+        for i in range(point.shape[1]):
+            goal[b, i] = q[b, i] if frozen else scratch[i]
+            trade_goal[b, i] = q[b, i] if hazard[b] else scratch[i]
+        if hazard[b]:
+            goal_next[b] = q[b]
+        else:
+            _next_goal_into(offsets, slot_maps, index, slot[b], goal[b], goal_next[b])
+        for k in range(nb_slot.shape[1]):
+            sent_in = _active(starts, nb_t0[b, k])
+            sender_index[b, k] = sent_in
+            sj = _relabel(nb_slot[b, k], sent_in, index, slot_maps)
+            slot_j[b, k] = sj
+            give_j[b, k] = _relabel(nb_give[b, k], sent_in, shape_index[b], slot_maps)
+            take_j[b, k] = _relabel(nb_take[b, k], sent_in, shape_index[b], slot_maps)
+            virtual = nb_role[b, k] == virtual_role
+            if virtual:
+                scratch[:] = 0.0
+            else:
+                _goal_into(offsets, index, sj, nb_point[b, k], scratch)  # the slot's goal
+            if nb_hold[b, k] > 0:
+                goal_j[b, k] = nb_point[b, k]
+            else:
+                goal_j[b, k] = scratch
+            _advance_row(nb_point[b, k], goal_j[b, k], nb_t0[b, k], t, starts, ends, kind,
+                         snap_breaks, snap_data, tail_speed, q_j[b, k])  # fmt: skip
+            if virtual:
+                q_j[b, k] = 0.0
+                goal_next_j[b, k] = 0.0
+            else:
+                _next_goal_into(offsets, slot_maps, index, sj, goal_j[b, k], goal_next_j[b, k])
+            if 0 < nb_hold[b, k] <= max_hold_hops:
+                trade_goal_j[b, k] = q_j[b, k]
+            else:
+                trade_goal_j[b, k] = scratch
+
+
+NEIGHBOURHOOD_SIGNATURE = (
+    "void(f8, i8[:], f8[:, :], f8[:], i8[:], b1[:], b1[:], i8[:, :], f8[:, :], f8[:, :, :], "
+    "i8[:, :], i8[:, :], i8[:, :], i8[:, :], i8, i8, f8[:, :, :], i8[:, :], f8[:], f8[:], i8, "
+    "f8[:], f8[:, :], f8, f8[:, :], f8[:, :], f8[:, :], f8[:, :], i8[:, :], i8[:, :], "
+    "i8[:, :], i8[:, :], f8[:, :, :], f8[:, :, :], f8[:, :, :], f8[:, :, :])"
+)
+"""The numba signature :func:`neighbourhood` is compiled for (zform/kernels/build.py)."""
 
 PROFILES_SIGNATURE = (
     "void(f8[:], f8[:], f8[:], f8[:], i8, f8[:], f8[:, :], f8[:, :, :], f8[:, :, :])"

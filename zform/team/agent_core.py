@@ -56,6 +56,7 @@ from zform.team.broadcast import (
     PlanBroadcast,
 )
 from zform.team.schedule import (
+    ShapePoints,
     ShapeSchedule,
     project_trajectory,
     sampled_projection,
@@ -341,33 +342,19 @@ class AgentBatch:
         # Eq. (8) with Algorithm 2 assumes trades take no time; while a trade of this robot is
         # wanted or under way, it holds its shape point rather than fly on toward a goal it
         # may be about to give away (docs/safety.md §5), and catches up by eq. (8) after.
-        frozen = self.hazard | self.waiting
-        goal = sched.goal(idx, self.slot, hold=self.shape_point)
-        goal = np.where(frozen[:, None], self.shape_point, goal)
-        q = sched.advance(self.shape_point, goal, self.shape_time, tb)
-        slot_goal = sched.goal(idx, self.slot, hold=q)
-        goal = np.where(frozen[:, None], q, slot_goal)
+        # Neighbours' shape points at t from their broadcast ones (eq. (8) is common knowledge):
+        # a message sent before a change's start numbers the slots of the shape before it; a
+        # holding neighbour stays at its broadcast shape point (it froze it). Trades (eq. (9))
+        # compare the goals of the slots, also of a robot waiting for one; a robot holding
+        # near a dead one offers its shape point, as it cannot move on.
+        points = sched.shape_points(
+            t, self.shape_index, self.shape_point, self.shape_time, self.slot, self.hazard,
+            self.waiting, latest, MAX_HOLD_HOPS,
+        )  # fmt: skip
+        q, goal = points.q, points.goal
+        q_j, goal_j = points.q_j, points.goal_j
         self.shape_point, self.shape_time = q, tb
-
-        # Neighbours' shape points at t from their broadcast ones (eq. (8) is common knowledge).
-        # A message sent before a change's start numbers the slots of the shape before it.
-        sender_idx = sched.active(latest.t0)
-        now_idx = np.broadcast_to(idx[:, None], latest.slot.shape)
-        slot_j = sched.relabel(latest.slot, sender_idx, now_idx)
-        slot_goal_j = sched.goal(
-            np.broadcast_to(idx[:, None], slot_j.shape), slot_j, hold=latest.shape_point
-        )
         virtual = latest.role == ROLE_VIRTUAL
-        slot_goal_j = np.where(virtual[..., None], 0.0, slot_goal_j)
-        # A holding neighbour stays at its broadcast shape point (it froze it).
-        goal_j = np.where((latest.hold > 0)[..., None], latest.shape_point, slot_goal_j)
-        q_j = sched.advance(latest.shape_point, goal_j, latest.t0, tb[:, None])
-        q_j = np.where(virtual[..., None], 0.0, q_j)
-        # Trades (eq. (9)) compare the goals of the slots, also of a robot waiting for one;
-        # a robot holding near a dead one offers its shape point, as it cannot move on.
-        near_dead_j = (latest.hold > 0) & (latest.hold <= MAX_HOLD_HOPS)
-        trade_goal_j = np.where(near_dead_j[..., None], q_j, slot_goal_j)
-        trade_goal = np.where(self.hazard[:, None], q, slot_goal)
 
         # Who leads: the lowest-id live robot when the leader is a robot (failover).
         usable = view.valid & view.alive & ((t - latest.t0) <= cfg.stale_s)
@@ -422,9 +409,7 @@ class AgentBatch:
             latest.coefficients, t - latest.t0, latest.role != ROLE_VIRTUAL, mask
         )  # (B, K, 4, P)
         tau = np.einsum("bk,bkap->bap", c, shifted)
-        goal_next = np.where(self.hazard[:, None], q, sched.next_goal(tb, self.slot, goal))
-        goal_next_j = sched.next_goal(np.broadcast_to(tb[:, None], slot_j.shape), slot_j, goal_j)
-        goal_next_j = np.where(virtual[..., None], 0.0, goal_next_j)
+        goal_next, goal_next_j = points.goal_next, points.goal_next_j
         dq = q - np.einsum("bk,bka->ba", c, q_j)
         dg = (goal - q) - np.einsum("bk,bka->ba", c, goal_j - q_j)
         dn = (goal_next - goal) - np.einsum("bk,bka->ba", c, goal_next_j - goal_j)
@@ -487,10 +472,7 @@ class AgentBatch:
         )
 
         # Algorithm 2 with the two-sided handshake (zform.assignment).
-        self._trade(
-            t, view, latest, usable, in_range, q, trade_goal, q_j, trade_goal_j,
-            slot_j, sender_idx,
-        )  # fmt: skip
+        self._trade(t, view, latest, usable, in_range, points)
 
         self.seq += 1
         return self.broadcast(position, velocity)
@@ -570,17 +552,13 @@ class AgentBatch:
         latest: PlanBroadcast,
         usable: BoolArray,
         in_range: BoolArray,
-        q: FloatArray,
-        goal: FloatArray,
-        q_j: FloatArray,
-        goal_j: FloatArray,
-        slot_j: IntArray,
-        sender_idx: IntArray,
+        points: ShapePoints,
     ) -> None:
-        """Algorithm 2's handshake step. ``slot_j`` (B, K) are the neighbours' slots in this
-        robot's shape and ``sender_idx`` (B, K) the shape each message numbers its slots in."""
-        v = q_j[..., :3] - q[:, None, :3]
-        w = goal_j[..., :3] - goal[:, None, :3]
+        """Algorithm 2's handshake step, on the shape points, goals and slots of ``points``
+        (the neighbours' slots moved to this robot's shape)."""
+        q, slot_j = points.q, points.slot_j
+        v = points.q_j[..., :3] - q[:, None, :3]
+        w = points.trade_goal_j[..., :3] - points.trade_goal[:, None, :3]
         score = np.einsum("bka,bka->bk", v, w)  # eq. (9): trade iff v_ij . w_ij < 0
         # Every robot trades, the leader included: its slot is an offset from g(t) like any
         # other (a leader that could not trade would block the followers' paths through it).
@@ -594,12 +572,10 @@ class AgentBatch:
         )
         # Algorithm 2 runs while a transition is under way, and also while a robot is still
         # off its goal after one (a safety hold delayed it): crossing paths need trades then too.
-        off_goal = np.linalg.norm(goal[:, :3] - q[:, :3], axis=1) > OFF_GOAL_M
+        off_goal = np.linalg.norm(points.trade_goal[:, :3] - q[:, :3], axis=1) > OFF_GOAL_M
         moving = self.schedule.in_transition(np.full(self.size, t)) | off_goal
         may_propose = moving & self.alive & ~self.hazard
-        # Slot numbers heard are moved to this robot's shape (ShapeSchedule.relabel).
-        now_idx = np.broadcast_to(self.shape_index[:, None], slot_j.shape)
-        relabel = lambda v: self.schedule.relabel(v, sender_idx, now_idx)  # noqa: E731
+        # Slot numbers heard are in this robot's shape (ShapeSchedule.shape_points).
         tv = TradeView(
             valid=usable & (latest.role != ROLE_VIRTUAL),
             alive=view.alive,
@@ -608,8 +584,8 @@ class AgentBatch:
             phase=latest.trade_phase,
             partner=latest.trade_partner,
             epoch=latest.trade_epoch,
-            give=relabel(latest.trade_give),
-            take=relabel(latest.trade_take),
+            give=points.give_j,
+            take=points.take_j,
             want=want,
         )
         before = self.trade.trades

@@ -30,6 +30,7 @@ from zform.kernels.layout import PROGRESS_CONSTANT_SNAP, PROGRESS_LINEAR
 from zform.planner import FollowerSolver
 from zform.scenario import Scenario, TrajectorySpec
 from zform.shapes import Progress, constant_snap_table, progress, progress_derivatives
+from zform.team.broadcast import ROLE_VIRTUAL, PlanBroadcast
 from zform.team.heading import HeadingFrame
 from zform.trajectory import (
     ConstantTrajectory,
@@ -98,6 +99,29 @@ class _Delayed:
 
     def evaluate(self, t: ArrayLike, derivative: int = 0) -> FloatArray:
         return self.inner.evaluate(np.asarray(t, dtype=float) - self.delay_s, derivative)
+
+
+@dataclass(frozen=True)
+class ShapePoints:
+    """The shape points of one replan (:meth:`ShapeSchedule.shape_points`), B robots and K
+    senders. Own, (B, 4): ``q`` the shape point now, ``goal`` the goal it heads for,
+    ``goal_next`` its goal in the next shape, ``trade_goal`` the goal its trades compare.
+    Per sender, (B, K): ``sender_index`` the shape its message numbers slots in, ``slot`` its
+    slot in the shape in force, ``give`` and ``take`` its trade slots in the receiver's
+    shape; (B, K, 4): ``goal``, ``q``, ``trade_goal``, ``goal_next`` as the robot's own."""
+
+    q: FloatArray
+    goal: FloatArray
+    goal_next: FloatArray
+    trade_goal: FloatArray
+    sender_index: NDArray[np.int64]
+    slot_j: NDArray[np.int64]
+    give_j: NDArray[np.int64]
+    take_j: NDArray[np.int64]
+    goal_j: FloatArray
+    q_j: FloatArray
+    trade_goal_j: FloatArray
+    goal_next_j: FloatArray
 
 
 @dataclass(frozen=True)
@@ -296,6 +320,46 @@ class ShapeSchedule:
             self.starts, self.ends, _PROGRESS_CODES[self.kind], breaks, data, TAIL_SPEED_MPS, out,
         )  # fmt: skip
         return out.reshape(*lead, dims)
+
+    def shape_points(
+        self,
+        t: float,
+        shape_index: NDArray[np.int64],
+        point: FloatArray,
+        point_time: FloatArray,
+        slot: NDArray[np.int64],
+        hazard: NDArray[np.bool_],
+        waiting: NDArray[np.bool_],
+        latest: PlanBroadcast,
+        max_hold_hops: int,
+    ) -> ShapePoints:
+        """Every shape point a replan at t uses, in one compiled pass (zform.kernels.schedule
+        .neighbourhood): the robots' own ``point`` (B, 4), known at ``point_time``, moved on
+        by eq. (8) toward their ``slot``'s goal (held while ``hazard`` or ``waiting``), and
+        the senders' broadcast ones of ``latest`` (B, K), their slots moved to the shape in
+        force (:meth:`relabel`), their goals (:meth:`goal`, :meth:`next_goal`). A sender
+        holding within ``max_hold_hops`` of a dead robot offers its shape point in trades.
+        ``shape_index`` (B,) is the shape each robot numbers its slots in now."""
+        b, k = latest.slot.shape
+        dims = point.shape[1]
+        out = ShapePoints(
+            q=np.empty((b, dims)), goal=np.empty((b, dims)), goal_next=np.empty((b, dims)),
+            trade_goal=np.empty((b, dims)), sender_index=np.empty((b, k), dtype=np.int64),
+            slot_j=np.empty((b, k), dtype=np.int64), give_j=np.empty((b, k), dtype=np.int64),
+            take_j=np.empty((b, k), dtype=np.int64), goal_j=np.empty((b, k, dims)),
+            q_j=np.empty((b, k, dims)), trade_goal_j=np.empty((b, k, dims)),
+            goal_next_j=np.empty((b, k, dims)),
+        )  # fmt: skip
+        breaks, data = constant_snap_table()
+        kernels().schedule_neighbourhood(
+            float(t), shape_index, point, point_time, slot, hazard, waiting, latest.slot,
+            latest.t0, latest.shape_point, latest.hold, latest.role, latest.trade_give,
+            latest.trade_take, ROLE_VIRTUAL, max_hold_hops, self.offsets, self.slot_maps,
+            self.starts, self.ends, _PROGRESS_CODES[self.kind], breaks, data, TAIL_SPEED_MPS,
+            out.q, out.goal, out.goal_next, out.trade_goal, out.sender_index, out.slot_j,
+            out.give_j, out.take_j, out.goal_j, out.q_j, out.trade_goal_j, out.goal_next_j,
+        )  # fmt: skip
+        return out
 
     def horizon_profiles(
         self, t: FloatArray | float, solver: FollowerSolver
