@@ -12,12 +12,23 @@ import pytest
 from numpy.polynomial import polynomial
 
 from zform import kernels
+from zform.assignment import (
+    ACCEPTING,
+    COMMITTED,
+    IDLE,
+    PROPOSING,
+    TradeState,
+    TradeView,
+    pack_trade_state,
+    trade_step,
+    unpack_trade_state,
+)
 from zform.kernels import layout
 from zform.scenario import SeparationConfig
 from zform.scenario_file import load_scenario
 from zform.shapes import Progress
 from zform.team.agent_core import MAX_HOLD_HOPS
-from zform.team.broadcast import ROLE_VIRTUAL, PlanBroadcast
+from zform.team.broadcast import ROLE_FOLLOWER, ROLE_LEADER, ROLE_VIRTUAL, PlanBroadcast
 from zform.team.schedule import TAIL_SPEED_MPS, ShapeSchedule
 from zform.team.separation import (
     CHECK_TOLERANCE,
@@ -452,3 +463,232 @@ def test_shape_points_are_the_schedules_own(kind: Progress, seed: int) -> None:
         moved += int(np.sum(want["slot_j"] != latest.slot))
     assert moved > 0  # some slots heard went through a slot map
 
+
+def _trade_step_reference(
+    state: TradeState,
+    my_id: np.ndarray,
+    t: float,
+    view: TradeView,
+    *,
+    may_propose: np.ndarray,
+    score: np.ndarray,
+    propose_timeout: float | np.ndarray = 0.25,
+) -> TradeState:
+    """The handshake's rules (zform.assignment.trade_step's docstring) as (B, K) masks."""
+    me = np.asarray(my_id, dtype=np.int64)
+    b_count = state.slot.shape[0]
+    k_count = view.slot.shape[1]
+    rows = np.arange(b_count)
+    ks = np.arange(k_count)[None, :]
+    not_self = ks != me[:, None]
+    valid = np.asarray(view.valid, dtype=bool) & not_self
+    alive = np.asarray(view.alive, dtype=bool) & not_self
+    phase, slot, epoch = state.phase, state.slot, state.epoch
+
+    # --- IDLE -----------------------------------------------------------------------
+    idle = (phase == IDLE) & (slot >= 0)
+    accept_c = (
+        valid
+        & (view.phase == PROPOSING)
+        & (view.partner == me[:, None])
+        & (view.take == slot[:, None])
+        & (view.give == view.slot)
+        & (view.give >= 0)
+    )
+    k_accept = np.argmax(accept_c, axis=1)  # first True = lowest id
+    do_accept = idle & accept_c.any(axis=1)
+
+    propose_c = (
+        valid
+        & alive
+        & (ks > me[:, None])
+        & np.asarray(view.want, dtype=bool)
+        & (view.phase == IDLE)
+        & (view.slot >= 0)
+        & np.asarray(may_propose, dtype=bool)[:, None]
+    )
+    score_m = np.where(propose_c, np.asarray(score, dtype=np.float64), np.inf)
+    k_propose = np.argmin(score_m, axis=1)
+    do_propose = idle & ~do_accept & propose_c.any(axis=1)
+    if not (do_accept.any() or do_propose.any()) and bool(np.all(phase == IDLE)):
+        # Nobody inside a handshake and nobody starting one: every rule below is a no-op
+        # (the common case outside transitions, at every replan of every robot).
+        return state
+
+    # Partner's fields, gathered per row (index clipped; masked by has_p).
+    has_p = state.partner >= 0
+    p = np.minimum(np.maximum(state.partner, 0), k_count - 1)
+    p_valid = valid[rows, p] & has_p
+    p_alive = alive[rows, p] & has_p
+    p_phase = view.phase[rows, p]
+    p_slot = view.slot[rows, p]
+    p_epoch = view.epoch[rows, p]
+    p_points_me = view.partner[rows, p] == me
+
+    # --- PROPOSING ------------------------------------------------------------------
+    proposing = phase == PROPOSING
+    seen_accept = p_valid & (p_phase == ACCEPTING) & p_points_me & (p_epoch == epoch)
+    do_commit = proposing & seen_accept
+    timeout = np.asarray(propose_timeout, dtype=np.float64)
+    do_abort = proposing & ~seen_accept & (((t - state.since) > timeout) | ~p_alive)
+
+    # --- COMMITTED ------------------------------------------------------------------
+    committed = phase == COMMITTED
+    still_accepting = (p_phase == ACCEPTING) & (p_epoch == epoch) & p_points_me
+    do_release = committed & ((p_valid & ((p_slot == state.give) | ~still_accepting)) | ~p_alive)
+
+    # --- ACCEPTING ------------------------------------------------------------------
+    accepting = phase == ACCEPTING
+    p_committed = ((p_phase == COMMITTED) & (p_epoch == epoch) & p_points_me) | (
+        p_slot == state.take
+    )
+    p_proposing = (p_phase == PROPOSING) & (p_epoch == epoch) & p_points_me
+    do_take = accepting & p_committed & (p_valid | ~p_alive)
+    do_reclaim = accepting & ~do_take & ((p_valid & ~p_proposing) | ~p_alive)
+
+    # --- assemble -------------------------------------------------------------------
+    acc_epoch = view.epoch[rows, k_accept]
+    acc_give = view.give[rows, k_accept]
+    prop_take = view.slot[rows, k_propose]
+    new_proposals = state.proposals + do_propose
+
+    to_idle = do_abort | do_release | do_take | do_reclaim
+    changed = do_accept | do_propose | do_commit | to_idle
+
+    new_slot = slot.copy()
+    new_slot = np.where(do_accept, -1, new_slot)
+    new_slot = np.where(do_commit, state.take, new_slot)
+    new_slot = np.where(do_take, state.give, new_slot)
+    new_slot = np.where(do_reclaim, state.take, new_slot)
+
+    new_phase = np.where(do_accept, ACCEPTING, phase)
+    new_phase = np.where(do_propose, PROPOSING, new_phase)
+    new_phase = np.where(do_commit, COMMITTED, new_phase)
+    new_phase = np.where(to_idle, IDLE, new_phase)
+
+    new_partner = np.where(do_accept, k_accept, state.partner)
+    new_partner = np.where(do_propose, k_propose, new_partner)
+    new_partner = np.where(to_idle, -1, new_partner)
+
+    new_epoch = np.where(do_accept, acc_epoch, epoch)
+    new_epoch = np.where(do_propose, new_proposals, new_epoch)
+
+    new_give = np.where(do_accept, acc_give, state.give)
+    new_give = np.where(do_propose, slot, new_give)
+    new_take = np.where(do_accept, slot, state.take)
+    new_take = np.where(do_propose, prop_take, new_take)
+
+    return TradeState(
+        slot=new_slot.astype(np.int64),
+        phase=new_phase.astype(np.int64),
+        partner=new_partner.astype(np.int64),
+        epoch=new_epoch.astype(np.int64),
+        give=new_give.astype(np.int64),
+        take=new_take.astype(np.int64),
+        since=np.where(changed, float(t), state.since),
+        trades=(state.trades + do_commit + do_take).astype(np.int64),
+        proposals=new_proposals.astype(np.int64),
+    )
+
+
+def _random_trade_case(seed: int, b: int = 200, k: int = 7) -> tuple[TradeState, TradeView, dict]:
+    """States in every phase, views of partners in every phase pointing at the robot or not,
+    epochs and slots that match or not, NaN and tied scores."""
+    rng = np.random.default_rng(seed)
+    ids = rng.integers(0, k, size=b)
+    pick = lambda lo, hi, shape: rng.integers(lo, hi, size=shape)  # noqa: E731
+    state = TradeState(
+        slot=pick(-1, 4, b), phase=pick(0, 4, b), partner=pick(-1, k, b), epoch=pick(0, 3, b),
+        give=pick(-1, 4, b), take=pick(-1, 4, b), since=rng.uniform(0.0, 1.0, b),
+        trades=pick(0, 5, b), proposals=pick(0, 3, b),
+    )  # fmt: skip
+    view = TradeView(
+        valid=rng.random((b, k)) < 0.8, alive=rng.random((b, k)) < 0.8,
+        slot=pick(-1, 4, (b, k)), phase=pick(0, 4, (b, k)),
+        partner=np.where(rng.random((b, k)) < 0.6, ids[:, None], pick(-1, k, (b, k))),
+        epoch=pick(0, 3, (b, k)), give=pick(-1, 4, (b, k)), take=pick(-1, 4, (b, k)),
+        want=rng.random((b, k)) < 0.6,
+    )  # fmt: skip
+    score = rng.choice([-2.0, -1.0, -1.0, 0.5, np.inf, np.nan], size=(b, k))
+    kwargs = {
+        "may_propose": rng.random(b) < 0.7,
+        "score": score,
+        "propose_timeout": rng.uniform(0.0, 1.0, b),
+    }
+    return state, view, {"my_id": ids, "t": 1.0, **kwargs}
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_the_handshake_kernel_follows_the_rules(seed: int) -> None:
+    """The compiled handshake (zform.assignment.trade_step) against the numpy form of its
+    rules, on random states and views of every kind: every field of every robot."""
+    state, view, kwargs = _random_trade_case(seed)
+    my_id, t = kwargs.pop("my_id"), kwargs.pop("t")
+    got = trade_step(state, my_id, t, view, **kwargs)
+    want = _trade_step_reference(state, my_id, t, view, **kwargs)
+    for name in TradeState.__dataclass_fields__:
+        np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+    moved = got.phase != state.phase
+    assert moved.sum() > 20  # the case exercises the rules, not only the no-op
+    for phase in (IDLE, PROPOSING, ACCEPTING, COMMITTED):
+        assert (moved & (state.phase == phase)).any() or phase == IDLE
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_replans_trade_step_is_eq_9_and_the_handshake(seed: int) -> None:
+    """The compiled trade step of a replan (zform.kernels.trade.exchange) against eq. (9),
+    the rule of who may propose, the view of the senders and the handshake's rules, each as
+    numpy: the new state of every robot and whether it waits."""
+    state, view, kwargs = _random_trade_case(seed, b=120, k=6)
+    rng = np.random.default_rng(100 + seed)
+    b, k = view.slot.shape
+    me = kwargs["my_id"]
+    q, goal = rng.normal(size=(b, 4)), rng.normal(size=(b, 4))
+    on_goal = rng.random(b) < 0.3
+    goal[on_goal] = q[on_goal]  # no transition: these propose nothing
+    q_j, goal_j = rng.normal(size=(b, k, 4)), rng.normal(size=(b, k, 4))
+    role = rng.choice([ROLE_FOLLOWER, ROLE_LEADER, ROLE_VIRTUAL], size=b, p=[0.6, 0.3, 0.1])
+    nb_role = rng.choice([ROLE_FOLLOWER, ROLE_LEADER, ROLE_VIRTUAL], size=(b, k))
+    nb_slot = rng.integers(-1, 4, size=(b, k))
+    alive_self, hazard = rng.random(b) < 0.9, rng.random(b) < 0.2
+    link_age = rng.choice([0.0, 0.02, 0.2], size=b)
+    in_range = rng.random((b, k)) < 0.8
+    params = np.zeros(layout.EXCHANGE_PARAMS)
+    params[layout.EXCHANGE_TIMEOUT] = 0.25
+    params[layout.EXCHANGE_PERIOD] = 0.025
+    params[layout.EXCHANGE_VIRTUAL_ROLE] = ROLE_VIRTUAL
+    params[layout.EXCHANGE_OFF_GOAL] = 0.05
+    params[layout.EXCHANGE_HOLD_AGE] = 2.0
+    for in_transition in (False, True):
+        packed = pack_trade_state(state)
+        out, since = np.empty_like(packed), np.empty(b)
+        waiting = np.empty(b, dtype=bool)
+        kernels.kernels().trade_exchange(
+            1.0, me, role, state.slot, alive_self, hazard, link_age, in_transition, q, goal,
+            q_j, goal_j, view.valid, in_range, view.alive, nb_role, nb_slot, view.slot,
+            view.phase, view.partner, view.epoch, view.give, view.take, params, packed,
+            state.since, out, since, waiting,
+        )  # fmt: skip
+        got = unpack_trade_state(out, since)
+
+        score = np.einsum(
+            "bka,bka->bk", q_j[..., :3] - q[:, None, :3], goal_j[..., :3] - goal[:, None, :3]
+        )
+        want = (
+            (score < 0.0) & in_range & (nb_role != ROLE_VIRTUAL)
+            & (role != ROLE_VIRTUAL)[:, None] & (state.slot >= 0)[:, None] & (nb_slot >= 0)
+        )  # fmt: skip
+        moving = in_transition | (np.linalg.norm(goal[:, :3] - q[:, :3], axis=1) > 0.05)
+        tv = dataclasses.replace(
+            view, valid=view.valid & (nb_role != ROLE_VIRTUAL),
+            slot=np.where(view.alive, view.slot, -1), want=want,
+        )  # fmt: skip
+        expected = _trade_step_reference(
+            state, me, 1.0, tv, may_propose=moving & alive_self & ~hazard, score=score,
+            propose_timeout=np.maximum(0.25, 2.0 * link_age + 0.05),
+        )  # fmt: skip
+        for name in TradeState.__dataclass_fields__:
+            np.testing.assert_array_equal(getattr(got, name), getattr(expected, name), name)
+        pending = want.any(axis=1) | np.isin(expected.phase, (PROPOSING, ACCEPTING))
+        np.testing.assert_array_equal(waiting, moving & (link_age > 0.05) & pending)
+        assert waiting.any() and (got.phase != state.phase).sum() > 10

@@ -18,9 +18,9 @@ The module has three parts:
 * pure references: :func:`want_trade`, :func:`local_descent`, :func:`optimal_assignment`,
   :func:`kinematic_min_distance`, :func:`algorithm2_kinematic`, and the
   :class:`AssignmentRule` interface (:class:`LocalRule`, :class:`OptimalRule`);
-* the decentralised two-sided handshake :func:`trade_step`, a vectorised, pure, state-based
-  protocol that keeps the assignment a partial permutation at every instant
-  (docs/model.md §8: both robots switch, or neither);
+* the decentralised two-sided handshake :func:`trade_step`, a pure, state-based protocol
+  (compiled: zform.kernels.trade) that keeps the assignment a partial permutation at every
+  instant (docs/model.md §8: both robots switch, or neither);
 * :func:`simulate_trades`, a message-level kinematic replica (delay, loss, range gating,
   robot death) used by the tests and by Monte Carlo studies, and the ownership checkers.
 """
@@ -36,6 +36,21 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
 
 from zform.errors import InvalidParameter
+from zform.kernels import kernels
+from zform.kernels.layout import (
+    ACCEPTING,
+    COMMITTED,
+    IDLE,
+    PROPOSING,
+    TRADE_EPOCH,
+    TRADE_GIVE,
+    TRADE_PARTNER,
+    TRADE_PHASE,
+    TRADE_PROPOSALS,
+    TRADE_SLOT,
+    TRADE_TAKE,
+    TRADE_TRADES,
+)
 
 __all__ = [
     "ACCEPTING",
@@ -57,12 +72,14 @@ __all__ = [
     "optimal_assignment",
     "owned_slots_are_unique",
     "ownership_violations",
+    "pack_trade_state",
     "resolved_slot_map",
     "rule_by_name",
     "shape_sum_of_squares",
     "simulate_trades",
     "slot_tokens",
     "trade_step",
+    "unpack_trade_state",
     "want_trade",
 ]
 
@@ -70,11 +87,8 @@ FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-#: Phases of the trade handshake (broadcast as small integers).
-IDLE = 0
-PROPOSING = 1
-ACCEPTING = 2
-COMMITTED = 3
+#: Phases of the trade handshake (broadcast as small integers): IDLE, PROPOSING, ACCEPTING,
+#: COMMITTED (zform.kernels.layout).
 
 #: Only x, y, z take part in eq. (9); yaw (4th component) is ignored (A4: spheres).
 _SPATIAL = 3
@@ -505,7 +519,7 @@ def trade_step(
     score: ArrayLike,
     propose_timeout: float | ArrayLike = 0.25,
 ) -> TradeState:
-    """One tick of the two-sided trade handshake for B robots (pure, vectorised).
+    """One tick of the two-sided trade handshake for B robots (pure; zform.kernels.trade).
 
     Slots are ownership tokens; a proposer keeps ``give`` until it sees the acceptor's
     ACCEPT (which released ``take``), and the acceptor takes ``give`` only after it sees the
@@ -545,119 +559,54 @@ def trade_step(
         The new state (inputs are not modified).
     """
     me = np.asarray(my_id, dtype=np.int64)
-    b_count = state.slot.shape[0]
-    k_count = view.slot.shape[1]
-    rows = np.arange(b_count)
-    ks = np.arange(k_count)[None, :]
-    not_self = ks != me[:, None]
-    valid = np.asarray(view.valid, dtype=bool) & not_self
-    alive = np.asarray(view.alive, dtype=bool) & not_self
-    phase, slot, epoch = state.phase, state.slot, state.epoch
-
-    # --- IDLE -----------------------------------------------------------------------
-    idle = (phase == IDLE) & (slot >= 0)
-    accept_c = (
-        valid
-        & (view.phase == PROPOSING)
-        & (view.partner == me[:, None])
-        & (view.take == slot[:, None])
-        & (view.give == view.slot)
-        & (view.give >= 0)
-    )
-    k_accept = np.argmax(accept_c, axis=1)  # first True = lowest id
-    do_accept = idle & accept_c.any(axis=1)
-
-    propose_c = (
-        valid
-        & alive
-        & (ks > me[:, None])
-        & np.asarray(view.want, dtype=bool)
-        & (view.phase == IDLE)
-        & (view.slot >= 0)
-        & np.asarray(may_propose, dtype=bool)[:, None]
-    )
-    score_m = np.where(propose_c, np.asarray(score, dtype=np.float64), np.inf)
-    k_propose = np.argmin(score_m, axis=1)
-    do_propose = idle & ~do_accept & propose_c.any(axis=1)
-    if not (do_accept.any() or do_propose.any()) and bool(np.all(phase == IDLE)):
-        # Nobody inside a handshake and nobody starting one: every rule below is a no-op
-        # (the common case outside transitions, at every replan of every robot).
+    b_count, k_count = np.shape(view.slot)
+    packed = pack_trade_state(state)
+    out = np.empty_like(packed)
+    since = np.empty(b_count)
+    busy = kernels().trade_step(
+        float(t), np.broadcast_to(me, (b_count,)), packed, _f8(state.since, b_count),
+        _b1(view.valid, (b_count, k_count)), _b1(view.alive, (b_count, k_count)),
+        *(_i8(getattr(view, f), (b_count, k_count)) for f in _VIEW_FIELDS),
+        _b1(view.want, (b_count, k_count)), _b1(may_propose, (b_count,)),
+        _f8(score, (b_count, k_count)), _f8(propose_timeout, (b_count,)), out, since,
+    )  # fmt: skip
+    if busy == 0:
+        # Nobody inside a handshake and nobody starting one: the tick changes nothing (the
+        # common case outside transitions, at every replan of every robot).
         return state
+    return unpack_trade_state(out, since)
 
-    # Partner's fields, gathered per row (index clipped; masked by has_p).
-    has_p = state.partner >= 0
-    p = np.minimum(np.maximum(state.partner, 0), k_count - 1)
-    p_valid = valid[rows, p] & has_p
-    p_alive = alive[rows, p] & has_p
-    p_phase = view.phase[rows, p]
-    p_slot = view.slot[rows, p]
-    p_epoch = view.epoch[rows, p]
-    p_points_me = view.partner[rows, p] == me
 
-    # --- PROPOSING ------------------------------------------------------------------
-    proposing = phase == PROPOSING
-    seen_accept = p_valid & (p_phase == ACCEPTING) & p_points_me & (p_epoch == epoch)
-    do_commit = proposing & seen_accept
-    timeout = np.asarray(propose_timeout, dtype=np.float64)
-    do_abort = proposing & ~seen_accept & (((t - state.since) > timeout) | ~p_alive)
+_VIEW_FIELDS = ("slot", "phase", "partner", "epoch", "give", "take")
+_STATE_ROWS = {
+    "slot": TRADE_SLOT, "phase": TRADE_PHASE, "partner": TRADE_PARTNER, "epoch": TRADE_EPOCH,
+    "give": TRADE_GIVE, "take": TRADE_TAKE, "trades": TRADE_TRADES, "proposals": TRADE_PROPOSALS,
+}  # fmt: skip
 
-    # --- COMMITTED ------------------------------------------------------------------
-    committed = phase == COMMITTED
-    still_accepting = (p_phase == ACCEPTING) & (p_epoch == epoch) & p_points_me
-    do_release = committed & ((p_valid & ((p_slot == state.give) | ~still_accepting)) | ~p_alive)
 
-    # --- ACCEPTING ------------------------------------------------------------------
-    accepting = phase == ACCEPTING
-    p_committed = ((p_phase == COMMITTED) & (p_epoch == epoch) & p_points_me) | (
-        p_slot == state.take
-    )
-    p_proposing = (p_phase == PROPOSING) & (p_epoch == epoch) & p_points_me
-    do_take = accepting & p_committed & (p_valid | ~p_alive)
-    do_reclaim = accepting & ~do_take & ((p_valid & ~p_proposing) | ~p_alive)
+def pack_trade_state(state: TradeState) -> IntArray:
+    """The integer fields of ``state`` as the rows of one (8, B) array (zform.kernels.trade)."""
+    packed = np.empty((len(_STATE_ROWS), np.shape(state.slot)[0]), dtype=np.int64)
+    for name, row in _STATE_ROWS.items():
+        packed[row] = getattr(state, name)
+    return packed
 
-    # --- assemble -------------------------------------------------------------------
-    acc_epoch = view.epoch[rows, k_accept]
-    acc_give = view.give[rows, k_accept]
-    prop_take = view.slot[rows, k_propose]
-    new_proposals = state.proposals + do_propose
 
-    to_idle = do_abort | do_release | do_take | do_reclaim
-    changed = do_accept | do_propose | do_commit | to_idle
+def unpack_trade_state(packed: IntArray, since: FloatArray) -> TradeState:
+    """The state of :func:`pack_trade_state`'s rows and ``since`` (views of them)."""
+    return TradeState(since=since, **{name: packed[row] for name, row in _STATE_ROWS.items()})
 
-    new_slot = slot.copy()
-    new_slot = np.where(do_accept, -1, new_slot)
-    new_slot = np.where(do_commit, state.take, new_slot)
-    new_slot = np.where(do_take, state.give, new_slot)
-    new_slot = np.where(do_reclaim, state.take, new_slot)
 
-    new_phase = np.where(do_accept, ACCEPTING, phase)
-    new_phase = np.where(do_propose, PROPOSING, new_phase)
-    new_phase = np.where(do_commit, COMMITTED, new_phase)
-    new_phase = np.where(to_idle, IDLE, new_phase)
+def _i8(value: ArrayLike, shape: tuple[int, ...]) -> IntArray:
+    return np.broadcast_to(np.asarray(value, dtype=np.int64), shape)
 
-    new_partner = np.where(do_accept, k_accept, state.partner)
-    new_partner = np.where(do_propose, k_propose, new_partner)
-    new_partner = np.where(to_idle, -1, new_partner)
 
-    new_epoch = np.where(do_accept, acc_epoch, epoch)
-    new_epoch = np.where(do_propose, new_proposals, new_epoch)
+def _f8(value: ArrayLike, shape: tuple[int, ...] | int) -> FloatArray:
+    return np.broadcast_to(np.asarray(value, dtype=np.float64), shape)
 
-    new_give = np.where(do_accept, acc_give, state.give)
-    new_give = np.where(do_propose, slot, new_give)
-    new_take = np.where(do_accept, slot, state.take)
-    new_take = np.where(do_propose, prop_take, new_take)
 
-    return TradeState(
-        slot=new_slot.astype(np.int64),
-        phase=new_phase.astype(np.int64),
-        partner=new_partner.astype(np.int64),
-        epoch=new_epoch.astype(np.int64),
-        give=new_give.astype(np.int64),
-        take=new_take.astype(np.int64),
-        since=np.where(changed, float(t), state.since),
-        trades=(state.trades + do_commit + do_take).astype(np.int64),
-        proposals=new_proposals.astype(np.int64),
-    )
+def _b1(value: ArrayLike, shape: tuple[int, ...]) -> BoolArray:
+    return np.broadcast_to(np.asarray(value, dtype=np.bool_), shape)
 
 
 def owned_slots_are_unique(slots_of_live_robots: ArrayLike) -> bool:

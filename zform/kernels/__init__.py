@@ -26,7 +26,7 @@ Backend = Literal["aot", "jit"]
 
 __all__ = ["SOURCES", "Backend", "backend", "kernels", "source_digest"]
 
-SOURCES = ("layout.py", "schedule.py", "separation.py")
+SOURCES = ("layout.py", "schedule.py", "separation.py", "trade.py")
 """The files the compiled kernels are built from, in this folder."""
 
 
@@ -58,7 +58,7 @@ def _load() -> tuple[Backend, Any]:
 def _jit() -> Any:
     import numba
 
-    from zform.kernels import schedule, separation
+    from zform.kernels import schedule, separation, trade
 
     def jit(function: Any) -> Any:
         # Typed on first call rather than by the build's signatures: numba's explicit
@@ -73,6 +73,8 @@ def _jit() -> Any:
         schedule_advance=jit(schedule.advance),
         schedule_profiles=jit(schedule.profiles),
         schedule_neighbourhood=jit(schedule.neighbourhood),
+        trade_step=jit(trade.step),
+        trade_exchange=jit(trade.exchange),
     )
 
 
@@ -81,7 +83,9 @@ def kernels() -> Any:
     (:func:`~zform.kernels.separation.check`, :func:`~zform.kernels.separation.positions`,
     :func:`~zform.kernels.separation.monitor`), ``schedule_advance``, ``schedule_profiles``
     (:func:`~zform.kernels.schedule.advance`, :func:`~zform.kernels.schedule.profiles`) and
-    ``schedule_neighbourhood`` (:func:`~zform.kernels.schedule.neighbourhood`)."""
+    ``schedule_neighbourhood`` (:func:`~zform.kernels.schedule.neighbourhood`) and
+    ``trade_step`` and ``trade_exchange`` (:func:`~zform.kernels.trade.step`,
+    :func:`~zform.kernels.trade.exchange`)."""
     return _load()[1]
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from numba.pycc import CC
 
-from zform.kernels import schedule, separation, source_digest
+from zform.kernels import schedule, separation, source_digest, trade
 
 DIGEST = source_digest()
 
@@ -27,4 +27,6 @@ cc.export("separation_monitor", separation.MONITOR_SIGNATURE)(separation.monitor
 cc.export("schedule_advance", schedule.ADVANCE_SIGNATURE)(schedule.advance)
 cc.export("schedule_profiles", schedule.PROFILES_SIGNATURE)(schedule.profiles)
 cc.export("schedule_neighbourhood", schedule.NEIGHBOURHOOD_SIGNATURE)(schedule.neighbourhood)
+cc.export("trade_step", trade.STEP_SIGNATURE)(trade.step)
+cc.export("trade_exchange", trade.EXCHANGE_SIGNATURE)(trade.exchange)
 cc.export("source_digest", "i8()")(_digest)

@@ -15,3 +15,24 @@ MONITOR_PARAMS = 6
 
 # The ``kind`` of zform.kernels.schedule.advance: zform.shapes.Progress as a number.
 PROGRESS_LINEAR, PROGRESS_CONSTANT_SNAP = 0, 1
+
+# Phases of the trade handshake (zform.assignment, broadcast as small integers).
+IDLE, PROPOSING, ACCEPTING, COMMITTED = range(4)
+
+# Rows of the packed integer trade state of zform.kernels.trade (zform.assignment.TradeState).
+(
+    TRADE_SLOT,
+    TRADE_PHASE,
+    TRADE_PARTNER,
+    TRADE_EPOCH,
+    TRADE_GIVE,
+    TRADE_TAKE,
+    TRADE_TRADES,
+    TRADE_PROPOSALS,
+) = range(8)
+TRADE_FIELDS = 8
+
+# The ``params`` array of zform.kernels.trade.exchange (packed by zform.team.agent_core).
+EXCHANGE_TIMEOUT, EXCHANGE_PERIOD, EXCHANGE_VIRTUAL_ROLE, EXCHANGE_OFF_GOAL = range(4)
+EXCHANGE_HOLD_AGE = 4
+EXCHANGE_PARAMS = 5

@@ -23,12 +23,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from zform.assignment import (
-    ACCEPTING,
-    PROPOSING,
     TradeState,
-    TradeView,
     initial_trade_state,
-    trade_step,
+    pack_trade_state,
+    unpack_trade_state,
 )
 from zform.confidence import (
     LEADER_WEIGHT_FLOOR,
@@ -39,6 +37,15 @@ from zform.confidence import (
 from zform.control.estimator import PoseDifferentiator
 from zform.control.se3 import PositionGains, position_control
 from zform.errors import InfeasiblePlan
+from zform.kernels import kernels
+from zform.kernels.layout import (
+    EXCHANGE_HOLD_AGE,
+    EXCHANGE_OFF_GOAL,
+    EXCHANGE_PARAMS,
+    EXCHANGE_PERIOD,
+    EXCHANGE_TIMEOUT,
+    EXCHANGE_VIRTUAL_ROLE,
+)
 from zform.planner import (
     BoundedQP,
     FollowerSolver,
@@ -240,6 +247,12 @@ class AgentBatch:
         self.assumptions = AssumptionMonitor(
             config.separation, b, senders, config.order, config.horizon_s, config.plan_period_s
         )
+        self._exchange_params = np.zeros(EXCHANGE_PARAMS)  # zform.kernels.trade.exchange
+        self._exchange_params[EXCHANGE_TIMEOUT] = config.trade_timeout_s
+        self._exchange_params[EXCHANGE_PERIOD] = config.plan_period_s
+        self._exchange_params[EXCHANGE_VIRTUAL_ROLE] = ROLE_VIRTUAL
+        self._exchange_params[EXCHANGE_OFF_GOAL] = OFF_GOAL_M
+        self._exchange_params[EXCHANGE_HOLD_AGE] = TRADE_HOLD_AGE_PERIODS
 
     @property
     def plan_coefficients(self) -> FloatArray:
@@ -555,62 +568,38 @@ class AgentBatch:
         points: ShapePoints,
     ) -> None:
         """Algorithm 2's handshake step, on the shape points, goals and slots of ``points``
-        (the neighbours' slots moved to this robot's shape)."""
-        q, slot_j = points.q, points.slot_j
-        v = points.q_j[..., :3] - q[:, None, :3]
-        w = points.trade_goal_j[..., :3] - points.trade_goal[:, None, :3]
-        score = np.einsum("bka,bka->bk", v, w)  # eq. (9): trade iff v_ij . w_ij < 0
-        # Every robot trades, the leader included: its slot is an offset from g(t) like any
-        # other (a leader that could not trade would block the followers' paths through it).
-        follower_pair = (latest.role != ROLE_VIRTUAL) & (self.role != ROLE_VIRTUAL)[:, None]
-        want = (
-            (score < 0.0)
-            & in_range
-            & follower_pair
-            & (self.slot >= 0)[:, None]
-            & (latest.slot >= 0)
-        )
-        # Algorithm 2 runs while a transition is under way, and also while a robot is still
-        # off its goal after one (a safety hold delayed it): crossing paths need trades then too.
-        off_goal = np.linalg.norm(points.trade_goal[:, :3] - q[:, :3], axis=1) > OFF_GOAL_M
-        moving = self.schedule.in_transition(np.full(self.size, t)) | off_goal
-        may_propose = moving & self.alive & ~self.hazard
-        # Slot numbers heard are in this robot's shape (ShapeSchedule.shape_points).
-        tv = TradeView(
-            valid=usable & (latest.role != ROLE_VIRTUAL),
-            alive=view.alive,
-            # A dead robot owns nothing (its last message is kept for the handshake rules).
-            slot=np.where(view.alive, slot_j, -1),
-            phase=latest.trade_phase,
-            partner=latest.trade_partner,
-            epoch=latest.trade_epoch,
-            give=points.give_j,
-            take=points.take_j,
-            want=want,
-        )
-        before = self.trade.trades
-        # A proposal waits for the partner's answer: one round trip, two of the link's ages.
-        timeout = np.maximum(
-            self.config.trade_timeout_s,
-            2.0 * self.link_age_s + 2.0 * self.config.plan_period_s,
-        )
-        self.trade = trade_step(
-            self.trade,
-            self.robot_ids,
-            t,
-            tv,
-            may_propose=may_propose,
-            score=score,
-            propose_timeout=timeout,
-        )
-        self.trades_completed += self.trade.trades - before
-        self.slot = self.trade.slot.copy()
-        phase = self.trade.phase
-        # On a link as fast as the paper's, a trade completes in a few plan periods and
-        # nobody needs to wait for it (Algorithm 2 as published).
-        slow = self.link_age_s > TRADE_HOLD_AGE_PERIODS * self.config.plan_period_s
-        pending = np.any(want, axis=1) | (phase == PROPOSING) | (phase == ACCEPTING)
-        self.waiting = moving & slow & pending
+        (the neighbours' slots moved to this robot's shape), in one compiled pass
+        (zform.kernels.trade.exchange):
+
+        - eq. (9) for every neighbour in range: trade iff v_ij . w_ij < 0. Every robot trades,
+          the leader included: its slot is an offset from g(t) like any other (a leader that
+          could not trade would block the followers' paths through it).
+        - Algorithm 2 runs while a transition is under way, and also while a robot is still
+          off its goal after one (a safety hold delayed it): crossing paths need trades then
+          too. A robot holding near a dead one proposes nothing.
+        - A proposal waits for the partner's answer: one round trip, two of the link's ages.
+        - On a link as fast as the paper's, a trade completes in a few plan periods and nobody
+          needs to wait for it (Algorithm 2 as published); on a slower one a robot whose trade
+          is wanted or under way holds its shape point (``waiting``, docs/safety.md §5).
+        """
+        state = self.trade
+        packed = pack_trade_state(state)
+        out = np.empty_like(packed)
+        since = np.empty(self.size)
+        waiting = np.empty(self.size, dtype=bool)
+        busy = kernels().trade_exchange(
+            float(t), self.robot_ids, self.role, self.slot, self.alive, self.hazard,
+            self.link_age_s, bool(self.schedule.in_transition(t)), points.q,
+            points.trade_goal, points.q_j, points.trade_goal_j, usable, in_range, view.alive,
+            latest.role, latest.slot, points.slot_j, latest.trade_phase, latest.trade_partner,
+            latest.trade_epoch, points.give_j, points.take_j, self._exchange_params,
+            packed, state.since, out, since, waiting,
+        )  # fmt: skip
+        if busy:
+            self.trade = unpack_trade_state(out, since)
+            self.trades_completed += self.trade.trades - state.trades
+            self.slot = self.trade.slot.copy()
+        self.waiting = waiting
 
     def broadcast(
         self, position: FloatArray | None = None, velocity: FloatArray | None = None
