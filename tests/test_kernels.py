@@ -23,6 +23,13 @@ from zform.assignment import (
     trade_step,
     unpack_trade_state,
 )
+from zform.confidence import (
+    DISTANCE_WEIGHT_FLOOR,
+    FOLLOWER_WEIGHT_BOUND,
+    confidence_weights,
+    leader_floor_for_age,
+    with_leader_floor,
+)
 from zform.kernels import layout
 from zform.scenario import SeparationConfig
 from zform.scenario_file import load_scenario
@@ -692,3 +699,127 @@ def test_a_replans_trade_step_is_eq_9_and_the_handshake(seed: int) -> None:
         pending = want.any(axis=1) | np.isin(expected.phase, (PROPOSING, ACCEPTING))
         np.testing.assert_array_equal(waiting, moving & (link_age > 0.05) & pending)
         assert waiting.any() and (got.phase != state.phase).sum() > 10
+
+
+def _gate_reference(
+    t: float, me: np.ndarray, position: np.ndarray, waiting: np.ndarray, valid: np.ndarray,
+    alive: np.ndarray, latest: PlanBroadcast, flying_dead: np.ndarray,
+    dead_position: np.ndarray, params: np.ndarray, lateness: np.ndarray, link_age: np.ndarray,
+    role: np.ndarray, policy: str,
+) -> dict[str, np.ndarray]:  # fmt: skip
+    """The gating and weights of a replan from zform.confidence and numpy masks."""
+    ids = np.arange(valid.shape[1])
+    radius, h = params[layout.GATE_HAZARD_RADIUS], params[layout.GATE_RANGE]
+    period = params[layout.GATE_PERIOD]
+    gap = np.linalg.norm(latest.position - position[:, None, :], axis=-1)
+    near = (gap < radius) & (ids[None, :] != me[:, None])
+    fresh = valid & alive & (latest.role != ROLE_VIRTUAL)
+    holding = near & fresh & (latest.hold > 0)
+    relayed = np.where(holding, latest.hold + 1, MAX_HOLD_HOPS + 1).min(axis=1)
+    level = np.where(relayed <= MAX_HOLD_HOPS, relayed, 0)
+    at = np.where(np.isfinite(dead_position), dead_position, latest.position)
+    dead_near = flying_dead & (np.linalg.norm(at - position[:, None, :], axis=-1) < radius)
+    level = np.where(np.any(dead_near, axis=1), 1, level)
+    hold_level = np.where(level > 0, level, np.where(waiting, MAX_HOLD_HOPS + 1, 0))
+    usable = valid & alive & ((t - latest.t0) <= params[layout.GATE_STALE])
+    usable &= ids[None, :] != me[:, None]
+    leader_id = np.zeros_like(me)
+    if params[layout.GATE_ROBOT_LEADER]:
+        live = alive & (latest.seq >= 0) & (ids[None, :] >= 1)
+        live |= ids[None, :] == me[:, None]
+        leader_id = np.argmax(live, axis=1)
+        role = np.where(leader_id == me, ROLE_LEADER, ROLE_FOLLOWER)
+    virtual = latest.role == ROLE_VIRTUAL
+    in_range = usable & ~virtual & (gap <= h)
+    mask = in_range | (usable & virtual)
+    c = confidence_weights(mask, np.where(virtual, 0.0, gap), policy=policy, h=h)
+    lead = mask & (virtual | (latest.role == ROLE_LEADER))
+    late = (t - latest.t0) / period - 1.0 - params[layout.GATE_LATE_TOLERANCE]
+    now_late = np.ceil(np.max(np.where(in_range & ~lead, late, 0.0), axis=1, initial=0.0))
+    release = params[layout.GATE_RELEASE]
+    lateness = np.maximum(now_late, lateness - release)
+    age_now = np.max(np.where(in_range, t - latest.t0, 0.0), axis=1, initial=0.0)
+    floor = leader_floor_for_age(np.ceil(lateness), params[layout.GATE_LEADER_FLOOR])
+    return {
+        "hold_level": hold_level, "distance": gap, "usable": usable, "in_range": in_range,
+        "mask": mask, "weights": with_leader_floor(c, lead, floor), "role": role,
+        "leader_id": leader_id, "lateness": lateness,
+        "link_age": np.maximum(age_now, link_age - release * period),
+        "neighbour_count": in_range.sum(axis=1),
+        "orphan": ~np.any(mask, axis=1) & (role != ROLE_LEADER),
+    }  # fmt: skip
+
+
+@pytest.mark.parametrize("k", [6, 13, 300])
+@pytest.mark.parametrize("policy", ["uniform", "distance"])
+@pytest.mark.parametrize("leader", ["virtual", "robot"])
+def test_the_gate_is_the_confidence_rules(k: int, policy: str, leader: str) -> None:
+    """The compiled gating and weights of a replan (zform.kernels.confidence.gate) against
+    zform.confidence's weights and leader floor and the replan's numpy masks, bit for bit:
+    senders near and far, stale, dead, holding, dead in the air (with and without a
+    position from the world), late by up to 30 periods, rows of 6 to 300 senders (numpy sums
+    rows of more than 8 and 128 in other orders)."""
+    rng = np.random.default_rng(k)
+    b, t = 120, 10.0
+    me = rng.integers(1, k, size=b)
+    position = rng.uniform(-2.0, 2.0, size=(b, 3))
+    latest = PlanBroadcast.empty((b, k), 10)
+    latest.position[...] = rng.uniform(-3.0, 3.0, size=(b, k, 3))
+    latest.t0[...] = t - rng.choice([0.0, 0.025, 0.05, 0.1, 0.3, 0.8], size=(b, k))
+    latest.role[...] = rng.choice([ROLE_FOLLOWER, ROLE_LEADER], size=(b, k), p=[0.9, 0.1])
+    latest.role[:, 0] = ROLE_VIRTUAL if leader == "virtual" else ROLE_FOLLOWER
+    latest.hold[...] = rng.choice([0, 0, 0, 1, 2, MAX_HOLD_HOPS, MAX_HOLD_HOPS + 1], size=(b, k))
+    latest.seq[...] = rng.choice([-1, 3], size=(b, k), p=[0.2, 0.8])
+    valid, alive = rng.random((b, k)) < 0.85, rng.random((b, k)) < 0.9
+    flying_dead = rng.random((b, k)) < 0.1
+    dead_position = np.where(
+        rng.random((b, k, 1)) < 0.5, rng.uniform(-3.0, 3.0, size=(b, k, 3)), np.nan
+    )
+    waiting = rng.random(b) < 0.3
+    lateness = rng.choice([0.0, 1.0, 4.0, 30.0], size=b)
+    link_age = rng.uniform(0.0, 0.3, size=b)
+    role = np.full(b, ROLE_FOLLOWER)
+    params = np.zeros(layout.GATE_PARAMS)
+    params[layout.GATE_HAZARD_RADIUS] = 1.4
+    params[layout.GATE_STALE] = 0.5
+    params[layout.GATE_RANGE] = 2.5
+    params[layout.GATE_PERIOD] = 0.025
+    params[layout.GATE_LATE_TOLERANCE] = 0.2
+    params[layout.GATE_RELEASE] = 0.05
+    params[layout.GATE_LEADER_FLOOR] = 0.5
+    params[layout.GATE_DISTANCE_POLICY] = policy == "distance"
+    params[layout.GATE_ROBOT_LEADER] = leader == "robot"
+    params[layout.GATE_MAX_HOLD_HOPS] = MAX_HOLD_HOPS
+    params[layout.GATE_HOLD_WAITING] = MAX_HOLD_HOPS + 1
+    params[layout.GATE_DISTANCE_FLOOR] = DISTANCE_WEIGHT_FLOOR
+    got = {
+        "hold_level": np.empty(b, dtype=np.int64), "distance": np.empty((b, k)),
+        "usable": np.empty((b, k), dtype=bool), "in_range": np.empty((b, k), dtype=bool),
+        "mask": np.empty((b, k), dtype=bool), "weights": np.empty((b, k)),
+        "role": role.copy(), "leader_id": np.zeros(b, dtype=np.int64),
+        "lateness": lateness.copy(), "link_age": link_age.copy(),
+        "neighbour_count": np.empty(b, dtype=np.int64), "orphan": np.empty(b, dtype=bool),
+    }  # fmt: skip
+    status = kernels.kernels().confidence_gate(
+        t, me, position, waiting, valid, alive, latest.position, latest.t0, latest.role,
+        latest.hold, latest.seq, flying_dead, dead_position,
+        np.asarray(FOLLOWER_WEIGHT_BOUND), params, got["hold_level"], got["role"],
+        got["leader_id"], got["lateness"], got["link_age"], got["distance"], got["usable"],
+        got["in_range"], got["mask"], got["weights"], got["neighbour_count"], got["orphan"],
+    )  # fmt: skip
+    assert status == 0
+    want = _gate_reference(
+        t, me, position, waiting, valid, alive, latest, flying_dead, dead_position, params,
+        lateness, link_age, role, policy,
+    )  # fmt: skip
+    for name, value in want.items():
+        if name == "leader_id" and leader == "virtual":
+            continue  # not the kernel's to write
+        np.testing.assert_array_equal(got[name], value, err_msg=name)
+    assert got["mask"].sum(axis=1).max() >= 3  # weights that a sum's order could change
+    assert (got["hold_level"] == 1).any() and (got["hold_level"] > 1).any()
+    floor_raised = (want["weights"] != confidence_weights(
+        want["mask"], np.where(latest.role == ROLE_VIRTUAL, 0.0, want["distance"]),
+        policy=policy, h=2.5,
+    )).any()  # fmt: skip
+    assert floor_raised

@@ -26,7 +26,7 @@ Backend = Literal["aot", "jit"]
 
 __all__ = ["SOURCES", "Backend", "backend", "kernels", "source_digest"]
 
-SOURCES = ("layout.py", "schedule.py", "separation.py", "trade.py")
+SOURCES = ("confidence.py", "layout.py", "schedule.py", "separation.py", "trade.py")
 """The files the compiled kernels are built from, in this folder."""
 
 
@@ -58,7 +58,7 @@ def _load() -> tuple[Backend, Any]:
 def _jit() -> Any:
     import numba
 
-    from zform.kernels import schedule, separation, trade
+    from zform.kernels import confidence, schedule, separation, trade
 
     def jit(function: Any) -> Any:
         # Typed on first call rather than by the build's signatures: numba's explicit
@@ -75,6 +75,7 @@ def _jit() -> Any:
         schedule_neighbourhood=jit(schedule.neighbourhood),
         trade_step=jit(trade.step),
         trade_exchange=jit(trade.exchange),
+        confidence_gate=jit(confidence.gate),
     )
 
 
@@ -85,7 +86,8 @@ def kernels() -> Any:
     (:func:`~zform.kernels.schedule.advance`, :func:`~zform.kernels.schedule.profiles`) and
     ``schedule_neighbourhood`` (:func:`~zform.kernels.schedule.neighbourhood`) and
     ``trade_step`` and ``trade_exchange`` (:func:`~zform.kernels.trade.step`,
-    :func:`~zform.kernels.trade.exchange`)."""
+    :func:`~zform.kernels.trade.exchange`), ``confidence_gate``
+    (:func:`~zform.kernels.confidence.gate`)."""
     return _load()[1]
 
 

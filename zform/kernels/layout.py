@@ -36,3 +36,24 @@ TRADE_FIELDS = 8
 EXCHANGE_TIMEOUT, EXCHANGE_PERIOD, EXCHANGE_VIRTUAL_ROLE, EXCHANGE_OFF_GOAL = range(4)
 EXCHANGE_HOLD_AGE = 4
 EXCHANGE_PARAMS = 5
+
+# The ``params`` array of zform.kernels.confidence.gate (packed by zform.team.agent_core).
+(
+    GATE_HAZARD_RADIUS,
+    GATE_STALE,
+    GATE_RANGE,
+    GATE_PERIOD,
+    GATE_LATE_TOLERANCE,
+    GATE_RELEASE,
+    GATE_LEADER_FLOOR,
+    GATE_DISTANCE_POLICY,
+    GATE_ROBOT_LEADER,
+    GATE_MAX_HOLD_HOPS,
+    GATE_HOLD_WAITING,
+    GATE_DISTANCE_FLOOR,
+) = range(12)
+GATE_PARAMS = 12
+GATE_BAD_DISTANCE = 1  # gate's return: a weighed sender at a non-finite distance
+
+# Role codes of a plan broadcast (zform.team.broadcast), as the kernels compare them.
+ROLE_VIRTUAL, ROLE_LEADER, ROLE_FOLLOWER = range(3)

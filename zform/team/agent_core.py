@@ -29,14 +29,14 @@ from zform.assignment import (
     unpack_trade_state,
 )
 from zform.confidence import (
+    DISTANCE_WEIGHT_FLOOR,
+    FOLLOWER_WEIGHT_BOUND,
     LEADER_WEIGHT_FLOOR,
-    confidence_weights,
-    leader_floor_for_age,
-    with_leader_floor,
+    POLICIES,
 )
 from zform.control.estimator import PoseDifferentiator
 from zform.control.se3 import PositionGains, position_control
-from zform.errors import InfeasiblePlan
+from zform.errors import InfeasiblePlan, InvalidParameter
 from zform.kernels import kernels
 from zform.kernels.layout import (
     EXCHANGE_HOLD_AGE,
@@ -45,6 +45,20 @@ from zform.kernels.layout import (
     EXCHANGE_PERIOD,
     EXCHANGE_TIMEOUT,
     EXCHANGE_VIRTUAL_ROLE,
+    GATE_BAD_DISTANCE,
+    GATE_DISTANCE_FLOOR,
+    GATE_DISTANCE_POLICY,
+    GATE_HAZARD_RADIUS,
+    GATE_HOLD_WAITING,
+    GATE_LATE_TOLERANCE,
+    GATE_LEADER_FLOOR,
+    GATE_MAX_HOLD_HOPS,
+    GATE_PARAMS,
+    GATE_PERIOD,
+    GATE_RANGE,
+    GATE_RELEASE,
+    GATE_ROBOT_LEADER,
+    GATE_STALE,
 )
 from zform.planner import (
     BoundedQP,
@@ -168,6 +182,21 @@ def yaw_of(attitude: FloatArray) -> FloatArray:
     return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
+@dataclass(frozen=True)
+class _Gate:
+    """What :meth:`AgentBatch._gate` decides per robot (B,) and sender (B, K)."""
+
+    hold_level: IntArray  # 1..MAX_HOLD_HOPS near a dead or holding robot, HOLD_WAITING, 0
+    distance: FloatArray  # m, to each sender's broadcast position
+    usable: BoolArray  # fresh, alive, not the robot itself
+    in_range: BoolArray  # robots within h (A3)
+    mask: BoolArray  # weighed: in range, or the virtual leader
+    weights: FloatArray  # c_ij, row-stochastic over the mask, the leader's floor applied
+
+
+_FOLLOWER_BOUND = np.asarray(FOLLOWER_WEIGHT_BOUND, dtype=np.float64)
+
+
 class AgentBatch:
     """B robots' onboard logic (see module docstring).
 
@@ -247,6 +276,28 @@ class AgentBatch:
         self.assumptions = AssumptionMonitor(
             config.separation, b, senders, config.order, config.horizon_s, config.plan_period_s
         )
+        if not 0.0 <= config.leader_weight_floor <= 1.0:
+            raise InvalidParameter(
+                f"leader_weight_floor must be in [0, 1], got {config.leader_weight_floor!r}"
+            )
+        if config.confidence not in POLICIES:
+            raise InvalidParameter(
+                f"confidence must be one of {POLICIES}, got {config.confidence!r}"
+            )
+        gate = np.zeros(GATE_PARAMS)  # zform.kernels.confidence.gate
+        gate[GATE_HAZARD_RADIUS] = config.hazard_radius_m
+        gate[GATE_STALE] = config.stale_s
+        gate[GATE_RANGE] = config.range_m
+        gate[GATE_PERIOD] = config.plan_period_s
+        gate[GATE_LATE_TOLERANCE] = LATE_TOLERANCE_PERIODS
+        gate[GATE_RELEASE] = LATENESS_RELEASE_PER_PLAN
+        gate[GATE_LEADER_FLOOR] = config.leader_weight_floor
+        gate[GATE_DISTANCE_POLICY] = config.confidence == "distance"
+        gate[GATE_ROBOT_LEADER] = config.leader_mode == "robot"
+        gate[GATE_MAX_HOLD_HOPS] = MAX_HOLD_HOPS
+        gate[GATE_HOLD_WAITING] = HOLD_WAITING
+        gate[GATE_DISTANCE_FLOOR] = DISTANCE_WEIGHT_FLOOR
+        self._gate_params = gate
         self._exchange_params = np.zeros(EXCHANGE_PARAMS)  # zform.kernels.trade.exchange
         self._exchange_params[EXCHANGE_TIMEOUT] = config.trade_timeout_s
         self._exchange_params[EXCHANGE_PERIOD] = config.plan_period_s
@@ -319,29 +370,29 @@ class AgentBatch:
             )  # fmt: skip
             self.shape_index = until
 
-        # Near a dead robot still in the air: hold where the plan is now (see docstring).
-        # A holding robot no longer follows the schedule the others assume (Algorithm 2's
-        # synchronous interpolation), so robots near it hold too: level 1 near a dead robot,
-        # level k + 1 near a holding robot of level k, up to MAX_HOLD_HOPS. The cap also
-        # dissolves holds that only support each other once the dead robot has landed.
+        # One compiled pass (zform.kernels.confidence.gate) for who this robot hears and
+        # how much it trusts each:
+        # - Near a dead robot still in the air: hold where the plan is now (see docstring).
+        #   A holding robot no longer follows the schedule the others assume (Algorithm 2's
+        #   synchronous interpolation), so robots near it hold too: level 1 near a dead
+        #   robot, level k + 1 near a holding robot of level k, up to MAX_HOLD_HOPS. The cap
+        #   also dissolves holds that only support each other once the dead robot has landed.
+        # - Who leads: the lowest-id live robot when the leader is a robot (failover).
+        # - Neighbourhood N_i: robots within h (A3), by broadcast states; the virtual leader
+        #   is a reference every robot is given, not a body: it is never range-gated.
+        # - Stability at δ = 1/40 s needs enough confidence in the leader (confidence.py),
+        #   the more so the older the followers' plans are: late plans weigh less (the
+        #   weight goes to the leader, whose reference every robot shares). Their lateness
+        #   is held, and released slowly (LATENESS_RELEASE_PER_PLAN): with losses the age
+        #   jumps from tick to tick, and weights switching at that rate destabilise the loop
+        #   the floor is meant to keep stable.
         was = self.hazard
-        gap = np.linalg.norm(latest.position - position[:, None, :], axis=-1)
-        near = (gap < cfg.hazard_radius_m) & (ids[None, :] != self.robot_ids[:, None])
-        level = np.zeros(b, dtype=np.int64)
-        fresh = view.valid & view.alive & (latest.role != ROLE_VIRTUAL)
-        holding_near = near & fresh & (latest.hold > 0)
-        if np.any(holding_near):
-            relayed = np.where(holding_near, latest.hold + 1, MAX_HOLD_HOPS + 1).min(axis=1)
-            level = np.where(relayed <= MAX_HOLD_HOPS, relayed, 0)
-        if flying_dead is not None and np.any(flying_dead):
-            at = latest.position
-            if dead_position is not None:
-                at = np.where(np.isfinite(dead_position), dead_position, at)
-            dead_gap = np.linalg.norm(at - position[:, None, :], axis=-1)
-            dead_near = flying_dead & (dead_gap < cfg.hazard_radius_m)
-            level = np.where(np.any(dead_near, axis=1), 1, level)
-        self.hazard = level > 0
-        self.hold_level = np.where(self.hazard, level, np.where(self.waiting, HOLD_WAITING, 0))
+        gate = self._gate(t, position, view, flying_dead, dead_position)
+        self.hold_level = gate.hold_level
+        self.hazard = (gate.hold_level > 0) & (gate.hold_level <= MAX_HOLD_HOPS)
+        usable, in_range, mask, c = gate.usable, gate.in_range, gate.mask, gate.weights
+        distance = gate.distance
+        leader = self.role == ROLE_LEADER
         entering = self.hazard & ~was
         if np.any(entering):
             # The plan lags the shape point (by 2/3 s at constant speed with κ of Sect. V):
@@ -369,43 +420,7 @@ class AgentBatch:
         self.shape_point, self.shape_time = q, tb
         virtual = latest.role == ROLE_VIRTUAL
 
-        # Who leads: the lowest-id live robot when the leader is a robot (failover).
-        usable = view.valid & view.alive & ((t - latest.t0) <= cfg.stale_s)
-        usable &= ids[None, :] != self.robot_ids[:, None]
-        if cfg.leader_mode == "robot":
-            live = view.alive & (latest.seq >= 0) & (ids[None, :] >= 1)
-            live |= ids[None, :] == self.robot_ids[:, None]
-            self.leader_id = np.argmax(live, axis=1).astype(np.int64)
-            self.role = np.where(self.leader_id == self.robot_ids, ROLE_LEADER, ROLE_FOLLOWER)
-        leader = self.role == ROLE_LEADER
-
-        # Neighbourhood N_i: robots within h (A3), by broadcast states; the virtual leader is
-        # a reference every robot is given, not a body: it is never range-gated.
-        distance = np.linalg.norm(latest.position - position[:, None, :], axis=-1)
-        robot_sender = latest.role != ROLE_VIRTUAL
-        in_range = usable & robot_sender & (distance <= cfg.range_m)
-        mask = in_range | (usable & virtual)
-        self.neighbour_count = np.sum(in_range, axis=1)
-        c = confidence_weights(
-            mask, np.where(virtual, 0.0, distance), policy=cfg.confidence, h=cfg.range_m
-        )
-        # Stability at δ = 1/40 s needs enough confidence in the leader (confidence.py), the
-        # more so the older the followers' plans are: late plans weigh less (the weight goes
-        # to the leader, whose reference every robot shares).
-        is_leader_col = mask & (virtual | (latest.role == ROLE_LEADER))
-        follower_col = in_range & ~is_leader_col
-        late = (t - latest.t0) / cfg.plan_period_s - 1.0 - LATE_TOLERANCE_PERIODS
-        now_late = np.ceil(np.max(np.where(follower_col, late, 0.0), axis=1, initial=0.0))
-        # Held, and released slowly: with losses the age jumps from tick to tick, and weights
-        # switching at that rate destabilise the loop the floor is meant to keep stable.
-        self.lateness = np.maximum(now_late, self.lateness - LATENESS_RELEASE_PER_PLAN)
-        age_now = np.max(np.where(in_range, t - latest.t0, 0.0), axis=1, initial=0.0)
-        self.link_age_s = np.maximum(
-            age_now, self.link_age_s - LATENESS_RELEASE_PER_PLAN * cfg.plan_period_s
-        )
-        floor = leader_floor_for_age(np.ceil(self.lateness), cfg.leader_weight_floor)
-        c = with_leader_floor(c, is_leader_col, floor)
-        self.orphan = ~np.any(mask, axis=1) & ~leader
+        robot_sender = ~virtual
 
         # Continuity values d (eq. (6) constraints): derivatives 0..l-1 at t_c.
         local = t - plan_t0
@@ -489,6 +504,46 @@ class AgentBatch:
 
         self.seq += 1
         return self.broadcast(position, velocity)
+
+    def _gate(
+        self,
+        t: float,
+        position: FloatArray,
+        view: NeighbourView,
+        flying_dead: BoolArray | None,
+        dead_position: FloatArray | None,
+    ) -> _Gate:
+        """The gating and weights of a replan (zform.kernels.confidence.gate); updates the
+        role, the leader, the held lateness and link age, the neighbour count and orphans."""
+        b, k = self.size, self.senders
+        latest = view.latest
+        out = _Gate(
+            hold_level=np.empty(b, dtype=np.int64), distance=np.empty((b, k)),
+            usable=np.empty((b, k), dtype=bool), in_range=np.empty((b, k), dtype=bool),
+            mask=np.empty((b, k), dtype=bool), weights=np.empty((b, k)),
+        )  # fmt: skip
+        role, leader_id = self.role.copy(), self.leader_id.copy()
+        lateness, link_age = self.lateness.copy(), self.link_age_s.copy()
+        count = np.empty(b, dtype=np.int64)
+        orphan = np.empty(b, dtype=bool)
+        if flying_dead is None:
+            flying_dead = np.zeros((b, k), dtype=bool)
+        if dead_position is None:
+            dead_position = np.full((b, k, 3), np.nan)
+        status = kernels().confidence_gate(
+            float(t), self.robot_ids, position, self.waiting, view.valid, view.alive,
+            latest.position, latest.t0, latest.role, latest.hold, latest.seq,
+            np.asarray(flying_dead, dtype=bool), np.asarray(dead_position, dtype=np.float64),
+            _FOLLOWER_BOUND, self._gate_params, out.hold_level, role, leader_id, lateness,
+            link_age, out.distance, out.usable, out.in_range, out.mask, out.weights, count,
+            orphan,
+        )  # fmt: skip
+        if status == GATE_BAD_DISTANCE:
+            raise InvalidParameter("distances of masked neighbours must be finite and >= 0 m")
+        self.role, self.leader_id = role, leader_id
+        self.lateness, self.link_age_s = lateness, link_age
+        self.neighbour_count, self.orphan = count, orphan
+        return out
 
     def _neighbour_targets(
         self, coefficients: FloatArray, age: FloatArray, robot: BoolArray, weighed: BoolArray

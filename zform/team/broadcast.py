@@ -17,13 +17,15 @@ from dataclasses import dataclass, fields
 import numpy as np
 from numpy.typing import NDArray
 
+# The role codes a plan broadcast carries, shared with the kernels (zform.kernels.layout).
+from zform.kernels.layout import ROLE_FOLLOWER as ROLE_FOLLOWER
+from zform.kernels.layout import ROLE_LEADER as ROLE_LEADER
+from zform.kernels.layout import ROLE_VIRTUAL as ROLE_VIRTUAL
+
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
 
-ROLE_VIRTUAL = 0
-ROLE_LEADER = 1
-ROLE_FOLLOWER = 2
 ROLE_NAMES = ("virtual-leader", "leader", "follower")
 
 
