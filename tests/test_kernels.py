@@ -31,6 +31,7 @@ from zform.confidence import (
     with_leader_floor,
 )
 from zform.kernels import layout
+from zform.polynomials import shift, shift_tables
 from zform.scenario import SeparationConfig
 from zform.scenario_file import load_scenario
 from zform.shapes import Progress
@@ -823,3 +824,42 @@ def test_the_gate_is_the_confidence_rules(k: int, policy: str, leader: str) -> N
         policy=policy, h=2.5,
     )).any()  # fmt: skip
     assert floor_raised
+
+
+@pytest.mark.parametrize("shape_terms", [True, False])
+def test_the_target_is_the_weighed_shifted_plans_and_the_shape_terms(shape_terms: bool) -> None:
+    """The compiled target of a replan (zform.kernels.target) against zform.polynomials.shift
+    and numpy's sums: plans of 0 to 1 s old, senders not weighed (their plans never read),
+    late rows taken as given, the shape terms added or left to the caller."""
+    rng = np.random.default_rng(11)
+    b, k, p = 30, 7, 11
+    c = rng.random((b, k))
+    weighed = rng.random((b, k)) < 0.7
+    c = np.where(weighed, c, 0.0)
+    c /= np.maximum(c.sum(axis=1, keepdims=True), 1e-300)
+    coefficients = rng.normal(size=(b, k, 4, p)) / np.arange(1, p + 1) ** 2
+    coefficients[~weighed] = np.nan  # a sender not weighed is never read
+    age = rng.uniform(0.0, 1.0, size=(b, k))
+    late = weighed & (rng.random((b, k)) < 0.2)
+    continued = rng.normal(size=(b, k, 4, p))
+    q, goal, goal_next = (rng.normal(size=(b, 4)) for _ in range(3))
+    q_j, goal_j, goal_next_j = (rng.normal(size=(b, k, 4)) for _ in range(3))
+    beta1, beta2 = rng.normal(size=p), rng.normal(size=p)
+    tau, dq, dg, dn = np.empty((b, 4, p)), np.empty((b, 4)), np.empty((b, 4)), np.empty((b, 4))
+    binom, exponent = shift_tables(p)
+    kernels.kernels().target(
+        c, coefficients, age, weighed, late, continued, binom, exponent, q, goal, goal_next,
+        q_j, goal_j, goal_next_j, beta1, beta2, shape_terms, tau, dq, dg, dn,
+    )  # fmt: skip
+    rows = np.where(weighed[..., None, None], np.nan_to_num(coefficients), 0.0)
+    rows = np.where(late[..., None, None], continued, shift(rows, age[..., None]))
+    want = np.einsum("bk,bkap->bap", c, rows)
+    want_dq = q - np.einsum("bk,bka->ba", c, q_j)
+    want_dg = (goal - q) - np.einsum("bk,bka->ba", c, goal_j - q_j)
+    want_dn = (goal_next - goal) - np.einsum("bk,bka->ba", c, goal_next_j - goal_j)
+    if shape_terms:
+        want[..., 0] += want_dq
+        want += want_dg[..., None] * beta1 + want_dn[..., None] * beta2
+    np.testing.assert_allclose(tau, want, rtol=0.0, atol=1e-12)
+    for got, expected in ((dq, want_dq), (dg, want_dg), (dn, want_dn)):
+        np.testing.assert_allclose(got, expected, rtol=0.0, atol=1e-12)

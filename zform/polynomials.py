@@ -45,6 +45,7 @@ __all__ = [
     "monomial_to_legendre_exact",
     "shift",
     "shift_matrix",
+    "shift_tables",
     "to_float",
 ]
 
@@ -265,7 +266,7 @@ def shift(coeffs: ArrayLike, delta: ArrayLike) -> FloatArray:
         raise InvalidParameter(f"coeffs: expected shape (..., p+1), got {c.shape}")
     d = np.asarray(delta, dtype=np.float64)
     n = c.shape[-1]
-    binom, exponent = _shift_tables(n)
+    binom, exponent = shift_tables(n)
     scalar = common_value(d, c.shape[:-1])
     if scalar is not None:
         # One delta for all (a scalar, or the simulator's synchronous replans): shift_matrix's
@@ -296,8 +297,9 @@ def common_value(values: FloatArray, lead: tuple[int, ...]) -> float | None:
 
 
 @lru_cache(maxsize=32)
-def _shift_tables(n: int) -> tuple[FloatArray, NDArray[np.intp]]:
-    """Binomials C(i, j) at [j, i] and exponents max(i - j, 0) for :func:`shift` (read-only).
+def shift_tables(n: int) -> tuple[FloatArray, NDArray[np.intp]]:
+    """Binomials C(i, j) at [j, i] and exponents max(i - j, 0) of the Taylor shift of
+    polynomials with ``n`` coefficients (:func:`shift`, zform.kernels.target; read-only).
 
     Cached: every replan shifts all neighbours' plans (a few µs instead of ~100 rebuilt).
     """

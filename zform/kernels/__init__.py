@@ -26,7 +26,14 @@ Backend = Literal["aot", "jit"]
 
 __all__ = ["SOURCES", "Backend", "backend", "kernels", "source_digest"]
 
-SOURCES = ("confidence.py", "layout.py", "schedule.py", "separation.py", "trade.py")
+SOURCES = (
+    "confidence.py",
+    "layout.py",
+    "schedule.py",
+    "separation.py",
+    "target.py",
+    "trade.py",
+)
 """The files the compiled kernels are built from, in this folder."""
 
 
@@ -58,7 +65,7 @@ def _load() -> tuple[Backend, Any]:
 def _jit() -> Any:
     import numba
 
-    from zform.kernels import confidence, schedule, separation, trade
+    from zform.kernels import confidence, schedule, separation, target, trade
 
     def jit(function: Any) -> Any:
         # Typed on first call rather than by the build's signatures: numba's explicit
@@ -76,6 +83,7 @@ def _jit() -> Any:
         trade_step=jit(trade.step),
         trade_exchange=jit(trade.exchange),
         confidence_gate=jit(confidence.gate),
+        target=jit(target.target),
     )
 
 
@@ -87,7 +95,8 @@ def kernels() -> Any:
     ``schedule_neighbourhood`` (:func:`~zform.kernels.schedule.neighbourhood`) and
     ``trade_step`` and ``trade_exchange`` (:func:`~zform.kernels.trade.step`,
     :func:`~zform.kernels.trade.exchange`), ``confidence_gate``
-    (:func:`~zform.kernels.confidence.gate`)."""
+    (:func:`~zform.kernels.confidence.gate`) and ``target``
+    (:func:`~zform.kernels.target.target`)."""
     return _load()[1]
 
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from numba.pycc import CC
 
-from zform.kernels import confidence, schedule, separation, source_digest, trade
+from zform.kernels import confidence, schedule, separation, source_digest, target, trade
 
 DIGEST = source_digest()
 
@@ -30,4 +30,5 @@ cc.export("schedule_neighbourhood", schedule.NEIGHBOURHOOD_SIGNATURE)(schedule.n
 cc.export("trade_step", trade.STEP_SIGNATURE)(trade.step)
 cc.export("trade_exchange", trade.EXCHANGE_SIGNATURE)(trade.exchange)
 cc.export("confidence_gate", confidence.GATE_SIGNATURE)(confidence.gate)
+cc.export("target", target.TARGET_SIGNATURE)(target.target)
 cc.export("source_digest", "i8()")(_digest)

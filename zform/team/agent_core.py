@@ -68,7 +68,7 @@ from zform.planner import (
     safe_plan,
     solve_constrained,
 )
-from zform.polynomials import shift
+from zform.polynomials import shift_tables
 from zform.team.broadcast import (
     ROLE_FOLLOWER,
     ROLE_LEADER,
@@ -270,6 +270,8 @@ class AgentBatch:
         self.link_age_s = np.zeros(b)  # held age of the robots' plans heard, s
         self.separation = SeparationLayer(config.separation, self.solver)
         self._continuations: dict[int, FloatArray] = {}
+        self._no_continuation = np.zeros((1, 1, AXES, p))  # the target kernel's "none late"
+        self._no_profile = np.zeros(p)
         self._qp = BoundedQP()  # the bounded replans' QP, set up once (planner.BoundedQP)
         self.safety = LayerCounters.zeros(b)
         self.activity = ActivityLog(b)  # what the layer and the holds did over time (plots)
@@ -416,7 +418,6 @@ class AgentBatch:
             self.waiting, latest, MAX_HOLD_HOPS,
         )  # fmt: skip
         q, goal = points.q, points.goal
-        q_j, goal_j = points.q_j, points.goal_j
         self.shape_point, self.shape_time = q, tb
         virtual = latest.role == ROLE_VIRTUAL
 
@@ -432,24 +433,18 @@ class AgentBatch:
             if cfg.continuity >= 2:
                 d[:, :3, 1] = velocity
 
-        # Target τ_i = Σ_j c_ij (α_j - γ_ij), γ_ij = Q_j - Q_i over the horizon (docs/model.md §1).
-        shifted = self._neighbour_targets(
-            latest.coefficients, t - latest.t0, latest.role != ROLE_VIRTUAL, mask
-        )  # (B, K, 4, P)
-        tau = np.einsum("bk,bkap->bap", c, shifted)
-        goal_next, goal_next_j = points.goal_next, points.goal_next_j
-        dq = q - np.einsum("bk,bka->ba", c, q_j)
-        dg = (goal - q) - np.einsum("bk,bka->ba", c, goal_j - q_j)
-        dn = (goal_next - goal) - np.einsum("bk,bka->ba", c, goal_next_j - goal_j)
-        # The shape terms of the target over the horizon; in the heading frame the combination
-        # is turned by R(ψ) at each time of the horizon (ShapeSchedule.horizon_offsets).
+        # Target τ_i = Σ_j c_ij (α_j - γ_ij), γ_ij = Q_j - Q_i over the horizon (docs/model.md §1),
+        # with the shape terms over the horizon; in the heading frame their combination is
+        # turned by R(ψ) at each time of the horizon (ShapeSchedule.horizon_offsets).
         heading = sched.heading is not None
+        goal_next = points.goal_next
         if heading:
-            tau += sched.horizon_offsets(t, solver, dq, dg, dn)
+            beta1 = beta2 = self._no_profile
         else:
             beta1, beta2 = sched.horizon_profiles(t, solver)  # (P,), (P,)
-            tau[..., 0] += dq
-            tau += dg[..., None] * beta1 + dn[..., None] * beta2
+        tau, dq, dg, dn = self._target(t, latest, c, mask, points, beta1, beta2, not heading)
+        if heading:
+            tau += sched.horizon_offsets(t, solver, dq, dg, dn)
 
         # The leader tracks the group trajectory from its slot (Sect. II-C).
         if np.any(leader):
@@ -545,38 +540,57 @@ class AgentBatch:
         self.neighbour_count, self.orphan = count, orphan
         return out
 
-    def _neighbour_targets(
-        self, coefficients: FloatArray, age: FloatArray, robot: BoolArray, weighed: BoolArray
-    ) -> FloatArray:
-        """Neighbours' plans (B, K, 4, P) moved to this replan's local time, ``age`` (B, K) s old.
-
-        Only the senders ``weighed`` (B, K) enter the target (the others have confidence 0):
-        their rows are zero. Why: a sender never heard, or dead, has a plan that only grows
-        older, and continuing it would build a new operator on every replan for nothing.
+    def _target(
+        self,
+        t: float,
+        latest: PlanBroadcast,
+        c: FloatArray,
+        weighed: BoolArray,
+        points: ShapePoints,
+        beta1: FloatArray,
+        beta2: FloatArray,
+        shape_terms: bool,
+    ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+        """The target τ (B, 4, P) of the senders ``weighed`` (B, K) by ``c``, and the shape
+        terms' weights dq, dg, dn (B, 4), in one compiled pass (zform.kernels.target); with
+        ``shape_terms`` τ includes ``dq e_0 + dg β1 + dn β2``.
 
         A plan up to one period late is shifted (eq. (7)'s Y: the paper evaluates it one δ past
-        its horizon, which is harmless). An older plan of a robot (``robot`` (B, K), the
-        leader robot too) is evaluated only up to the end of its own horizon and continued
-        past it at its final velocity (``separation.predict``): the QP leaves a robot's plan
-        free after t_h, and an order-10 polynomial diverges there (metres within half a
-        second). The virtual leader's plan is shifted at any age: it is the projection of g,
-        an order-7 spline, so its extrapolation is g's own within a spline piece
-        (docs/safety.md §6).
+        its horizon, which is harmless). An older plan of a robot (the leader robot too) is
+        evaluated only up to the end of its own horizon and continued past it at its final
+        velocity (``separation.predict``): the QP leaves a robot's plan free after t_h, and an
+        order-10 polynomial diverges there (metres within half a second). The virtual
+        leader's plan is shifted at any age: it is the projection of g, an order-7 spline, so
+        its extrapolation is g's own within a spline piece (docs/safety.md §6). The senders
+        not weighed have confidence 0 and are skipped: a sender never heard, or dead, has a
+        plan that only grows older, and continuing it would build a new operator on every
+        replan for nothing.
         """
+        b, k = self.size, self.senders
+        p = self.config.order + 1
+        coefficients = latest.coefficients
+        age = t - latest.t0
         limit = self.config.plan_period_s * (1.0 + LATE_TOLERANCE_PERIODS)
-        out = shift(coefficients, age[..., None])
-        out[~weighed] = 0.0
-        late = (age > limit) & robot & weighed
-        if not np.any(late):
-            return out
-        keys = np.rint(age[late] / CONTINUATION_QUANTUM_S).astype(np.int64)
-        rows = coefficients[late]  # (L, 4, P)
-        result = np.empty_like(rows)
-        for key in np.unique(keys):
-            pick = keys == key
-            result[pick] = rows[pick] @ self._continuation(int(key)).T
-        out[late] = result
-        return out
+        late = (age > limit) & (latest.role != ROLE_VIRTUAL) & weighed
+        continued = self._no_continuation
+        if np.any(late):
+            continued = np.zeros((b, k, AXES, p))
+            keys = np.rint(age[late] / CONTINUATION_QUANTUM_S).astype(np.int64)
+            rows = coefficients[late]  # (L, 4, P)
+            result = np.empty_like(rows)
+            for key in np.unique(keys):
+                pick = keys == key
+                result[pick] = rows[pick] @ self._continuation(int(key)).T
+            continued[late] = result
+        tau = np.empty((b, AXES, p))
+        dq, dg, dn = np.empty((b, AXES)), np.empty((b, AXES)), np.empty((b, AXES))
+        binom, exponent = shift_tables(p)
+        kernels().target(
+            c, coefficients, age, weighed, late, continued, binom, exponent, points.q,
+            points.goal, points.goal_next, points.q_j, points.goal_j, points.goal_next_j,
+            beta1, beta2, shape_terms, tau, dq, dg, dn,
+        )  # fmt: skip
+        return tau, dq, dg, dn
 
     def _continuation(self, key: int) -> FloatArray:
         """(P, P) map from a plan's coefficients to the follower-QP image of its continuation
