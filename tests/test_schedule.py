@@ -164,3 +164,15 @@ def test_a_horizon_inside_one_piece_projects_to_that_piece_exactly(name: str) ->
     assert exact_windows > 0
     if name != "square-to-line":  # a hover has no knot
         assert sampled > 0
+
+
+def test_the_shape_in_force_at_one_time_is_searchsorteds() -> None:
+    """ShapeSchedule.active of one float (a replan's time) against its array form: before,
+    at and between the changes' starts, NaN and infinities."""
+    sched = ShapeSchedule.from_scenario(load_scenario("square-to-line"))
+    times = [-np.inf, -1.0, 0.0, 1.0, 1.0 - 1e-12, 3.0, 7.0, 7.0 + 1e-12, 40.0, np.inf, np.nan]
+    for t in times:
+        one = sched.active(float(t))
+        assert one == sched.active(np.array([t]))[0], t
+        assert isinstance(one, np.integer)
+    assert sched.active(7.0) == 2 and sched.active(6.99) == 1

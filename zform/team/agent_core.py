@@ -358,7 +358,7 @@ class AgentBatch:
         coefficients, plan_t0 = self._plan
 
         # Slot map at a transition start (ShapeSchedule.slot_maps: the trades the shapes decide).
-        idx = sched.active(tb)
+        idx = sched.active(float(t))
         new_shape = idx > self.shape_index
         if np.any(new_shape):
             # Every slot number this robot holds, its own and those of a trade under way,

@@ -17,8 +17,10 @@ which is linear in (q, G): a goal change after a trade simply re-bases the inter
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -228,10 +230,17 @@ class ShapeSchedule:
 
     def active(self, t: FloatArray | float) -> NDArray[np.int64]:
         """Index of the shape in force at t: the latest transition that has started."""
+        if isinstance(t, float):
+            # One time (every replan asks): bisect sorts NaN last too, as searchsorted does.
+            return np.int64(bisect.bisect_right(self._start_times, t) - 1)  # type: ignore[return-value]
         return (
             np.searchsorted(self.starts, np.asarray(t, dtype=float), side="right").astype(np.int64)
             - 1
         )
+
+    @cached_property
+    def _start_times(self) -> tuple[float, ...]:
+        return tuple(float(v) for v in self.starts)
 
     def b(
         self, index: NDArray[np.int64] | int, t: FloatArray | float, derivative: int = 0
