@@ -31,6 +31,7 @@ from zform.confidence import (
     with_leader_floor,
 )
 from zform.kernels import layout
+from zform.planner import follower_solver
 from zform.polynomials import shift, shift_tables
 from zform.scenario import SeparationConfig
 from zform.scenario_file import load_scenario
@@ -863,3 +864,26 @@ def test_the_target_is_the_weighed_shifted_plans_and_the_shape_terms(shape_terms
     np.testing.assert_allclose(tau, want, rtol=0.0, atol=1e-12)
     for got, expected in ((dq, want_dq), (dg, want_dg), (dn, want_dn)):
         np.testing.assert_allclose(got, expected, rtol=0.0, atol=1e-12)
+
+
+@pytest.mark.parametrize("kind", list(Progress))
+def test_the_projected_profiles_are_the_solvers_projection(kind: Progress) -> None:
+    """The interpolation profiles sampled and projected in one kernel
+    (ShapeSchedule.horizon_profiles at one time) against FollowerSolver.project of the
+    sampled ones, every 25 ms through square-to-line's two changes: equal to the rounding of
+    the largest product of the second stage (its entries reach 1.6e9: the directions the
+    cost barely sees, planner.py), where the two sum in different orders."""
+    sched = dataclasses.replace(
+        ShapeSchedule.from_scenario(load_scenario("square-to-line")), kind=kind
+    )
+    solver = follower_solver()
+    stage2 = float(np.abs(solver.projection_stages[1]).max())
+    moving = 0
+    for t in np.arange(0.0, 12.0, 0.025):
+        got = sched.horizon_profiles(float(t), solver)
+        samples = sched._profile_samples(np.asarray(t), solver)
+        for value, sampled in zip(got, samples, strict=True):
+            scale = float(np.abs(solver._legendre_image(sampled)).max()) * stage2
+            np.testing.assert_allclose(value, solver.project(sampled), rtol=0.0, atol=1e-15 * scale)
+        moving += int(np.abs(got[0]).max() > 0.0)
+    assert 200 < moving < 480  # settled stretches (zeros) and changes under way

@@ -170,6 +170,12 @@ class FollowerSolver:
         """(Q,) array, s: local times at which :meth:`project` wants samples of f, f', ..."""
         return self._quadrature[0]
 
+    @property
+    def projection_stages(self) -> tuple[FloatArray, FloatArray]:
+        """The two matrices of :meth:`project` (samples (len(κ) Q,) -> Legendre image (p+1,)
+        -> monomials (p+1,)), for compiled code that projects as it does (read-only)."""
+        return self._projection_stages
+
     @cached_property
     def _projection_stages(self) -> tuple[FloatArray, FloatArray]:
         # Minimising int [D(alpha - f)]^2 over order-p alpha, with D = sum_k kappa_k d^k/dt^k

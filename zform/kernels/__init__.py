@@ -84,6 +84,7 @@ def _jit() -> Any:
         trade_exchange=jit(trade.exchange),
         confidence_gate=jit(confidence.gate),
         target=jit(target.target),
+        schedule_projected_profiles=jit(schedule.projected_profiles),
     )
 
 
@@ -91,7 +92,8 @@ def kernels() -> Any:
     """The kernels: ``separation_check``, ``separation_positions``, ``separation_monitor``
     (:func:`~zform.kernels.separation.check`, :func:`~zform.kernels.separation.positions`,
     :func:`~zform.kernels.separation.monitor`), ``schedule_advance``, ``schedule_profiles``
-    (:func:`~zform.kernels.schedule.advance`, :func:`~zform.kernels.schedule.profiles`) and
+    (:func:`~zform.kernels.schedule.advance`, :func:`~zform.kernels.schedule.profiles`),
+    ``schedule_projected_profiles`` (:func:`~zform.kernels.schedule.projected_profiles`) and
     ``schedule_neighbourhood`` (:func:`~zform.kernels.schedule.neighbourhood`) and
     ``trade_step`` and ``trade_exchange`` (:func:`~zform.kernels.trade.step`,
     :func:`~zform.kernels.trade.exchange`), ``confidence_gate``

@@ -31,4 +31,7 @@ cc.export("trade_step", trade.STEP_SIGNATURE)(trade.step)
 cc.export("trade_exchange", trade.EXCHANGE_SIGNATURE)(trade.exchange)
 cc.export("confidence_gate", confidence.GATE_SIGNATURE)(confidence.gate)
 cc.export("target", target.TARGET_SIGNATURE)(target.target)
+cc.export(
+    "schedule_projected_profiles", schedule.PROJECTED_PROFILES_SIGNATURE
+)(schedule.projected_profiles)
 cc.export("source_digest", "i8()")(_digest)

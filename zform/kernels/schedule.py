@@ -1,6 +1,8 @@
 """The shape schedule's arithmetic of a replan (zform.team.schedule), for numba: eq. (8)'s
-shape point update (ShapeSchedule.advance) and the interpolation profiles over the horizon
-(ShapeSchedule.horizon_profiles, before their projection).
+shape point update (ShapeSchedule.advance), the shape points, goals and slots of a robot and
+its neighbours (ShapeSchedule.shape_points), and the interpolation profiles over the horizon
+(ShapeSchedule.horizon_profiles, sampled, or sampled and projected as FollowerSolver.project
+projects).
 
 Every replan moves the robot's own shape point and each neighbour's broadcast one on to now,
 and samples b(t) and its derivatives over the horizon; as numpy calls on a handful of points
@@ -163,6 +165,34 @@ def _b_derivatives(
             out[row, k, q] = value * math.pow(span, -float(k))
 
 
+@numba.njit(cache=False, inline="always")
+def _profiles_at(
+    t: float, nodes: np.ndarray, starts: np.ndarray, ends: np.ndarray, kind: int,
+    snap_breaks: np.ndarray, snap_data: np.ndarray, beta1: np.ndarray, beta2: np.ndarray,
+    r: int,
+) -> None:  # fmt: skip
+    """Row ``r`` of :func:`profiles`: β1 and β2 and their derivatives at ``t + nodes``."""
+    changes = starts.shape[0]
+    count = beta1.shape[1]
+    index = _active(starts, t)
+    b_now = _b(kind, starts, ends, snap_breaks, snap_data, index, t)
+    if 1.0 - b_now > 1e-12:
+        denom = max(1.0 - b_now, 1e-12)
+        _b_derivatives(kind, starts, ends, snap_breaks, snap_data, index, t, nodes, beta1, r)
+        for k in range(count):
+            for q in range(nodes.shape[0]):
+                value = beta1[r, k, q]
+                if k == 0:
+                    value = value - b_now
+                beta1[r, k, q] = value / denom
+    else:
+        beta1[r] = 0.0
+    if index + 1 < changes:
+        _b_derivatives(kind, starts, ends, snap_breaks, snap_data, index + 1, t, nodes, beta2, r)
+    else:
+        beta2[r] = 0.0
+
+
 def profiles(
     t: np.ndarray,
     nodes: np.ndarray,
@@ -178,28 +208,55 @@ def profiles(
     nodes, before projection, for each time of ``t`` (T,): into ``beta1`` and ``beta2``
     (T, count, Q). β1 carries the change in force from its value at t to 1 (eq. (8)); β2 is
     b of the next change (0 where there is none)."""
-    changes = starts.shape[0]
-    count = beta1.shape[1]
     for r in range(t.shape[0]):
-        index = _active(starts, t[r])
-        b_now = _b(kind, starts, ends, snap_breaks, snap_data, index, t[r])
-        if 1.0 - b_now > 1e-12:
-            denom = max(1.0 - b_now, 1e-12)
-            _b_derivatives(kind, starts, ends, snap_breaks, snap_data, index, t[r], nodes,
-                           beta1, r)  # fmt: skip
-            for k in range(count):
-                for q in range(nodes.shape[0]):
-                    value = beta1[r, k, q]
-                    if k == 0:
-                        value = value - b_now
-                    beta1[r, k, q] = value / denom
-        else:
-            beta1[r] = 0.0
-        if index + 1 < changes:
-            _b_derivatives(kind, starts, ends, snap_breaks, snap_data, index + 1, t[r], nodes,
-                           beta2, r)  # fmt: skip
-        else:
-            beta2[r] = 0.0
+        _profiles_at(t[r], nodes, starts, ends, kind, snap_breaks, snap_data, beta1, beta2, r)
+
+
+def projected_profiles(
+    t: float,
+    nodes: np.ndarray,
+    starts: np.ndarray,
+    ends: np.ndarray,
+    kind: int,
+    snap_breaks: np.ndarray,
+    snap_data: np.ndarray,
+    stage1: np.ndarray,
+    stage2: np.ndarray,
+    beta1: np.ndarray,
+    beta2: np.ndarray,
+) -> None:
+    """:func:`profiles` at one time, projected onto order-p polynomials as
+    FollowerSolver.project does (its two stages, ``stage1`` (count Q, n) then ``stage2``
+    (n, n)): β1 and β2 of ShapeSchedule.horizon_profiles as monomial coefficients, into
+    ``beta1`` and ``beta2`` (n,)."""
+    q_count = nodes.shape[0]
+    count = stage1.shape[0] // q_count
+    n = stage2.shape[0]
+    samples1 = np.empty((1, count, q_count))
+    samples2 = np.empty((1, count, q_count))
+    _profiles_at(t, nodes, starts, ends, kind, snap_breaks, snap_data, samples1, samples2, 0)
+    image1 = np.zeros(n)
+    image2 = np.zeros(n)
+    for k in range(count):
+        for q in range(q_count):
+            row = k * q_count + q
+            for j in range(n):
+                image1[j] += samples1[0, k, q] * stage1[row, j]
+                image2[j] += samples2[0, k, q] * stage1[row, j]
+    for m in range(n):
+        s1 = 0.0
+        s2 = 0.0
+        for j in range(n):
+            s1 += image1[j] * stage2[j, m]
+            s2 += image2[j] * stage2[j, m]
+        beta1[m] = s1
+        beta2[m] = s2
+
+
+PROJECTED_PROFILES_SIGNATURE = (
+    "void(f8, f8[:], f8[:], f8[:], i8, f8[:], f8[:, :], f8[:, :], f8[:, :], f8[:], f8[:])"
+)
+"""The numba signature :func:`projected_profiles` is compiled for (zform/kernels/build.py)."""
 
 
 @numba.njit(cache=False, inline="always")

@@ -380,13 +380,20 @@ class ShapeSchedule:
         transition if it starts within the horizon. A shape point over the horizon is then
         q(t+s) = q + β1(s) (G - q) + β2(s) (G' - G).
         """
-        t = np.asarray(t, dtype=float)
-        if t.ndim == 0 and self._settled_over_horizon(float(t), float(solver.nodes.max())):
-            # No transition under way or starting within the horizon: both profiles are 0
-            # (the common case between shape changes; one replan per robot at 40 Hz).
-            zeros = np.zeros(solver.order + 1)
-            return zeros, zeros.copy()
-        s1, s2 = self._profile_samples(t, solver)
+        if isinstance(t, float) or np.ndim(t) == 0:
+            t = float(t)
+            beta1, beta2 = np.zeros(solver.order + 1), np.zeros(solver.order + 1)
+            if not self._settled_over_horizon(t, float(solver.nodes[-1])):
+                # Sampled and projected in one compiled pass (zform.kernels.schedule). Between
+                # shape changes both profiles are 0 (one replan per robot at 40 Hz).
+                stage1, stage2 = solver.projection_stages
+                breaks, data = constant_snap_table()
+                kernels().schedule_projected_profiles(
+                    t, solver.nodes, self.starts, self.ends, _PROGRESS_CODES[self.kind], breaks,
+                    data, stage1, stage2, beta1, beta2,
+                )  # fmt: skip
+            return beta1, beta2
+        s1, s2 = self._profile_samples(np.asarray(t, dtype=float), solver)
         return solver.project(s1), solver.project(s2)
 
     def _profile_samples(
