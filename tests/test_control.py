@@ -360,3 +360,15 @@ def test_single_robot_controller_equals_the_batched_one() -> None:
                 assert a.shape == b.shape
                 worst = max(worst, float(np.max(np.abs(a - b) / (1.0 + np.abs(b)))))
         assert worst < 1e-12
+
+
+def test_the_yaw_of_one_robot_is_the_batched_yaw_bit_for_bit() -> None:
+    """An agent's one-row yaw (floats) against the batched array form, random attitudes."""
+    from zform.team.agent_core import yaw_of
+
+    rng = np.random.default_rng(4)
+    q = rng.normal(size=(5000, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    batched = yaw_of(q)
+    one = np.array([yaw_of(q[i : i + 1])[0] for i in range(q.shape[0])])
+    np.testing.assert_array_equal(one, batched)

@@ -152,6 +152,9 @@ class PoseDifferentiator:
                 f"expected positions {(self.n_robots, 3)} and yaw {(self.n_robots,)}, "
                 f"got {position.shape} and {heading.shape}"
             )
+        if self.n_robots == 1 and reset is None and isinstance(time, float):
+            # An agent's own robot at 150 Hz: no arrays for the time (see _update_one).
+            return self._update_one(position[0].tolist(), float(heading[0]), time)
         now = np.broadcast_to(np.asarray(time, dtype=np.float64), (self.n_robots,))
         if reset is not None:
             self.reset(reset)

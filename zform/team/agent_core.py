@@ -178,6 +178,12 @@ def evaluate_rows(
 
 def yaw_of(attitude: FloatArray) -> FloatArray:
     """Yaw (rad) of scalar-first quaternions (..., 4)."""
+    if attitude.shape == (1, 4):
+        # One robot (an agent process, 150 Hz): the same arithmetic on floats. np.arctan2
+        # still, not math.atan2: numpy's own arctan2 differs from the C library's in the
+        # last bit for some 7 % of angles.
+        w, x, y, z = attitude[0].tolist()
+        return np.array([np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))])
     w, x, y, z = attitude[..., 0], attitude[..., 1], attitude[..., 2], attitude[..., 3]
     return np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
