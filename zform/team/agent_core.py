@@ -425,9 +425,7 @@ class AgentBatch:
         )  # fmt: skip
         q, goal = points.q, points.goal
         self.shape_point, self.shape_time = q, tb
-        virtual = latest.role == ROLE_VIRTUAL
-
-        robot_sender = ~virtual
+        robot_sender = latest.role != ROLE_VIRTUAL
 
         # Continuity values d (eq. (6) constraints): derivatives 0..l-1 at t_c.
         local = t - plan_t0
