@@ -15,7 +15,8 @@ from zform.planner import follower_solver
 from zform.scenario_file import load_scenario
 from zform.sim.simulator import run_batch
 from zform.team.agent_core import AgentBatch
-from zform.team.schedule import ShapeSchedule, build_group_trajectory
+from zform.team.broadcast import ROLE_FOLLOWER, ROLE_VIRTUAL, PlanBroadcast
+from zform.team.schedule import ShapePoints, ShapeSchedule, build_group_trajectory
 from zform.team.separation import Neighbours, SeparationConfig, SeparationLayer, predict
 from zform.team.setup import agent_config
 from zform.vehicle.params_file import load_vehicle
@@ -119,6 +120,33 @@ def _batch(scenario: str = "square-to-line") -> AgentBatch:
     )
 
 
+def _targets(
+    batch: AgentBatch, c: np.ndarray, age: np.ndarray, robot: np.ndarray, weighed: np.ndarray
+) -> np.ndarray:
+    """Each sender's plan ``c`` (B, K, 4, P), ``age`` (B, K) s old, as the replan's target
+    takes it (AgentBatch._target with all the weight on that sender, no shape terms)."""
+    b, k, _, p = c.shape
+    t = 10.0
+    latest = PlanBroadcast.empty((b, k), p - 1)
+    latest.coefficients[...] = c
+    latest.t0[...] = t - age
+    latest.role[...] = np.where(robot, ROLE_FOLLOWER, ROLE_VIRTUAL)
+    here, there = np.zeros((b, 4)), np.zeros((b, k, 4))
+    points = ShapePoints(
+        q=here, goal=here, goal_next=here, trade_goal=here, sender_index=np.zeros((b, k), int),
+        slot_j=np.zeros((b, k), int), give_j=np.zeros((b, k), int),
+        take_j=np.zeros((b, k), int), goal_j=there, q_j=there, trade_goal_j=there,
+        goal_next_j=there,
+    )  # fmt: skip
+    out = np.empty_like(c)
+    for j in range(k):
+        weight = np.zeros((b, k))
+        weight[:, j] = 1.0
+        none = np.zeros(p)
+        out[:, j] = batch._target(t, latest, weight, weighed, points, none, none, False)[0]
+    return out
+
+
 def test_a_late_follower_plan_is_continued_not_extrapolated() -> None:
     """A follower plan with a steep tail, half a second late: the old shift put the target
     metres off at the end of the horizon; the continuation keeps the QP's answer to it."""
@@ -128,7 +156,7 @@ def test_a_late_follower_plan_is_continued_not_extrapolated() -> None:
     c[0, 0, 0, 1] = 0.5  # 0.5 m/s along x ...
     c[0, 0, 0, 10] = 2.0  # ... with a tail the QP left free: +2 m at t_h, steep after
     age = np.array([[0.5]])
-    target = batch._neighbour_targets(c, age, np.array([[True]]), np.array([[True]]))[0, 0]
+    target = _targets(batch, c, age, np.array([[True]]), np.array([[True]]))[0, 0]
     shifted = poly.shift(c[0, 0], 0.5)
     d = np.zeros((4, 3))
     times = np.linspace(0.0, 1.0, 50)
@@ -146,20 +174,20 @@ def test_the_virtual_leaders_plan_is_shifted_at_any_age() -> None:
     batch = _batch()
     c = np.random.default_rng(2).normal(size=(1, 1, 4, 11))
     heard = np.array([[True]])
-    target = batch._neighbour_targets(c, np.array([[0.3]]), np.array([[False]]), heard)
+    target = _targets(batch, c, np.array([[0.3]]), np.array([[False]]), heard)
     np.testing.assert_allclose(target[0, 0], poly.shift(c[0, 0], 0.3), rtol=0, atol=1e-12)
 
 
 def test_plans_without_weight_are_not_continued() -> None:
     """A sender never heard, or dead, has a plan that only grows older: its row carries no
-    weight, so it is zero and builds no continuation; a heard late plan still does."""
+    weight, so it adds nothing and builds no continuation; a heard late plan still does."""
     batch = _batch()
     c = np.random.default_rng(3).normal(size=(1, 3, 4, 11))
     robot = np.array([[True, True, True]])
     weighed = np.array([[False, True, False]])
     for replan in range(5):
         age = np.array([[2.0 + 0.025 * replan, 0.5, 7.0 + 0.025 * replan]])
-        target = batch._neighbour_targets(c, age, robot, weighed)
+        target = _targets(batch, c, age, robot, weighed)
         assert np.all(target[0, [0, 2]] == 0.0)
         continued = c[0, 1] @ batch._continuation(1000).T
         np.testing.assert_array_equal(target[0, 1], continued)

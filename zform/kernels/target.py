@@ -6,7 +6,7 @@ terms over the horizon (docs/model.md §1, §6).
 Taylor shift of zform.polynomials.shift (its binomial and exponent tables), summed with
 its weight; then the shape terms, ``dq e_0 + dg β1 + dn β2`` with dq, dg, dn the robot's own
 shape point, goal step and next-goal step less the neighbours' weighed ones. Plans too late
-to shift (AgentBatch._neighbour_targets) come in already continued. The sums run over the
+to shift (AgentBatch._target) come in already continued. The sums run over the
 senders one by one, where numpy's einsum may group them otherwise: the two agree to
 rounding (tests/test_kernels.py). Compiled ahead of time with the other kernels
 (zform.kernels).

@@ -570,9 +570,8 @@ class AgentBatch:
         plan that only grows older, and continuing it would build a new operator on every
         replan for nothing.
         """
-        b, k = self.size, self.senders
-        p = self.config.order + 1
         coefficients = latest.coefficients
+        b, k, _, p = coefficients.shape
         age = t - latest.t0
         limit = self.config.plan_period_s * (1.0 + LATE_TOLERANCE_PERIODS)
         late = (age > limit) & (latest.role != ROLE_VIRTUAL) & weighed
