@@ -341,3 +341,16 @@ def test_predictions_match_polynomial_evaluation(lead: tuple[int, ...]) -> None:
                 want = _continued(coefficients[index], ages[index] + t, 1.0)
                 for g, w in zip(got, want, strict=True):
                     np.testing.assert_allclose(g[index][s], w, rtol=1e-10, atol=1e-10)
+
+
+def test_a_batch_can_continue_late_plans_before_its_first_replan() -> None:
+    """The exact feasible projection behind the continuations is built with the batch, not
+    at the first late plan in flight."""
+    from zform.planner import FollowerSolver
+
+    solver = follower_solver()
+    solver.__dict__.pop("_feasible_stage2", None)  # as in a process that never used it
+    assert "_feasible_stage2" not in solver.__dict__
+    batch = _batch()
+    assert batch.solver is solver
+    assert isinstance(solver, FollowerSolver) and "_feasible_stage2" in solver.__dict__

@@ -276,6 +276,10 @@ class AgentBatch:
         self.link_age_s = np.zeros(b)  # held age of the robots' plans heard, s
         self.separation = SeparationLayer(config.separation, self.solver)
         self._continuations: dict[int, FloatArray] = {}
+        # The continuation operators rest on the solver's exact feasible projection, some
+        # 15 ms of rational arithmetic the first time: done here, before the flight, not at
+        # the first late plan in the middle of a replan (a planning deadline is 25 ms).
+        self.solver.project_feasible(np.zeros((len(self.solver.kappa), self.solver.nodes.size)))
         self._no_continuation = np.zeros((1, 1, AXES, p))  # the target kernel's "none late"
         self._no_profile = np.zeros(p)
         self._qp = BoundedQP()  # the bounded replans' QP, set up once (planner.BoundedQP)
