@@ -665,7 +665,6 @@ def test_a_replans_trade_step_is_eq_9_and_the_handshake(seed: int) -> None:
     params = np.zeros(layout.EXCHANGE_PARAMS)
     params[layout.EXCHANGE_TIMEOUT] = 0.25
     params[layout.EXCHANGE_PERIOD] = 0.025
-    params[layout.EXCHANGE_VIRTUAL_ROLE] = ROLE_VIRTUAL
     params[layout.EXCHANGE_OFF_GOAL] = 0.05
     params[layout.EXCHANGE_HOLD_AGE] = 2.0
     for in_transition in (False, True):

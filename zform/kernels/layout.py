@@ -33,9 +33,8 @@ IDLE, PROPOSING, ACCEPTING, COMMITTED = range(4)
 TRADE_FIELDS = 8
 
 # The ``params`` array of zform.kernels.trade.exchange (packed by zform.team.agent_core).
-EXCHANGE_TIMEOUT, EXCHANGE_PERIOD, EXCHANGE_VIRTUAL_ROLE, EXCHANGE_OFF_GOAL = range(4)
-EXCHANGE_HOLD_AGE = 4
-EXCHANGE_PARAMS = 5
+EXCHANGE_TIMEOUT, EXCHANGE_PERIOD, EXCHANGE_OFF_GOAL, EXCHANGE_HOLD_AGE = range(4)
+EXCHANGE_PARAMS = 4
 
 # The ``params`` array of zform.kernels.confidence.gate (packed by zform.team.agent_core).
 (

@@ -20,7 +20,7 @@ import math
 import numba
 import numpy as np
 
-from zform.kernels.layout import PROGRESS_LINEAR
+from zform.kernels.layout import PROGRESS_LINEAR, ROLE_VIRTUAL
 
 
 @numba.njit(cache=False, inline="always")
@@ -320,7 +320,6 @@ def neighbourhood(
     nb_role: np.ndarray,
     nb_give: np.ndarray,
     nb_take: np.ndarray,
-    virtual_role: int,
     max_hold_hops: int,
     offsets: np.ndarray,
     slot_maps: np.ndarray,
@@ -382,7 +381,7 @@ def neighbourhood(
             slot_j[b, k] = sj
             give_j[b, k] = _relabel(nb_give[b, k], sent_in, shape_index[b], slot_maps)
             take_j[b, k] = _relabel(nb_take[b, k], sent_in, shape_index[b], slot_maps)
-            virtual = nb_role[b, k] == virtual_role
+            virtual = nb_role[b, k] == ROLE_VIRTUAL
             if virtual:
                 scratch[:] = 0.0
             else:
@@ -406,7 +405,7 @@ def neighbourhood(
 
 NEIGHBOURHOOD_SIGNATURE = (
     "void(f8, i8[:], f8[:, :], f8[:], i8[:], b1[:], b1[:], i8[:, :], f8[:, :], f8[:, :, :], "
-    "i8[:, :], i8[:, :], i8[:, :], i8[:, :], i8, i8, f8[:, :, :], i8[:, :], f8[:], f8[:], i8, "
+    "i8[:, :], i8[:, :], i8[:, :], i8[:, :], i8, f8[:, :, :], i8[:, :], f8[:], f8[:], i8, "
     "f8[:], f8[:, :], f8, f8[:, :], f8[:, :], f8[:, :], f8[:, :], i8[:, :], i8[:, :], "
     "i8[:, :], i8[:, :], f8[:, :, :], f8[:, :, :], f8[:, :, :], f8[:, :, :])"
 )

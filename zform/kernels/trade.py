@@ -23,9 +23,9 @@ from zform.kernels.layout import (
     EXCHANGE_OFF_GOAL,
     EXCHANGE_PERIOD,
     EXCHANGE_TIMEOUT,
-    EXCHANGE_VIRTUAL_ROLE,
     IDLE,
     PROPOSING,
+    ROLE_VIRTUAL,
     TRADE_EPOCH,
     TRADE_GIVE,
     TRADE_PARTNER,
@@ -226,14 +226,13 @@ def exchange(
     handshake (:func:`step`) on the state (8, B) and ``since``, into ``out`` and
     ``out_since``, and whether each robot waits for its trade into ``waiting`` (B,).
 
-    ``params``: trade timeout, plan period, the virtual leader's role code, the distance off
-    its goal that still needs trades, and the link age in plan periods beyond which a robot
+    ``params``: trade timeout, plan period, the distance off its goal that still needs
+    trades, and the link age in plan periods beyond which a robot
     waits (``EXCHANGE_*`` of zform.kernels.layout). The senders' slots ``slot_j``,
     ``give_j`` and ``take_j`` are in the receiver's shape; ``nb_slot`` as broadcast. Returns
     how many robots are inside a handshake or start one."""
     timeout_s = params[EXCHANGE_TIMEOUT]
     period = params[EXCHANGE_PERIOD]
-    virtual = int(params[EXCHANGE_VIRTUAL_ROLE])
     k_count = q_j.shape[1]
     valid = np.empty(k_count, dtype=np.bool_)
     want = np.empty(k_count, dtype=np.bool_)
@@ -248,12 +247,12 @@ def exchange(
             for a in range(3):
                 s += (q_j[b, k, a] - q[b, a]) * (goal_j[b, k, a] - goal[b, a])
             score[k] = s
-            robot = nb_role[b, k] != virtual
+            robot = nb_role[b, k] != ROLE_VIRTUAL
             want[k] = (
                 s < 0.0
                 and in_range[b, k]
                 and robot
-                and role[b] != virtual
+                and role[b] != ROLE_VIRTUAL
                 and slot[b] >= 0
                 and nb_slot[b, k] >= 0
             )

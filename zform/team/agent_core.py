@@ -44,7 +44,6 @@ from zform.kernels.layout import (
     EXCHANGE_PARAMS,
     EXCHANGE_PERIOD,
     EXCHANGE_TIMEOUT,
-    EXCHANGE_VIRTUAL_ROLE,
     GATE_BAD_DISTANCE,
     GATE_DISTANCE_FLOOR,
     GATE_DISTANCE_POLICY,
@@ -313,7 +312,6 @@ class AgentBatch:
         self._exchange_params = np.zeros(EXCHANGE_PARAMS)  # zform.kernels.trade.exchange
         self._exchange_params[EXCHANGE_TIMEOUT] = config.trade_timeout_s
         self._exchange_params[EXCHANGE_PERIOD] = config.plan_period_s
-        self._exchange_params[EXCHANGE_VIRTUAL_ROLE] = ROLE_VIRTUAL
         self._exchange_params[EXCHANGE_OFF_GOAL] = OFF_GOAL_M
         self._exchange_params[EXCHANGE_HOLD_AGE] = TRADE_HOLD_AGE_PERIODS
 

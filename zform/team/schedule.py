@@ -32,7 +32,7 @@ from zform.kernels.layout import PROGRESS_CONSTANT_SNAP, PROGRESS_LINEAR
 from zform.planner import FollowerSolver
 from zform.scenario import Scenario, TrajectorySpec
 from zform.shapes import Progress, constant_snap_table, progress, progress_derivatives
-from zform.team.broadcast import ROLE_VIRTUAL, PlanBroadcast
+from zform.team.broadcast import PlanBroadcast
 from zform.team.heading import HeadingFrame
 from zform.trajectory import (
     ConstantTrajectory,
@@ -363,7 +363,7 @@ class ShapeSchedule:
         kernels().schedule_neighbourhood(
             float(t), shape_index, point, point_time, slot, hazard, waiting, latest.slot,
             latest.t0, latest.shape_point, latest.hold, latest.role, latest.trade_give,
-            latest.trade_take, ROLE_VIRTUAL, max_hold_hops, self.offsets, self.slot_maps,
+            latest.trade_take, max_hold_hops, self.offsets, self.slot_maps,
             self.starts, self.ends, _PROGRESS_CODES[self.kind], breaks, data, TAIL_SPEED_MPS,
             out.q, out.goal, out.goal_next, out.trade_goal, out.sender_index, out.slot_j,
             out.give_j, out.take_j, out.goal_j, out.q_j, out.trade_goal_j, out.goal_next_j,
