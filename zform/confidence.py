@@ -8,6 +8,11 @@ The leader's row (real leader) is ``e_leader`` (``c_11 = 1``); followers have
 A follower with no neighbour inside h gets an all-zero row: C is then *not*
 row-stochastic, and the caller must decide what that robot does (hold its last
 plan, fall back to the leader's broadcast, ...). :func:`orphans` finds those rows.
+
+A replan runs these rules compiled (zform.kernels.confidence.gate, with its gating in
+one pass); :func:`confidence_weights`, :func:`leader_floor_for_age` and
+:func:`with_leader_floor` are their numpy form, which tests/test_kernels.py holds the
+kernel to bit for bit.
 """
 
 from __future__ import annotations

@@ -479,7 +479,10 @@ class ShapeSchedule:
     def next_goal(
         self, t: FloatArray | float, slot: NDArray[np.int64], goal: FloatArray
     ) -> FloatArray:
-        """G' = goal in the next shape (through the slot map), or ``goal`` if none / in transit."""
+        """G' = goal in the next shape (through the slot map), or ``goal`` if none / in transit.
+
+        A replan takes it from :meth:`shape_points`, compiled; this numpy form is the one
+        tests/test_kernels.py holds that kernel to."""
         idx = self.active(t)
         nxt = idx + 1
         has_next = nxt < self.offsets.shape[0]
